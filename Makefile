@@ -1,0 +1,54 @@
+# headfit: the two commands of the setup contract are `make run` and `make test`.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.headfit-installed
+CORES ?= 2
+# Keep BLAS/OpenMP from oversubscribing the cores Snakemake hands out.
+export OMP_NUM_THREADS ?= 1
+export OPENBLAS_NUM_THREADS ?= 1
+export MKL_NUM_THREADS ?= 1
+export PATH := $(abspath $(BIN)):$(PATH)
+
+.PHONY: all venv sysdeps run test test-slow lint bench clean
+
+all: run
+
+sysdeps:
+	@bash scripts/system-deps.sh
+
+$(STAMP): requirements.txt constraints.txt pyproject.toml
+	@bash scripts/system-deps.sh
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -r requirements.txt -c constraints.txt
+	$(BIN)/python -m pip install --quiet --no-deps -e .
+	$(BIN)/python -c "import open3d, pycolmap, pymeshlab, dlib, cv2, pyrealsense2" \
+	  || { echo "headfit: the installed packages do not import (see above)"; exit 1; }
+	@touch $@
+
+venv: $(STAMP)
+
+run: $(STAMP)
+	@bash scripts/system-deps.sh
+	$(BIN)/snakemake --profile profiles/default --cores $(CORES)
+
+test: $(STAMP)
+	@bash scripts/system-deps.sh
+	$(BIN)/python -m pytest -q
+
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -q -m slow
+
+lint: $(STAMP)
+	$(BIN)/ruff check headfit tests benchmarks
+	$(BIN)/snakefmt --check Snakefile workflow/rules
+	$(BIN)/snakemake --lint --cores 1
+
+bench: $(STAMP)
+	@mkdir -p results/bench
+	@set -e; for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b --out results/bench; done
+
+clean:
+	rm -rf results .snakemake

@@ -1,0 +1,19 @@
+# headfit: full-head morphable model fitting over a cohort of videos.
+# Rules are thin: each calls one `headfit <stage>` subcommand.
+from snakemake.utils import min_version
+
+min_version("9.0")
+
+
+configfile: "config/config.yaml"
+
+
+include: "workflow/rules/common.smk"
+include: "workflow/rules/frames.smk"
+
+
+rule all:
+    default_target: True
+    """Every stage of every video in the sample sheet."""
+    input:
+        per_video("{results}/{subject}/{video}/frames.json"),

@@ -1,0 +1,87 @@
+"""Small media files made inside the tests (no binary fixtures in the repo)."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import cv2
+import numpy as np
+from PIL import Image
+
+# A frame's index is written into it as a row of black/white cells (12 bits), so a
+# test can tell which source frame a sampled JPEG came from.
+CODE_BITS = 12
+CELL = 16
+
+
+def coded_frame(index: int, width: int = 320, height: int = 240) -> np.ndarray:
+    """BGR frame: grey background, a white marker in the top-left corner, and the
+    index as binary cells along the middle row."""
+    img = np.full((height, width, 3), 96, np.uint8)
+    img[:CELL, :CELL] = 255  # orientation marker: top-left
+    y0 = height // 2 - CELL // 2
+    for b in range(CODE_BITS):
+        value = 255 if (index >> b) & 1 else 0
+        img[y0 : y0 + CELL, CELL * (b + 2) : CELL * (b + 3)] = value
+    return img
+
+
+def decode_index(img: np.ndarray) -> int:
+    h = img.shape[0]
+    y = h // 2
+    grey = img.mean(axis=2) if img.ndim == 3 else img
+    bits = [grey[y, CELL * (b + 2) + CELL // 2] > 128 for b in range(CODE_BITS)]
+    return sum(1 << b for b, on in enumerate(bits) if on)
+
+
+def write_video(path: Path, n: int, width: int = 320, height: int = 240, fps: float = 30) -> Path:
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
+    assert writer.isOpened()
+    for i in range(n):
+        writer.write(coded_frame(i, width, height))
+    writer.release()
+    return path
+
+
+def ffmpeg_exe() -> str:
+    import imageio_ffmpeg
+
+    return imageio_ffmpeg.get_ffmpeg_exe()
+
+
+def with_display_rotation(src: Path, dst: Path, degrees_ccw: int) -> Path:
+    """Copy `src` with a container display matrix, as phones write for portrait video."""
+    subprocess.run(
+        [
+            ffmpeg_exe(),
+            "-y",
+            "-loglevel",
+            "error",
+            "-display_rotation",
+            str(degrees_ccw),
+            "-i",
+            str(src),
+            "-c",
+            "copy",
+            str(dst),
+        ],
+        check=True,
+    )
+    return dst
+
+
+def write_exif_image(path: Path, rgb_upright: np.ndarray, orientation: int) -> None:
+    """Store an upright picture the way a camera does: pixels as the sensor saw them
+    plus the EXIF Orientation tag that undoes it."""
+    im = Image.fromarray(rgb_upright)
+    # Inverse of the transpose that EXIF orientation `o` asks a viewer to apply.
+    stored = {
+        1: im,
+        3: im.transpose(Image.Transpose.ROTATE_180),
+        6: im.transpose(Image.Transpose.ROTATE_90),  # viewer rotates 90 deg clockwise
+        8: im.transpose(Image.Transpose.ROTATE_270),
+    }[orientation]
+    exif = Image.Exif()
+    exif[0x0112] = orientation
+    stored.save(path, exif=exif.tobytes(), quality=95)

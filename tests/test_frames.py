@@ -1,0 +1,231 @@
+"""The frames stage on videos and image folders made in the test, and on bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from conftest import run_cli
+from media import coded_frame, decode_index, with_display_rotation, write_exif_image, write_video
+
+from headfit import frames
+from headfit.errors import ConfigError, InputError
+
+
+def test_uniform_indices_are_spread_and_distinct():
+    idx = frames.uniform_indices(1800, 250)
+    assert len(idx) == 250 and len(set(idx.tolist())) == 250
+    gaps = np.diff(idx)
+    assert gaps.min() >= 7 and gaps.max() <= 8  # 1800/250 = 7.2
+    assert idx[0] == 3 and idx[-1] == 1796  # centred bins
+    assert frames.uniform_indices(40, 250).tolist() == list(range(40))
+    assert frames.uniform_indices(0, 10).size == 0
+
+
+def test_video_sampling_counts_indices_and_content(tmp_path: Path):
+    video = write_video(tmp_path / "v.mp4", n=200, fps=25)
+    meta_path = frames.run(video, tmp_path / "out", frames.FramesConfig(n_frames=50))
+    meta = json.loads(meta_path.read_text())
+    assert meta["source_type"] == "video"
+    assert meta["total_frames"] == 200 and meta["n_frames"] == 50
+    assert meta["fps"] == pytest.approx(25.0)
+    expected = frames.uniform_indices(200, 50).tolist()
+    assert [f["source_index"] for f in meta["frames"]] == expected
+    files = sorted((tmp_path / "out" / "frames").iterdir())
+    assert [f.name for f in files] == [f"{k:04d}.jpg" for k in range(50)]
+    for rec in meta["frames"]:
+        img = cv2.imread(str(tmp_path / "out" / "frames" / rec["file"]))
+        # the JPEG holds the very frame it claims to
+        assert decode_index(img) == rec["source_index"]
+        assert rec["timestamp_s"] == pytest.approx(rec["source_index"] / 25.0)
+        assert (rec["width"], rec["height"]) == (320, 240)
+
+
+def test_fewer_frames_than_requested_takes_all(tmp_path: Path):
+    video = write_video(tmp_path / "v.mp4", n=40)
+    meta = json.loads(
+        frames.run(video, tmp_path / "o", frames.FramesConfig(n_frames=250)).read_text()
+    )
+    assert meta["n_frames"] == 40 and meta["n_requested"] == 250
+    assert [f["source_index"] for f in meta["frames"]] == list(range(40))
+
+
+def test_resize_by_longest_side(tmp_path: Path):
+    video = write_video(tmp_path / "v.mp4", n=35, width=640, height=480)
+    meta = json.loads(
+        frames.run(video, tmp_path / "o", frames.FramesConfig(n_frames=5, max_side=320)).read_text()
+    )
+    assert meta["source_size"] == [640, 480]
+    assert {(f["width"], f["height"]) for f in meta["frames"]} == {(320, 240)}
+    img = cv2.imread(str(tmp_path / "o" / "frames" / "0000.jpg"))
+    assert img.shape == (240, 320, 3)
+
+
+def test_video_rotation_metadata_is_applied(tmp_path: Path):
+    plain = write_video(tmp_path / "plain.mp4", n=32)
+    # 90 degrees counter-clockwise display rotation (a phone held in portrait)
+    rotated = with_display_rotation(plain, tmp_path / "rot.mp4", 90)
+    meta = json.loads(
+        frames.run(rotated, tmp_path / "o", frames.FramesConfig(n_frames=4)).read_text()
+    )
+    assert meta["rotation_deg"] in (90.0, 270.0)
+    img = cv2.imread(str(tmp_path / "o" / "frames" / "0000.jpg"))
+    assert img.shape[:2] == (320, 240)  # portrait now
+    expected = cv2.rotate(
+        coded_frame(meta["frames"][0]["source_index"]), cv2.ROTATE_90_COUNTERCLOCKWISE
+    )
+    # the top-left marker of the source is now bottom-left, as the display shows it
+    assert np.abs(img.astype(int) - expected.astype(int)).mean() < 6
+
+
+def test_image_folder_with_exif_rotation(tmp_path: Path):
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    for i in range(35):
+        upright = cv2.cvtColor(coded_frame(i, 240, 320), cv2.COLOR_BGR2RGB)  # portrait 240x320
+        write_exif_image(folder / f"IMG_{i + 1}.JPG", upright, orientation=6)
+    (folder / "notes.txt").write_text("not an image")
+    meta = json.loads(
+        frames.run(folder, tmp_path / "o", frames.FramesConfig(n_frames=10)).read_text()
+    )
+    assert meta["source_type"] == "images" and meta["total_frames"] == 35
+    # natural order: IMG_2 before IMG_10
+    picked = [f["source_file"] for f in meta["frames"]]
+    assert picked == [f"IMG_{i + 1}.JPG" for i in frames.uniform_indices(35, 10)]
+    assert all(f["exif_orientation"] == 6 for f in meta["frames"])
+    for rec in meta["frames"]:
+        img = cv2.imread(str(tmp_path / "o" / "frames" / rec["file"]))
+        assert img.shape[:2] == (320, 240)  # upright portrait, as taken
+        assert img[:16, :16].mean() > 200  # marker back at top-left
+        assert decode_index(img) == rec["source_index"]
+
+
+def _assert_failed_cleanly(out: Path) -> None:
+    assert not (out / "frames.json").exists()
+    assert not (out / "frames").exists()
+    leftovers = [p.name for p in out.iterdir()] if out.exists() else []
+    assert not [n for n in leftovers if "tmp" in n], leftovers
+
+
+def _truncated(tmp_path: Path) -> Path:
+    video = write_video(tmp_path / "full.mp4", n=300, width=640, height=480)
+    data = video.read_bytes()
+    bad = tmp_path / "truncated.mp4"
+    bad.write_bytes(data[: len(data) // 2])
+    return bad
+
+
+def _moov_first(tmp_path: Path) -> Path:
+    """A video whose index is at the front, cut in half: opens, then stops decoding."""
+    import subprocess
+
+    from media import ffmpeg_exe
+
+    src = write_video(tmp_path / "src.mp4", n=300, width=640, height=480)
+    fast = tmp_path / "fast.mp4"
+    subprocess.run(
+        [
+            ffmpeg_exe(),
+            "-y",
+            "-loglevel",
+            "error",
+            "-i",
+            str(src),
+            "-c",
+            "copy",
+            "-movflags",
+            "+faststart",
+            str(fast),
+        ],
+        check=True,
+    )
+    data = fast.read_bytes()
+    bad = tmp_path / "cut.mp4"
+    bad.write_bytes(data[: len(data) // 2])
+    return bad
+
+
+def _file(name: str, data: bytes):
+    def make(p: Path) -> Path:
+        (p / name).write_bytes(data)
+        return p / name
+
+    return make
+
+
+def _folder_without_images(p: Path) -> Path:
+    (p / "d").mkdir()
+    (p / "d" / "readme.txt").write_text("x")
+    return p / "d"
+
+
+BAD_INPUTS = {
+    "missing file": (lambda p: p / "nope.mp4", "not found"),
+    "empty file": (_file("e.mp4", b""), "empty file"),
+    "text file named .mp4": (_file("t.mp4", b"hello, not a video\n" * 50), "not a readable video"),
+    "folder without images": (_folder_without_images, "no images"),
+    "too few frames": (lambda p: write_video(p / "short.mp4", n=5), "fewer than frames.min_frames"),
+    "truncated video": (_truncated, "video"),
+    "truncated video with index first": (_moov_first, "truncated or corrupt"),
+    "unsupported type": (_file("a.gif", b"GIF89a"), "unsupported"),
+    "unreadable image in folder": (lambda p: _folder_with_bad_image(p), "not a readable image"),
+}
+
+
+def _folder_with_bad_image(p: Path) -> Path:
+    d = p / "imgs"
+    d.mkdir()
+    for i in range(31):
+        cv2.imwrite(str(d / f"{i:03d}.jpg"), coded_frame(i))
+    (d / "000.jpg").write_bytes(b"\xff\xd8 broken")
+    return d
+
+
+@pytest.mark.parametrize("case", sorted(BAD_INPUTS))
+def test_bad_input_gives_one_line_error_and_no_output(tmp_path: Path, case: str):
+    make, needle = BAD_INPUTS[case]
+    src = make(tmp_path)
+    out = tmp_path / "out"
+    proc = run_cli("frames", "--input", str(src), "--out-dir", str(out), "--n-frames", "30")
+    assert proc.returncode == 2, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if "error:" in ln]
+    assert len(lines) == 1, proc.stderr
+    assert str(src) in lines[0] and needle in lines[0], lines[0]
+    assert "Traceback" not in proc.stderr
+    _assert_failed_cleanly(out)
+
+
+def test_failure_removes_stale_outputs_of_an_earlier_run(tmp_path: Path):
+    good = write_video(tmp_path / "v.mp4", n=40)
+    out = tmp_path / "out"
+    frames.run(good, out, frames.FramesConfig(n_frames=10))
+    assert (out / "frames.json").exists()
+    with pytest.raises(InputError):
+        frames.run(tmp_path / "missing.mp4", out, frames.FramesConfig(n_frames=10))
+    assert not (out / "frames.json").exists()
+
+
+def test_allow_truncated_uses_the_decodable_part(tmp_path: Path):
+    bad = _moov_first(tmp_path)
+    meta = json.loads(
+        frames.run(
+            bad, tmp_path / "o", frames.FramesConfig(n_frames=30, allow_truncated=True)
+        ).read_text()
+    )
+    assert meta["truncated"] is True
+    assert 30 <= meta["total_frames"] < 300 and meta["n_frames"] == 30
+    for rec in meta["frames"]:
+        img = cv2.imread(str(tmp_path / "o" / "frames" / rec["file"]))
+        assert decode_index(img) == rec["source_index"]
+
+
+def test_config_ranges_are_checked():
+    with pytest.raises(ConfigError, match="n_frames"):
+        frames.FramesConfig(n_frames=0)
+    with pytest.raises(ConfigError, match="jpeg_quality"):
+        frames.FramesConfig(jpeg_quality=101)
+    with pytest.raises(ConfigError, match="unknown keys"):
+        frames.FramesConfig.from_dict({"n_frame": 3})

@@ -1,0 +1,90 @@
+"""Sample-sheet checks: every rejection names the sheet and the line."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from conftest import run_cli
+
+from headfit.errors import ConfigError
+from headfit.samples import load_samples, parse_synth_spec
+
+
+def _sheet(tmp_path: Path, rows: list[str], header: str = "subject\tvideo\tpath") -> Path:
+    p = tmp_path / "samples.tsv"
+    p.write_text("\n".join([header, *rows]) + "\n")
+    return p
+
+
+@pytest.fixture
+def videos(tmp_path: Path) -> Path:
+    for name in ("a.mp4", "b.mp4"):
+        (tmp_path / name).write_bytes(b"x")
+    return tmp_path
+
+
+def test_valid_sheet_loads_with_optional_columns(videos: Path):
+    sheet = _sheet(videos, ["# a comment", "s1\tv1\ta.mp4", "", "s1\tv2\tb.mp4"])
+    df = load_samples(sheet, base=videos)
+    assert list(df.index) == [("s1", "v1"), ("s1", "v2")]
+    assert df.loc[("s1", "v2"), "path"] == "b.mp4"
+    assert df.loc[("s1", "v1"), "lidar"] == ""  # optional column filled in
+
+
+def test_duplicate_ids_are_rejected_with_both_lines(videos: Path):
+    sheet = _sheet(videos, ["s1\tv1\ta.mp4", "s2\tv1\tb.mp4", "s1\tv1\tb.mp4"])
+    with pytest.raises(ConfigError, match=r"line 4: duplicate sample s1/v1 \(first on line 2\)"):
+        load_samples(sheet, base=videos)
+
+
+def test_missing_path_is_rejected(videos: Path):
+    sheet = _sheet(videos, ["s1\tv1\ta.mp4", "s1\tv2\tmissing.mp4"])
+    with pytest.raises(ConfigError, match=r"line 3: path 'missing.mp4' does not exist"):
+        load_samples(sheet, base=videos)
+
+
+@pytest.mark.parametrize("bad", ["s 1", "../up", "a/b", "-dash", "é"])
+def test_unsafe_ids_are_rejected(videos: Path, bad: str):
+    sheet = _sheet(videos, [f"{bad}\tv1\ta.mp4"])
+    with pytest.raises(ConfigError, match=r"line 2: subject .* unsafe in paths"):
+        load_samples(sheet, base=videos)
+
+
+def test_unknown_and_missing_columns(videos: Path):
+    sheet = _sheet(videos, ["s1\tv1\ta.mp4\tx"], header="subject\tvideo\tpath\tcolour")
+    with pytest.raises(ConfigError, match=r"unknown columns \['colour'\]"):
+        load_samples(sheet, base=videos)
+    sheet = _sheet(videos, ["s1\ta.mp4"], header="subject\tpath")
+    with pytest.raises(ConfigError, match=r"missing required columns \['video'\]"):
+        load_samples(sheet, base=videos)
+
+
+def test_optional_files_and_reconstruction_are_checked(videos: Path):
+    header = "subject\tvideo\tpath\tlidar\treconstruction"
+    sheet = _sheet(videos, ["s1\tv1\ta.mp4\tnone.bag\t"], header=header)
+    with pytest.raises(ConfigError, match=r"line 2: lidar 'none.bag' does not exist"):
+        load_samples(sheet, base=videos)
+    sheet = _sheet(videos, ["s1\tv1\ta.mp4\t\tmeshroom"], header=header)
+    with pytest.raises(ConfigError, match=r"reconstruction 'meshroom' must be"):
+        load_samples(sheet, base=videos)
+    (videos / "colmap_model").mkdir()
+    sheet = _sheet(videos, ["s1\tv1\ta.mp4\t\tcolmap:colmap_model"], header=header)
+    assert load_samples(sheet, base=videos).iloc[0]["reconstruction"] == "colmap:colmap_model"
+
+
+def test_synth_rows_need_no_existing_video(tmp_path: Path):
+    header = "subject\tvideo\tpath\tsynth"
+    sheet = _sheet(tmp_path, ["demo1\ts1\tresults/demo/x.mp4\tseed=1;session=1"], header=header)
+    assert len(load_samples(sheet, base=tmp_path)) == 1
+    sheet = _sheet(tmp_path, ["demo1\ts1\tresults/demo/x.mp4\tsession=1"], header=header)
+    with pytest.raises(ConfigError, match="needs a seed"):
+        load_samples(sheet, base=tmp_path)
+    assert parse_synth_spec("seed=3; session=2") == {"seed": 3, "session": 2}
+
+
+def test_cli_check_reports_the_line(videos: Path):
+    sheet = _sheet(videos, ["s1\tv1\ta.mp4", "s1\tv1\ta.mp4"])
+    proc = run_cli("samples", str(sheet), "--base", str(videos))
+    assert proc.returncode == 2
+    assert f"{sheet}, line 3: duplicate sample s1/v1" in proc.stderr

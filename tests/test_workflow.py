@@ -1,0 +1,91 @@
+"""The Snakemake workflow: schema validation, dry run, lint, and a real run."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import cv2
+import yaml
+from conftest import BIN, ROOT, run_snakemake
+from media import decode_index, write_video
+
+
+def _cohort(workdir: Path, n_videos: int = 2, frames: int = 40) -> None:
+    rows = ["subject\tvideo\tpath"]
+    for i in range(n_videos):
+        write_video(workdir / f"v{i}.mp4", n=frames)
+        rows.append(f"subj{i}\tsession1\tv{i}.mp4")
+    (workdir / "config" / "samples.tsv").write_text("\n".join(rows) + "\n")
+    cfg = yaml.safe_load((workdir / "config" / "config.yaml").read_text())
+    cfg["frames"]["n_frames"] = 12
+    (workdir / "config" / "config.yaml").write_text(yaml.safe_dump(cfg))
+
+
+def test_dry_run_plans_every_sample(workdir: Path):
+    _cohort(workdir)
+    proc = run_snakemake(workdir, "-n")
+    assert proc.returncode == 0, proc.stderr + proc.stdout
+    out = proc.stdout + proc.stderr
+    assert "frames        2" in out or "frames 2" in " ".join(out.split())
+
+
+def test_config_out_of_range_is_rejected(workdir: Path):
+    _cohort(workdir)
+    cfg = yaml.safe_load((workdir / "config" / "config.yaml").read_text())
+    cfg["frames"]["n_frames"] = 0
+    (workdir / "config" / "config.yaml").write_text(yaml.safe_dump(cfg))
+    proc = run_snakemake(workdir, "-n")
+    assert proc.returncode != 0
+    out = proc.stdout + proc.stderr
+    assert "n_frames" in out and "minimum" in out, out
+
+
+def test_config_unknown_key_is_rejected(workdir: Path):
+    _cohort(workdir)
+    cfg = yaml.safe_load((workdir / "config" / "config.yaml").read_text())
+    cfg["frames"]["nframes"] = 10
+    (workdir / "config" / "config.yaml").write_text(yaml.safe_dump(cfg))
+    proc = run_snakemake(workdir, "-n")
+    assert proc.returncode != 0 and "nframes" in proc.stdout + proc.stderr
+
+
+def test_bad_sample_sheet_stops_the_workflow_naming_the_line(workdir: Path):
+    _cohort(workdir)
+    sheet = workdir / "config" / "samples.tsv"
+    sheet.write_text(sheet.read_text() + "subj0\tsession1\tv1.mp4\n")
+    proc = run_snakemake(workdir, "-n")
+    assert proc.returncode != 0
+    assert "line 4: duplicate sample subj0/session1" in proc.stdout + proc.stderr
+
+
+def test_lint_is_clean():
+    proc = subprocess.run(
+        [str(BIN / "snakemake"), "--lint", "--cores", "1"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        env={"PATH": f"{BIN}:/usr/bin:/bin"},
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "Congratulations, your workflow is in a good condition" in proc.stdout + proc.stderr
+
+
+def test_run_writes_frames_and_isolates_a_bad_video(workdir: Path):
+    _cohort(workdir)
+    (workdir / "broken.mp4").write_text("not a video")
+    sheet = workdir / "config" / "samples.tsv"
+    sheet.write_text(sheet.read_text() + "subj9\tsession1\tbroken.mp4\n")
+    proc = run_snakemake(workdir, "--keep-going")
+    assert proc.returncode != 0  # the broken one fails ...
+    for i in range(2):  # ... and the others finish
+        meta = json.loads((workdir / f"results/subj{i}/session1/frames.json").read_text())
+        assert meta["n_frames"] == 12
+        img = cv2.imread(str(workdir / f"results/subj{i}/session1/frames/0003.jpg"))
+        assert decode_index(img) == meta["frames"][3]["source_index"]
+        assert (workdir / f"results/subj{i}/session1/benchmarks/frames.tsv").exists()
+    log = (workdir / "results/subj9/session1/logs/frames.log").read_text()
+    assert "broken.mp4: not a readable video" in log
+    assert not (workdir / "results/subj9/session1/frames.json").exists()
+    assert not (workdir / "results/subj9/session1/frames").exists()

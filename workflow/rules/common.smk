@@ -1,0 +1,37 @@
+# Helpers shared by the rules: configuration, the sample sheet, final targets.
+import re
+
+from snakemake.utils import validate
+
+from headfit.samples import load_samples
+
+validate(config, "../schemas/config.schema.yaml")
+
+# headfit checks ids, duplicates and paths with messages that name the line;
+# the schema then checks each row's types.
+samples = load_samples(config["samples"])
+validate(samples, "../schemas/samples.schema.yaml")
+
+RESULTS = config["results"]
+
+
+wildcard_constraints:
+    subject="|".join(map(re.escape, sorted(set(samples["subject"])))),
+    video="|".join(map(re.escape, sorted(set(samples["video"])))),
+
+
+def sample(wildcards):
+    """The sample-sheet row of a (subject, video) pair."""
+    return samples.loc[(wildcards.subject, wildcards.video)]
+
+
+def video_input(wildcards):
+    return sample(wildcards)["path"]
+
+
+def per_video(pattern):
+    """`pattern` expanded over every (subject, video) of the sample sheet."""
+    return [
+        pattern.format(results=RESULTS, subject=s, video=v)
+        for s, v in zip(samples["subject"], samples["video"])
+    ]

@@ -1,0 +1,45 @@
+$schema: "https://json-schema.org/draft/2020-12/schema"
+description: headfit workflow configuration (config/config.yaml)
+type: object
+properties:
+  samples:
+    type: string
+    description: the sample sheet (TSV), relative to the project root
+    default: config/samples.tsv
+  results:
+    type: string
+    description: output folder
+    default: results
+  frames:
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      n_frames:
+        type: integer
+        minimum: 1
+        maximum: 100000
+        default: 250
+        description: frames sampled uniformly over each video
+      min_frames:
+        type: integer
+        minimum: 1
+        default: 30
+        description: fewer decodable frames than this fails the video
+      max_side:
+        type: integer
+        minimum: 0
+        default: 0
+        description: resize frames so the longest side is at most this (0 keeps the size)
+      jpeg_quality:
+        type: integer
+        minimum: 1
+        maximum: 100
+        default: 95
+      allow_truncated:
+        type: boolean
+        default: false
+        description: use the decodable part of a truncated video instead of failing
+required:
+  - samples
+additionalProperties: true
