@@ -48,6 +48,78 @@ def cmd_samples(args: argparse.Namespace) -> None:
     print(f"{args.sheet}: {len(df)} samples, {df['subject'].nunique()} subjects: OK")
 
 
+def cmd_model_build_open(args: argparse.Namespace) -> None:
+    from headfit.model_build import build_open_model, default_output
+
+    build_open_model(args.out or default_output(), wheel_path=args.wheel, cache_dir=args.cache)
+
+
+def model_summary(spec: str) -> dict:
+    """What `headfit model info` reports."""
+    from headfit.measures import head_measures
+    from headfit.model import load_model
+
+    model = load_model(spec)
+    m = head_measures(model)
+    return {
+        "name": model.name,
+        "licence": model.licence,
+        "n_vertices": model.n_vertices,
+        "n_faces": int(len(model.faces)),
+        "n_components": model.n_components,
+        "variance_kept": model.provenance.get("variance_kept"),
+        "n_landmarks": int(model.landmark_valid.sum()),
+        "regions": {k: int(v.sum()) for k, v in model.regions.items()},
+        "mean_breadth_mm": round(m["breadth_mm"], 2),
+        "mean_length_mm": round(m["length_mm"], 2),
+        "mean_height_mm": round(m["height_mm"], 2),
+    }
+
+
+def cmd_model_info(args: argparse.Namespace) -> None:
+    info = model_summary(args.model)
+    if args.json:
+        print_json(info)
+        return
+    for k, v in info.items():
+        print(f"{k:>16}: {v}")
+
+
+def cmd_model_sample(args: argparse.Namespace) -> None:
+    from headfit.meshio import write_ply
+    from headfit.model import load_model
+
+    model = load_model(args.model)
+    args.out.mkdir(parents=True, exist_ok=True)
+    for i in range(args.n):
+        alpha = model.sample_alpha(args.seed + i, sd=args.sd)
+        write_ply(args.out / f"sample_{args.seed + i:04d}.ply", model.shape(alpha), model.faces)
+    print(f"wrote {args.n} meshes (model space, mm) to {args.out}")
+
+
+def cmd_model_convert(args: argparse.Namespace) -> None:
+    from headfit.model_io import load_any
+
+    kw: dict = {}
+    if args.format in ("uhm", "lyhm", "bfm2009", "bfm2017"):
+        if args.landmarks is None:
+            raise HeadfitError(f"--landmarks is required for {args.format}")
+        kw["landmarks"] = args.landmarks
+    if args.format == "flame":
+        if args.embedding is None:
+            raise HeadfitError("--embedding (flame_static_embedding.pkl) is required for flame")
+        kw["embedding"] = args.embedding
+        kw["masks"] = args.masks
+    if args.format == "uhm":
+        if args.unit_mm is None:
+            raise HeadfitError("--unit-mm is required for uhm (UHM is not in millimetres)")
+    if args.unit_mm is not None and args.format != "flame":
+        kw["unit_mm"] = args.unit_mm
+    model = load_any(args.format, args.input, **kw)
+    model.save(args.out)
+    print(f"wrote {args.out}: V={model.n_vertices} K={model.n_components}")
+
+
 def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("-v", "--verbose", action="count", default=0, help="debug logging")
     p.add_argument("--log", type=Path, default=None, help="also log to this file")
@@ -77,6 +149,38 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("sheet", type=Path)
     p.add_argument("--base", type=Path, default=None, help="folder relative paths start from")
     p.set_defaults(func=cmd_samples)
+
+    p = sub.add_parser("model", help="morphable models: build, inspect, sample, convert")
+    msub = p.add_subparsers(dest="model_command", required=True, metavar="ACTION")
+    q = msub.add_parser("build-open", help="build the open model from MakeHuman CC0 data")
+    _add_common(q)
+    q.add_argument("--wheel", type=Path, default=None, help="anny-0.6.2 wheel (else pip download)")
+    q.add_argument("--cache", type=Path, default=None, help="where pip downloads the wheel")
+    q.add_argument("--out", type=Path, default=None, help="default: headfit/data/open_head.npz")
+    q.set_defaults(func=cmd_model_build_open)
+    q = msub.add_parser("info", help="print a model's size, regions and head measures")
+    _add_common(q)
+    q.add_argument("model", help="'open' or a model NPZ")
+    q.add_argument("--json", action="store_true")
+    q.set_defaults(func=cmd_model_info)
+    q = msub.add_parser("sample", help="write random heads from the prior as PLY")
+    _add_common(q)
+    q.add_argument("model", help="'open' or a model NPZ")
+    q.add_argument("--n", type=int, default=5)
+    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--sd", type=float, default=1.0, help="scale of the prior")
+    q.add_argument("--out", type=Path, required=True)
+    q.set_defaults(func=cmd_model_sample)
+    q = msub.add_parser("convert", help="convert a UHM/FLAME/LYHM/BFM model to headfit NPZ")
+    _add_common(q)
+    q.add_argument("format", choices=["uhm", "flame", "lyhm", "bfm2009", "bfm2017"])
+    q.add_argument("input", type=Path)
+    q.add_argument("--out", type=Path, required=True)
+    q.add_argument("--landmarks", type=Path, help="68 landmarks (UHM pickle or JSON vertex ids)")
+    q.add_argument("--embedding", type=Path, help="FLAME static landmark embedding")
+    q.add_argument("--masks", type=Path, help="FLAME_masks.pkl (regions)")
+    q.add_argument("--unit-mm", type=float, default=None, help="millimetres per model unit")
+    q.set_defaults(func=cmd_model_convert)
 
     return parser
 

@@ -1,0 +1,136 @@
+"""Pinhole cameras and ray-cast rendering with Open3D's RaycastingScene (no OpenGL).
+
+Conventions (COLMAP's): a camera looks down +z with x right and y down;
+`cam_from_world` maps world points to camera points, `x_cam = R @ x_world + t`.
+Image coordinates put the top-left corner of the top-left pixel at (0, 0), so the
+centre of pixel (col u, row v) is (u + 0.5, v + 0.5).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A pinhole camera: intrinsics `K` (pixels) and pose `R`, `t` (world -> camera)."""
+
+    K: np.ndarray  # (3, 3)
+    R: np.ndarray  # (3, 3) rotation, world -> camera
+    t: np.ndarray  # (3,) translation, in world units
+    width: int
+    height: int
+
+    @property
+    def cam_from_world(self) -> np.ndarray:
+        m = np.eye(4)
+        m[:3, :3] = self.R
+        m[:3, 3] = self.t
+        return m
+
+    @property
+    def centre(self) -> np.ndarray:
+        """Camera centre in world coordinates."""
+        return -self.R.T @ self.t
+
+    def project(self, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel coordinates (N, 2) and depths (N,) of world points (N, 3)."""
+        pc = points_world @ self.R.T + self.t
+        z = pc[:, 2]
+        uvw = pc @ self.K.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = uvw[:, :2] / uvw[:, 2:3]
+        return uv, z
+
+    def rays(self, supersample: int = 1) -> np.ndarray:
+        """(H*s, W*s, 6) rays (origin, unit direction) in world coordinates."""
+        s = supersample
+        u = (np.arange(self.width * s) + 0.5) / s
+        v = (np.arange(self.height * s) + 0.5) / s
+        uu, vv = np.meshgrid(u, v)
+        pix = np.stack([uu, vv, np.ones_like(uu)], axis=-1)
+        d_cam = pix @ np.linalg.inv(self.K).T
+        d_world = d_cam @ self.R  # R^T applied to row vectors
+        d_world /= np.linalg.norm(d_world, axis=-1, keepdims=True)
+        origin = np.broadcast_to(self.centre, d_world.shape)
+        return np.concatenate([origin, d_world], axis=-1).astype(np.float32)
+
+
+def intrinsics(width: int, height: int, fov_x_deg: float) -> np.ndarray:
+    """K for a centred principal point and a horizontal field of view."""
+    f = 0.5 * width / np.tan(np.radians(fov_x_deg) / 2)
+    return np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1.0]])
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 1.0, 0.0])):
+    """(R, t) of a camera at `eye` looking at `target`, image up along world `up`."""
+    eye = np.asarray(eye, dtype=np.float64)
+    z = np.asarray(target, dtype=np.float64) - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, np.asarray(up, dtype=np.float64))  # image x right, y down
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z])
+    return R, -R @ eye
+
+
+class Scene:
+    """Triangle meshes to ray-cast; each added mesh gets a geometry id."""
+
+    def __init__(self) -> None:
+        self._scene = o3d.t.geometry.RaycastingScene()
+        self.meshes: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def add(self, vertices: np.ndarray, faces: np.ndarray) -> int:
+        mesh = o3d.t.geometry.TriangleMesh()
+        mesh.vertex.positions = o3d.core.Tensor(np.ascontiguousarray(vertices, dtype=np.float32))
+        mesh.triangle.indices = o3d.core.Tensor(np.ascontiguousarray(faces, dtype=np.int32))
+        gid = int(self._scene.add_triangles(mesh))
+        self.meshes.append((np.asarray(vertices), np.asarray(faces)))
+        return gid
+
+    def cast(self, rays: np.ndarray) -> dict[str, np.ndarray]:
+        """Hits of rays (..., 6): t_hit (inf on miss), geometry_ids, primitive_ids, uvs, normals."""
+        ans = self._scene.cast_rays(o3d.core.Tensor(np.ascontiguousarray(rays, dtype=np.float32)))
+        out = {k: v.numpy() for k, v in ans.items()}
+        out["hit"] = np.isfinite(out["t_hit"])
+        return out
+
+    def visible(self, points_world: np.ndarray, camera: Camera, tol: float) -> np.ndarray:
+        """Whether each point is the first surface hit from the camera (within `tol`)."""
+        c = camera.centre
+        d = points_world - c
+        dist = np.linalg.norm(d, axis=1)
+        rays = np.concatenate([np.broadcast_to(c, d.shape), d / dist[:, None]], axis=1)
+        t = self.cast(rays)["t_hit"]
+        return t >= dist - tol
+
+
+def lambert(normals: np.ndarray, ray_dirs: np.ndarray, light_dir: np.ndarray | None = None,
+            ambient: float = 0.3) -> np.ndarray:
+    """Shading in [0, 1]: ambient plus diffuse from a light (default: at the camera)."""
+    n = normals / np.maximum(np.linalg.norm(normals, axis=-1, keepdims=True), 1e-12)
+    if light_dir is None:
+        cos = np.abs(np.sum(n * ray_dirs, axis=-1))
+    else:
+        ld = np.asarray(light_dir, dtype=np.float64)
+        ld = ld / np.linalg.norm(ld)
+        # face the normal towards the viewer before lighting
+        n = np.where(np.sum(n * ray_dirs, axis=-1, keepdims=True) > 0, -n, n)
+        cos = np.clip(np.sum(n * -ld, axis=-1), 0, None)
+    return ambient + (1 - ambient) * cos
+
+
+def render_shaded(scene: Scene, camera: Camera, albedo: float = 0.8, supersample: int = 2,
+                  light_dir: np.ndarray | None = None, background: int = 0) -> np.ndarray:
+    """A grey Lambert image (H, W) uint8 of the scene, anti-aliased by supersampling."""
+    rays = camera.rays(supersample)
+    hits = scene.cast(rays)
+    shade = lambert(hits["primitive_normals"], rays[..., 3:], light_dir)
+    img = np.where(hits["hit"], 255.0 * albedo * shade, float(background))
+    s = supersample
+    img = img.reshape(camera.height, s, camera.width, s).mean(axis=(1, 3))
+    return np.clip(img + 0.5, 0, 255).astype(np.uint8)
