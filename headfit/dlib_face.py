@@ -66,10 +66,14 @@ def detect_faces(image: np.ndarray, upsample: int = 0, downscale: float = 1.0) -
     for rect, score in zip(boxes, scores, strict=True):
         s = downscale
         full = dlib.rectangle(
-            int(round(rect.left() * s)), int(round(rect.top() * s)),
-            int(round(rect.right() * s)), int(round(rect.bottom() * s)),
+            int(round(rect.left() * s)),
+            int(round(rect.top() * s)),
+            int(round(rect.right() * s)),
+            int(round(rect.bottom() * s)),
         )
         shape = _predictor()(img, full)
         pts = np.array([[p.x, p.y] for p in shape.parts()], dtype=np.float64) + 0.5
-        faces.append(Face((full.left(), full.top(), full.right(), full.bottom()), float(score), pts))
+        faces.append(
+            Face((full.left(), full.top(), full.right(), full.bottom()), float(score), pts)
+        )
     return faces

@@ -10,15 +10,22 @@ from headfit import atomic
 from headfit.errors import InputError
 
 
-def write_ply(path: Path | str, vertices: np.ndarray, faces: np.ndarray,
-              colors: np.ndarray | None = None) -> Path:
+def write_ply(
+    path: Path | str, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray | None = None
+) -> Path:
     """Vertices (N, 3) float (the caller's frame and unit), faces (F, 3), optional
     uint8 colours (N, 3)."""
     path = Path(path)
     v = np.asarray(vertices, dtype="<f4")
     f = np.asarray(faces, dtype="<i4")
-    header = ["ply", "format binary_little_endian 1.0", f"element vertex {len(v)}",
-              "property float x", "property float y", "property float z"]
+    header = [
+        "ply",
+        "format binary_little_endian 1.0",
+        f"element vertex {len(v)}",
+        "property float x",
+        "property float y",
+        "property float z",
+    ]
     vdtype = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
     if colors is not None:
         header += ["property uchar red", "property uchar green", "property uchar blue"]

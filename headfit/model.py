@@ -89,7 +89,9 @@ class MorphableModel:
         sd = np.asarray(sd, dtype=np.float64)
         return sd * np.sqrt(self.eigenvalues[: sd.shape[0]])
 
-    def sample_alpha(self, seed: int, sd: float = 1.0, n_components: int | None = None) -> np.ndarray:
+    def sample_alpha(
+        self, seed: int, sd: float = 1.0, n_components: int | None = None
+    ) -> np.ndarray:
         """A shape drawn from the Gaussian prior (scaled by `sd`), reproducible by seed."""
         k = self.n_components if n_components is None else n_components
         rng = np.random.default_rng(seed)
@@ -118,7 +120,9 @@ class MorphableModel:
         mask = self.regions[region]
         return np.nonzero(mask[self.faces].all(axis=1))[0]
 
-    def submesh(self, region: str, vertices: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def submesh(
+        self, region: str, vertices: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(vertices, faces) of one region, re-indexed; vertices in the input's frame."""
         v = self.mean if vertices is None else vertices
         f = self.faces[self.region_faces(region)]
@@ -147,12 +151,17 @@ class MorphableModel:
             raise bad("faces", f"expected (F, 3), got {self.faces.shape}")
         if self.faces.size and (self.faces.min() < 0 or self.faces.max() >= v):
             raise bad("faces", f"vertex index out of range 0..{v - 1}")
-        if self.landmark_faces.shape != (N_LANDMARKS,) or self.landmark_bary.shape != (N_LANDMARKS, 3):
+        if self.landmark_faces.shape != (N_LANDMARKS,) or self.landmark_bary.shape != (
+            N_LANDMARKS,
+            3,
+        ):
             raise bad("landmarks", f"expected {N_LANDMARKS} landmarks with barycentric weights")
         if self.landmark_faces.min() < 0 or self.landmark_faces.max() >= len(self.faces):
             raise bad("landmarks", "face index out of range")
         if self.landmark_valid.shape != (N_LANDMARKS,):
-            raise bad("landmark_valid", f"expected ({N_LANDMARKS},), got {self.landmark_valid.shape}")
+            raise bad(
+                "landmark_valid", f"expected ({N_LANDMARKS},), got {self.landmark_valid.shape}"
+            )
         for name, mask in self.regions.items():
             if mask.shape != (v,):
                 raise bad(f"regions/{name}", f"expected ({v},) mask, got {mask.shape}")
@@ -201,7 +210,9 @@ class MorphableModel:
             if key not in keys:
                 raise InputError(path, f"missing key {key!r}")
         meta = json.loads(bytes(data["meta_json"]).decode()) if "meta_json" in keys else {}
-        regions = {k[len("region_") :]: data[k].astype(bool) for k in keys if k.startswith("region_")}
+        regions = {
+            k[len("region_") :]: data[k].astype(bool) for k in keys if k.startswith("region_")
+        }
         try:
             return cls(
                 mean=data["mean"],

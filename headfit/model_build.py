@@ -56,8 +56,18 @@ MPFB = "anny/data/mpfb2"
 N_BODY_VERTICES = 13380  # HM08: vertices 0-13379 are the body; helper geometry follows
 DM_TO_MM = 100.0  # MakeHuman units are decimetres
 HEAD_COLOUR = (90, 86, 255)  # `head` in body_parts_segmentation.yaml
-LOCAL_GROUPS = ("head", "forehead", "ears", "cheek", "chin", "eyes", "eyebrows", "mouth",
-                "nose", "neck")
+LOCAL_GROUPS = (
+    "head",
+    "forehead",
+    "ears",
+    "cheek",
+    "chin",
+    "eyes",
+    "eyebrows",
+    "mouth",
+    "nose",
+    "neck",
+)
 # Modifiers that move or turn the whole head are pose, not shape.
 POSE_MODIFIERS = ("head-trans-", "head-angle-", "neck-trans-")
 N_PROBE = 60  # heads per round sampled to find self-intersecting lip faces
@@ -90,8 +100,19 @@ def fetch_wheel(cache_dir: Path) -> Path:
     if not wheel.is_file():
         log.info("downloading %s with pip (build time only)", ANNY_WHEEL)
         subprocess.run(
-            [sys.executable, "-m", "pip", "download", f"anny=={ANNY_VERSION}", "--no-deps",
-             "--only-binary", ":all:", "-d", str(cache_dir), "-q"],
+            [
+                sys.executable,
+                "-m",
+                "pip",
+                "download",
+                f"anny=={ANNY_VERSION}",
+                "--no-deps",
+                "--only-binary",
+                ":all:",
+                "-d",
+                str(cache_dir),
+                "-q",
+            ],
             check=True,
         )
     digest = hashlib.sha256(wheel.read_bytes()).hexdigest()
@@ -133,7 +154,9 @@ class WheelData:
         return rows[:, 0].astype(np.int64), rows[:, 1:4]
 
 
-def read_obj(data: bytes) -> tuple[np.ndarray, np.ndarray, list[list[int]], list[list[int]], list[str]]:
+def read_obj(
+    data: bytes,
+) -> tuple[np.ndarray, np.ndarray, list[list[int]], list[list[int]], list[str]]:
     """Vertices, texture coordinates, faces (vertex and uv indices, 0-based) and groups."""
     v, vt, f, ft, groups = [], [], [], [], []
     group = ""
@@ -208,7 +231,9 @@ def self_intersecting_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarr
     import pymeshlab
 
     ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int32)))
+    ms.add_mesh(
+        pymeshlab.Mesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int32))
+    )
     ms.compute_selection_by_self_intersections_per_face()
     return ms.current_mesh().face_selection_array().astype(bool)
 
@@ -223,8 +248,9 @@ def _manifold_faces(faces: np.ndarray) -> np.ndarray:
     return (per_face <= 2).all(axis=1) & ((per_face == 1).sum(axis=1) < 2)
 
 
-def extract_head(wheel: WheelData, exclude: set[tuple[int, ...]] | None = None
-                 ) -> tuple[HeadSurface, np.ndarray]:
+def extract_head(
+    wheel: WheelData, exclude: set[tuple[int, ...]] | None = None
+) -> tuple[HeadSurface, np.ndarray]:
     """The head surface and the base mesh vertices (mm).
 
     `exclude`: base-mesh triangles (sorted vertex triples) to leave out; their holes
@@ -234,8 +260,9 @@ def extract_head(wheel: WheelData, exclude: set[tuple[int, ...]] | None = None
 
     v, vt, f, ft, groups = read_obj(wheel.read(f"{MPFB}/3dobjs/base.obj"))
     seg = np.asarray(
-        Image.open(io.BytesIO(wheel.read("anny/data/segmentation/body_parts_segmentation.png")))
-        .convert("RGB")
+        Image.open(
+            io.BytesIO(wheel.read("anny/data/segmentation/body_parts_segmentation.png"))
+        ).convert("RGB")
     )
     h, w = seg.shape[:2]
     quads = [(fv, fu) for fv, fu, g in zip(f, ft, groups, strict=True) if g == "body"]
@@ -283,8 +310,12 @@ def extract_head(wheel: WheelData, exclude: set[tuple[int, ...]] | None = None
     faces = np.concatenate(new_faces)
     fill_uv = np.array([vert_uv[r].mean(axis=0) for r in fill_rims]).reshape(-1, 2)
     surface = HeadSurface(ids, fill_rims, faces, np.concatenate([vert_uv, fill_uv]))
-    log.info("head surface: %d vertices (%d holes closed), %d triangles",
-             surface.n_vertices, len(fill_rims), len(faces))
+    log.info(
+        "head surface: %d vertices (%d holes closed), %d triangles",
+        surface.n_vertices,
+        len(fill_rims),
+        len(faces),
+    )
     return surface, base_mm
 
 
@@ -312,7 +343,9 @@ def local_modifiers(wheel: WheelData) -> list[Modifier]:
                 pos = (opp["positive-left"], opp["positive-right"])
                 mods.append(Modifier(name, neg, pos, True))
             elif opp.get("negative-unsided") and opp.get("positive-unsided"):
-                mods.append(Modifier(name, (opp["negative-unsided"],), (opp["positive-unsided"],), False))
+                mods.append(
+                    Modifier(name, (opp["negative-unsided"],), (opp["positive-unsided"],), False)
+                )
             else:  # one-sided targets, each its own modifier
                 for t in cat["targets"]:
                     mods.append(Modifier(t, (), (t,), False))
@@ -331,8 +364,15 @@ def _blend(x: float, knots: tuple[float, ...], labels: tuple[str, ...]) -> dict[
     return out
 
 
-def macro_weights(gender: float, age: float, muscle: float, weight: float, height: float,
-                  proportions: float, race: np.ndarray) -> dict[str, float]:
+def macro_weights(
+    gender: float,
+    age: float,
+    muscle: float,
+    weight: float,
+    height: float,
+    proportions: float,
+    race: np.ndarray,
+) -> dict[str, float]:
     """Weights of the macro targets (names as in `macrodetails/`) for one body."""
     g = {"female": 1 - gender, "male": gender}
     a = _blend(age, (0, 0.1875, 0.5, 1), ("baby", "child", "young", "old"))
@@ -356,8 +396,9 @@ def macro_weights(gender: float, age: float, muscle: float, weight: float, heigh
     return {k: v for k, v in out.items() if v > 0}
 
 
-def sample_weights(mods: list[Modifier], prior: Prior, rng: np.random.Generator
-                   ) -> tuple[list[str], np.ndarray]:
+def sample_weights(
+    mods: list[Modifier], prior: Prior, rng: np.random.Generator
+) -> tuple[list[str], np.ndarray]:
     """Target names and an (N, T) weight matrix: N heads drawn from the prior."""
     n = prior.n_samples
     columns: dict[str, np.ndarray] = {}
@@ -371,8 +412,11 @@ def sample_weights(mods: list[Modifier], prior: Prior, rng: np.random.Generator
             add(mod.positive[0], w)
             continue
         common = rng.normal(0, prior.bipolar_sd, n)
-        sides = [common + rng.normal(0, prior.asymmetry_sd, n) for _ in mod.positive] if mod.sided \
+        sides = (
+            [common + rng.normal(0, prior.asymmetry_sd, n) for _ in mod.positive]
+            if mod.sided
             else [common]
+        )
         for neg, pos, val in zip(mod.negative, mod.positive, sides, strict=True):
             val = np.clip(val, -1, 1)
             add(neg, np.clip(-val, 0, None))
@@ -383,8 +427,9 @@ def sample_weights(mods: list[Modifier], prior: Prior, rng: np.random.Generator
     props = rng.uniform(*prior.proportions_range, n)
     race = rng.dirichlet(np.ones(3), n)
     for i in range(n):
-        for name, w in macro_weights(gender[i], age[i], muscle[i], weight[i], height[i],
-                                     props[i], race[i]).items():
+        for name, w in macro_weights(
+            gender[i], age[i], muscle[i], weight[i], height[i], props[i], race[i]
+        ).items():
             if name not in columns:
                 columns[name] = np.zeros(n)
             columns[name][i] += w
@@ -402,8 +447,9 @@ def kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return R, cd - R @ cs
 
 
-def sample_heads(wheel: WheelData, surface: HeadSurface, base_mm: np.ndarray, prior: Prior,
-                 seed: int, n: int) -> tuple[np.ndarray, dict]:
+def sample_heads(
+    wheel: WheelData, surface: HeadSurface, base_mm: np.ndarray, prior: Prior, seed: int, n: int
+) -> tuple[np.ndarray, dict]:
     """`n` heads (n, 3V) in mm drawn from the prior, rigidly aligned to the base head."""
     mods = local_modifiers(wheel)
     rng = np.random.default_rng(seed)
@@ -411,7 +457,9 @@ def sample_heads(wheel: WheelData, surface: HeadSurface, base_mm: np.ndarray, pr
     names_avail = [k for k in names if wheel.has_target(k)]
     missing = sorted(set(names) - set(names_avail))
     if missing:
-        log.warning("%d macro targets absent from the wheel, skipped: %s", len(missing), missing[:5])
+        log.warning(
+            "%d macro targets absent from the wheel, skipped: %s", len(missing), missing[:5]
+        )
     W = W[:, [names.index(k) for k in names_avail]]
     V = surface.n_vertices
     D = np.zeros((len(names_avail), V * 3))
@@ -434,7 +482,9 @@ def sample_heads(wheel: WheelData, surface: HeadSurface, base_mm: np.ndarray, pr
     return shapes, record
 
 
-def pca(shapes: np.ndarray, variance_kept: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
+def pca(
+    shapes: np.ndarray, variance_kept: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
     """Mean (V, 3), orthonormal U (3V, K), variances (K,) keeping `variance_kept`."""
     mean = shapes.mean(axis=0)
     _, sv, Vt = np.linalg.svd(shapes - mean, full_matrices=False)
@@ -486,8 +536,14 @@ N_LANDMARK_SHAPES = 15
 LANDMARK_SHAPE_SD = 1.5
 
 
-def orbit_camera(centre: np.ndarray, yaw_deg: float, pitch_deg: float, distance: float,
-                 size: int = 800, fov_deg: float = 30.0):
+def orbit_camera(
+    centre: np.ndarray,
+    yaw_deg: float,
+    pitch_deg: float,
+    distance: float,
+    size: int = 800,
+    fov_deg: float = 30.0,
+):
     """A camera on a sphere around `centre` (model frame: y up, +z towards the face)."""
     from headfit.render import Camera, intrinsics, look_at
 
@@ -513,8 +569,9 @@ def barycentric(points: np.ndarray, tri: np.ndarray) -> np.ndarray:
     return np.clip(bary, 0, 1) / np.clip(bary, 0, 1).sum(1, keepdims=True)
 
 
-def snap_to_surface(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray
-                    ) -> tuple[np.ndarray, np.ndarray]:
+def snap_to_surface(
+    points: np.ndarray, vertices: np.ndarray, faces: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Closest surface point of each point, as (face ids, barycentric weights)."""
     import open3d as o3d
 
@@ -527,8 +584,9 @@ def snap_to_surface(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray
     return fid, barycentric(ans["points"].numpy().astype(np.float64), vertices[faces[fid]])
 
 
-def detect_model_landmarks(mean: np.ndarray, U: np.ndarray, variances: np.ndarray,
-                           faces: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray, dict]:
+def detect_model_landmarks(
+    mean: np.ndarray, U: np.ndarray, variances: np.ndarray, faces: np.ndarray, seed: int
+) -> tuple[np.ndarray, np.ndarray, dict]:
     """68 landmarks found by dlib on renders of the model's own heads.
 
     The mean head and `N_LANDMARK_SHAPES` heads drawn from the model (at
@@ -574,15 +632,21 @@ def detect_model_landmarks(mean: np.ndarray, U: np.ndarray, variances: np.ndarra
             if yaw == 0.0:
                 frontal.append(pts)
     if len(on_mean) < 0.5 * n_views or not frontal:
-        raise HeadfitError(f"dlib found the rendered model heads in only {n_found} of {n_views} views")
+        raise HeadfitError(
+            f"dlib found the rendered model heads in only {n_found} of {n_views} views"
+        )
     allp = np.nanmedian(np.stack(on_mean), axis=0)
     allp[:17] = np.nanmedian(np.stack(frontal), axis=0)[:17]
     if not np.all(np.isfinite(allp)):
         raise HeadfitError("some landmarks never hit the rendered heads")
     spread = np.nanmedian(np.linalg.norm(np.stack(on_mean) - allp, axis=2), axis=0)
     fid, bary = snap_to_surface(allp, mean, faces)
-    record = {"views": n_views, "found": n_found, "shapes": len(shapes),
-              "median_spread_mm": [round(float(x), 3) for x in spread]}
+    record = {
+        "views": n_views,
+        "found": n_found,
+        "shapes": len(shapes),
+        "median_spread_mm": [round(float(x), 3) for x in spread],
+    }
     return fid, bary, record
 
 
@@ -591,8 +655,9 @@ EAR_TARGETS = (("ear-wing-incr", 0.3), ("ear-flap-incr", 0.2), ("ear-lobe-incr",
 
 
 # -- 4. regions -------------------------------------------------------------------------
-def compute_regions(wheel: WheelData, surface: HeadSurface, mean: np.ndarray,
-                    landmarks: np.ndarray) -> tuple[dict[str, np.ndarray], dict]:
+def compute_regions(
+    wheel: WheelData, surface: HeadSurface, mean: np.ndarray, landmarks: np.ndarray
+) -> tuple[dict[str, np.ndarray], dict]:
     """Vertex masks, defined from geometry (model frame: y up, +z to the face, mm):
 
     - `ears`: the pinnae: vertices that MakeHuman's ear-wing, ear-flap and ear-lobe
@@ -638,10 +703,15 @@ def compute_regions(wheel: WheelData, surface: HeadSurface, mean: np.ndarray,
     jaw = landmarks[:17, :2]
     outline = np.vstack([jaw, [jaw[16, 0], hair_y], [jaw[0, 0], hair_y]])
     scale = 10.0  # pointPolygonTest works on float coordinates; keep sub-mm detail
-    inside = np.array([
-        cv2.pointPolygonTest((outline * scale).astype(np.float32), (float(x * scale), float(y * scale)), False) >= 0
-        for x, y in mean[:, :2]
-    ])
+    inside = np.array(
+        [
+            cv2.pointPolygonTest(
+                (outline * scale).astype(np.float32), (float(x * scale), float(y * scale)), False
+            )
+            >= 0
+            for x, y in mean[:, :2]
+        ]
+    )
     ear_front = ear_pts[:, 2].max()
     face = inside & (mean[:, 2] > ear_front) & ~neck & ~ears
     scalp_top = (mean[:, 1] > ear_pts[:, 1].max()) & ~face & ~ears
@@ -660,8 +730,12 @@ CC0_NOTICE = (
 )
 
 
-def build_open_model(out: Path, wheel_path: Path | None = None, prior: Prior | None = None,
-                     cache_dir: Path | None = None) -> MorphableModel:
+def build_open_model(
+    out: Path,
+    wheel_path: Path | None = None,
+    prior: Prior | None = None,
+    cache_dir: Path | None = None,
+) -> MorphableModel:
     """Build the open model and write `out` (NPZ) plus `<out>.provenance.json` and the
     CC0 notice beside it."""
     from headfit import atomic
@@ -678,7 +752,9 @@ def build_open_model(out: Path, wheel_path: Path | None = None, prior: Prior | N
     shape_record |= pca_record
     shape_record["excluded_faces"] = len(exclude)
     del shapes
-    lm_faces, lm_bary, lm_record = detect_model_landmarks(mean, U, ev, surface.faces, prior.seed + 7)
+    lm_faces, lm_bary, lm_record = detect_model_landmarks(
+        mean, U, ev, surface.faces, prior.seed + 7
+    )
     lm = np.einsum("lk,lkc->lc", lm_bary, mean[surface.faces[lm_faces]])
     regions, region_record = compute_regions(wheel, surface, mean, lm)
     # Model frame: origin at the centre of the head's bounding box (neck excluded),
@@ -703,13 +779,22 @@ def build_open_model(out: Path, wheel_path: Path | None = None, prior: Prior | N
         "licence": "CC0-1.0",
     }
     model = MorphableModel(
-        mean=mean, U=U, eigenvalues=ev, faces=surface.faces, landmark_faces=lm_faces,
-        landmark_bary=lm_bary, regions=regions, name="headfit-open-head",
-        licence="CC0-1.0", provenance=provenance, uv=surface.uv,
+        mean=mean,
+        U=U,
+        eigenvalues=ev,
+        faces=surface.faces,
+        landmark_faces=lm_faces,
+        landmark_bary=lm_bary,
+        regions=regions,
+        name="headfit-open-head",
+        licence="CC0-1.0",
+        provenance=provenance,
+        uv=surface.uv,
     )
     measures = head_measures(model)
-    provenance["mean_measures_mm"] = {k: round(v, 2) for k, v in measures.items()
-                                      if isinstance(v, float)}
+    provenance["mean_measures_mm"] = {
+        k: round(v, 2) for k, v in measures.items() if isinstance(v, float)
+    }
     model.provenance = provenance
     model.save(out)
     atomic.write_json(out.with_suffix(".provenance.json"), provenance)

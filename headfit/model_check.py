@@ -5,13 +5,18 @@ from __future__ import annotations
 import numpy as np
 
 from headfit.dlib_face import detect_faces
-from headfit.model import NON_JAWLINE, MorphableModel, JAWLINE
+from headfit.model import JAWLINE, NON_JAWLINE, MorphableModel
 from headfit.model_build import orbit_camera
 from headfit.render import Scene, render_shaded
 
 
-def landmark_agreement(model: MorphableModel, vertices: np.ndarray, yaw_deg: float,
-                       pitch_deg: float = 0.0, size: int = 800) -> dict[str, float | bool]:
+def landmark_agreement(
+    model: MorphableModel,
+    vertices: np.ndarray,
+    yaw_deg: float,
+    pitch_deg: float = 0.0,
+    size: int = 800,
+) -> dict[str, float | bool]:
     """Render `vertices` (model space, mm) and compare dlib's 68 points with the
     model's landmarks projected by the same camera.
 

@@ -49,11 +49,14 @@ def from_eigen(eigvecs: np.ndarray, variances: np.ndarray) -> tuple[np.ndarray, 
     return orthonormal_basis(eigvecs * np.sqrt(variances)[None, :])
 
 
-def vertex_landmarks(vertex_ids: list[int | None], faces: np.ndarray, source: Path
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def vertex_landmarks(
+    vertex_ids: list[int | None], faces: np.ndarray, source: Path
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(face ids, barycentric weights, valid mask) for landmarks given as vertex ids."""
     if len(vertex_ids) != N_LANDMARKS:
-        raise InputError(source, f"expected {N_LANDMARKS} landmark vertex indices, got {len(vertex_ids)}")
+        raise InputError(
+            source, f"expected {N_LANDMARKS} landmark vertex indices, got {len(vertex_ids)}"
+        )
     n_vertices = int(faces.max()) + 1
     face_of = np.full(n_vertices, -1, dtype=np.int64)
     corner_of = np.zeros(n_vertices, dtype=np.int64)
@@ -91,8 +94,9 @@ def read_landmark_json(path: Path | str) -> list[int | None]:
     return data
 
 
-def geometric_regions(mean: np.ndarray, landmarks: np.ndarray, valid: np.ndarray,
-                      has_scalp: bool) -> dict[str, np.ndarray]:
+def geometric_regions(
+    mean: np.ndarray, landmarks: np.ndarray, valid: np.ndarray, has_scalp: bool
+) -> dict[str, np.ndarray]:
     """Regions for models that do not carry them (model frame: y up, +z face).
 
     face: in front of the outer eye corners' coronal plane minus 20 mm and below a
@@ -132,11 +136,22 @@ def _array(d: Any, key: str, source: Path, ndim: int | None = None) -> np.ndarra
     return arr
 
 
-def _finish(source: Path, name: str, mean_mm: np.ndarray, U: np.ndarray, var: np.ndarray,
-            faces: np.ndarray, lm: list[int | None], has_scalp: bool, licence: str,
-            regions: dict[str, np.ndarray] | None = None, lm_faces: np.ndarray | None = None,
-            lm_bary: np.ndarray | None = None, lm_valid: np.ndarray | None = None,
-            extra: dict | None = None) -> MorphableModel:
+def _finish(
+    source: Path,
+    name: str,
+    mean_mm: np.ndarray,
+    U: np.ndarray,
+    var: np.ndarray,
+    faces: np.ndarray,
+    lm: list[int | None],
+    has_scalp: bool,
+    licence: str,
+    regions: dict[str, np.ndarray] | None = None,
+    lm_faces: np.ndarray | None = None,
+    lm_bary: np.ndarray | None = None,
+    lm_valid: np.ndarray | None = None,
+    extra: dict | None = None,
+) -> MorphableModel:
     V = mean_mm.shape[0]
     if U.shape[0] != 3 * V:
         raise InputError(source, f"basis has {U.shape[0]} rows, expected 3 x {V} vertices")
@@ -148,9 +163,19 @@ def _finish(source: Path, name: str, mean_mm: np.ndarray, U: np.ndarray, var: np
     if regions is None:
         regions = geometric_regions(mean_mm, lm_pts, lm_valid, has_scalp)
     prov = {"format": name, "source": str(source), "has_scalp": has_scalp} | (extra or {})
-    return MorphableModel(mean=mean_mm, U=U, eigenvalues=var, faces=faces.astype(np.int64),
-                          landmark_faces=lm_faces, landmark_bary=lm_bary, regions=regions,
-                          name=name, licence=licence, provenance=prov, landmark_valid=lm_valid)
+    return MorphableModel(
+        mean=mean_mm,
+        U=U,
+        eigenvalues=var,
+        faces=faces.astype(np.int64),
+        landmark_faces=lm_faces,
+        landmark_bary=lm_bary,
+        regions=regions,
+        name=name,
+        licence=licence,
+        provenance=prov,
+        landmark_valid=lm_valid,
+    )
 
 
 # -- UHM ----------------------------------------------------------------------------------
@@ -163,16 +188,30 @@ def load_uhm(path: Path | str, landmarks: Path | str, unit_mm: float) -> Morphab
     vecs = _array(d, "Eigenvectors", path, ndim=2) * 1.0
     var = _array(d, "EigenValues", path).ravel() * unit_mm**2
     if vecs.shape[0] != mean.size:
-        raise InputError(path, f"Eigenvectors has {vecs.shape[0]} rows, Mean has {mean.size} values")
+        raise InputError(
+            path, f"Eigenvectors has {vecs.shape[0]} rows, Mean has {mean.size} values"
+        )
     if var.shape[0] != vecs.shape[1]:
-        raise InputError(path, f"EigenValues has {var.shape[0]} values for {vecs.shape[1]} Eigenvectors")
+        raise InputError(
+            path, f"EigenValues has {var.shape[0]} values for {vecs.shape[1]} Eigenvectors"
+        )
     faces = _array(d, "Trilist", path, ndim=2).astype(np.int64)
     lm_path = Path(landmarks)
     lm_raw = _load_pickle(lm_path)
     lm = np.asarray(lm_raw).ravel().astype(int).tolist()
     U, var = from_eigen(vecs, var)
-    return _finish(path, "uhm", mean, U, var, faces, lm, True, "UHM licence (Imperial College)",
-                   extra={"unit_mm": unit_mm, "landmarks": str(lm_path)})
+    return _finish(
+        path,
+        "uhm",
+        mean,
+        U,
+        var,
+        faces,
+        lm,
+        True,
+        "UHM licence (Imperial College)",
+        extra={"unit_mm": unit_mm, "landmarks": str(lm_path)},
+    )
 
 
 def _load_pickle(path: Path) -> Any:
@@ -206,22 +245,32 @@ class _NoChumpyUnpickler(pickle.Unpickler):
         if module.startswith("chumpy"):
             return _ChumpyArray
         if module.startswith(("numpy", "scipy.sparse")) or (module, name) in {
-            ("builtins", "object"), ("copy_reg", "_reconstructor"), ("copyreg", "_reconstructor"),
-            ("__builtin__", "object"), ("copyreg", "__newobj__"), ("collections", "OrderedDict"),
+            ("builtins", "object"),
+            ("copy_reg", "_reconstructor"),
+            ("copyreg", "_reconstructor"),
+            ("__builtin__", "object"),
+            ("copyreg", "__newobj__"),
+            ("collections", "OrderedDict"),
+            ("_codecs", "encode"),
+            ("builtins", "set"),
+            ("__builtin__", "set"),
         }:
             return super().find_class(module, name)
         raise pickle.UnpicklingError(f"refusing to load {module}.{name}")
 
 
-def load_flame(path: Path | str, embedding: Path | str, masks: Path | str | None = None,
-               n_shape: int = 300) -> MorphableModel:
+def load_flame(
+    path: Path | str, embedding: Path | str, masks: Path | str | None = None, n_shape: int = 300
+) -> MorphableModel:
     """FLAME `generic_model.pkl` (metres; identity `shapedirs` pre-scaled to one sd)."""
     path = Path(path)
     d = _load_pickle(path)
     v_template = _array(d, "v_template", path, ndim=2) * 1000.0
     shapedirs = _array(d, "shapedirs", path, ndim=3)
     if shapedirs.shape[:2] != v_template.shape:
-        raise InputError(path, f"shapedirs {shapedirs.shape} does not match v_template {v_template.shape}")
+        raise InputError(
+            path, f"shapedirs {shapedirs.shape} does not match v_template {v_template.shape}"
+        )
     basis = shapedirs[:, :, :n_shape].reshape(-1, min(n_shape, shapedirs.shape[2])) * 1000.0
     U, var = orthonormal_basis(basis)
     faces = _array(d, "f", path, ndim=2).astype(np.int64)
@@ -249,11 +298,28 @@ def load_flame(path: Path | str, embedding: Path | str, masks: Path | str | None
                 out[np.asarray(_require(m, k, mpath), dtype=np.int64)] = True
             return out
 
-        regions = {"face": mask("face"), "scalp_top": mask("scalp"),
-                   "ears": mask("left_ear", "right_ear"), "neck": mask("neck")}
-    return _finish(path, "flame", v_template, U, var, faces, [], True, "FLAME licence (MPI-IS)",
-                   regions=regions, lm_faces=fid, lm_bary=bary, lm_valid=valid,
-                   extra={"n_shape": int(U.shape[1]), "embedding": str(emb_path)})
+        regions = {
+            "face": mask("face"),
+            "scalp_top": mask("scalp"),
+            "ears": mask("left_ear", "right_ear"),
+            "neck": mask("neck"),
+        }
+    return _finish(
+        path,
+        "flame",
+        v_template,
+        U,
+        var,
+        faces,
+        [],
+        True,
+        "FLAME licence (MPI-IS)",
+        regions=regions,
+        lm_faces=fid,
+        lm_bary=bary,
+        lm_valid=valid,
+        extra={"n_shape": int(U.shape[1]), "embedding": str(emb_path)},
+    )
 
 
 # -- LYHM and BFM ---------------------------------------------------------------------------
@@ -286,8 +352,18 @@ def load_lyhm(path: Path | str, landmarks: Path | str, unit_mm: float = 1.0) -> 
         raise InputError(path, f"shp.eigVec: expected ({mean.size}, K), got {vecs.shape}")
     faces = np.asarray(_field(tri, "faces", path), dtype=np.int64) - 1
     U, var = from_eigen(vecs, var)
-    return _finish(path, "lyhm", mean, U, var, faces, read_landmark_json(landmarks), True,
-                   "LYHM licence (University of York)", extra={"unit_mm": unit_mm})
+    return _finish(
+        path,
+        "lyhm",
+        mean,
+        U,
+        var,
+        faces,
+        read_landmark_json(landmarks),
+        True,
+        "LYHM licence (University of York)",
+        extra={"unit_mm": unit_mm},
+    )
 
 
 def load_bfm2009(path: Path | str, landmarks: Path | str, unit_mm: float = 1e-3) -> MorphableModel:
@@ -301,8 +377,18 @@ def load_bfm2009(path: Path | str, landmarks: Path | str, unit_mm: float = 1e-3)
         raise InputError(path, f"shapePC: expected ({mean.size}, {sd.size}), got {pcs.shape}")
     faces = _array(d, "tl", path, ndim=2).astype(np.int64) - 1
     U, var = from_eigen(pcs, sd**2)
-    return _finish(path, "bfm2009", mean, U, var, faces, read_landmark_json(landmarks), False,
-                   "BFM licence (University of Basel)", extra={"unit_mm": unit_mm})
+    return _finish(
+        path,
+        "bfm2009",
+        mean,
+        U,
+        var,
+        faces,
+        read_landmark_json(landmarks),
+        False,
+        "BFM licence (University of Basel)",
+        extra={"unit_mm": unit_mm},
+    )
 
 
 def load_bfm2017(path: Path | str, landmarks: Path | str, unit_mm: float = 1.0) -> MorphableModel:
@@ -316,6 +402,7 @@ def load_bfm2017(path: Path | str, landmarks: Path | str, unit_mm: float = 1.0) 
     except OSError as exc:
         raise InputError(path, f"not a readable HDF5 file ({exc})") from exc
     with f:
+
         def get(key: str) -> np.ndarray:
             if key not in f:
                 raise InputError(path, f"missing key {key!r}")
@@ -326,16 +413,33 @@ def load_bfm2017(path: Path | str, landmarks: Path | str, unit_mm: float = 1.0) 
         var = get("shape/model/pcaVariance").ravel() * unit_mm**2
         cells = get("shape/representer/cells").astype(np.int64)
     if basis.shape != (mean.size, var.size):
-        raise InputError(path, f"shape/model/pcaBasis: expected ({mean.size}, {var.size}), got {basis.shape}")
+        raise InputError(
+            path, f"shape/model/pcaBasis: expected ({mean.size}, {var.size}), got {basis.shape}"
+        )
     faces = cells.T if cells.shape[0] == 3 and cells.shape[1] != 3 else cells
     U, var = from_eigen(basis, var)
-    return _finish(path, "bfm2017", mean, U, var, faces, read_landmark_json(landmarks), False,
-                   "BFM licence (University of Basel)", extra={"unit_mm": unit_mm})
+    return _finish(
+        path,
+        "bfm2017",
+        mean,
+        U,
+        var,
+        faces,
+        read_landmark_json(landmarks),
+        False,
+        "BFM licence (University of Basel)",
+        extra={"unit_mm": unit_mm},
+    )
 
 
 def load_any(fmt: str, path: Path | str, **kw: Any) -> MorphableModel:
-    loaders = {"uhm": load_uhm, "flame": load_flame, "lyhm": load_lyhm,
-               "bfm2009": load_bfm2009, "bfm2017": load_bfm2017}
+    loaders = {
+        "uhm": load_uhm,
+        "flame": load_flame,
+        "lyhm": load_lyhm,
+        "bfm2009": load_bfm2009,
+        "bfm2017": load_bfm2017,
+    }
     if fmt not in loaders:
         raise InputError(path, f"unknown model format {fmt!r} (known: {', '.join(FORMATS)})")
     return loaders[fmt](path, **kw)

@@ -65,7 +65,7 @@ def intrinsics(width: int, height: int, fov_x_deg: float) -> np.ndarray:
     return np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1.0]])
 
 
-def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 1.0, 0.0])):
+def look_at(eye: np.ndarray, target: np.ndarray, up: tuple[float, float, float] = (0.0, 1.0, 0.0)):
     """(R, t) of a camera at `eye` looking at `target`, image up along world `up`."""
     eye = np.asarray(eye, dtype=np.float64)
     z = np.asarray(target, dtype=np.float64) - eye
@@ -109,8 +109,12 @@ class Scene:
         return t >= dist - tol
 
 
-def lambert(normals: np.ndarray, ray_dirs: np.ndarray, light_dir: np.ndarray | None = None,
-            ambient: float = 0.3) -> np.ndarray:
+def lambert(
+    normals: np.ndarray,
+    ray_dirs: np.ndarray,
+    light_dir: np.ndarray | None = None,
+    ambient: float = 0.3,
+) -> np.ndarray:
     """Shading in [0, 1]: ambient plus diffuse from a light (default: at the camera)."""
     n = normals / np.maximum(np.linalg.norm(normals, axis=-1, keepdims=True), 1e-12)
     if light_dir is None:
@@ -124,8 +128,14 @@ def lambert(normals: np.ndarray, ray_dirs: np.ndarray, light_dir: np.ndarray | N
     return ambient + (1 - ambient) * cos
 
 
-def render_shaded(scene: Scene, camera: Camera, albedo: float = 0.8, supersample: int = 2,
-                  light_dir: np.ndarray | None = None, background: int = 0) -> np.ndarray:
+def render_shaded(
+    scene: Scene,
+    camera: Camera,
+    albedo: float = 0.8,
+    supersample: int = 2,
+    light_dir: np.ndarray | None = None,
+    background: int = 0,
+) -> np.ndarray:
     """A grey Lambert image (H, W) uint8 of the scene, anti-aliased by supersampling."""
     rays = camera.rays(supersample)
     hits = scene.cast(rays)

@@ -58,7 +58,10 @@ def test_model_is_well_formed(model: MorphableModel):
     assert mesh.is_winding_consistent
     top = np.argmax(mesh.triangles_center[:, 1])
     assert mesh.face_normals[top, 1] > 0.5
-    assert len(mesh.split(only_watertight=False)) == 1
+    from scipy.sparse.csgraph import connected_components
+
+    n_parts, _ = connected_components(mesh.edges_sparse, directed=False)
+    assert n_parts == 1
 
 
 def test_mean_has_no_self_intersections(model: MorphableModel):
@@ -132,7 +135,9 @@ def test_provenance_records_the_build(model: MorphableModel):
     assert prov["licence"] == "CC0-1.0" and prov["wheel_sha256"]
     assert prov["n_components"] == model.n_components
     assert "prior" in prov and prov["prior"]["variance_kept"] == 0.995
-    assert (packaged_model_path().parent / "OPEN_MODEL_LICENSE.txt").read_text().startswith("The open")
+    assert (
+        (packaged_model_path().parent / "OPEN_MODEL_LICENSE.txt").read_text().startswith("The open")
+    )
 
 
 def test_sample_cli_writes_meshes(tmp_path: Path, model: MorphableModel):
@@ -159,8 +164,15 @@ def test_bad_model_files_name_file_and_key(tmp_path: Path):
     with pytest.raises(InputError, match="partial.npz: missing key 'U'"):
         MorphableModel.load(tmp_path / "partial.npz")
     m = load_model("open")
-    np.savez(tmp_path / "wrong.npz", mean=m.mean, U=m.U[:-3], eigenvalues=m.eigenvalues,
-             faces=m.faces, landmark_faces=m.landmark_faces, landmark_bary=m.landmark_bary)
+    np.savez(
+        tmp_path / "wrong.npz",
+        mean=m.mean,
+        U=m.U[:-3],
+        eigenvalues=m.eigenvalues,
+        faces=m.faces,
+        landmark_faces=m.landmark_faces,
+        landmark_bary=m.landmark_bary,
+    )
     with pytest.raises(InputError, match="wrong.npz: U: expected"):
         MorphableModel.load(tmp_path / "wrong.npz")
     proc = run_cli("model", "info", str(tmp_path / "partial.npz"))
