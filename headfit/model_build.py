@@ -590,7 +590,8 @@ def detect_model_landmarks(
     """68 landmarks found by dlib on renders of the model's own heads.
 
     The mean head and `N_LANDMARK_SHAPES` heads drawn from the model (at
-    `LANDMARK_SHAPE_SD` sd) are rendered with Lambert shading at yaws
+    `LANDMARK_SHAPE_SD` sd) are rendered with Lambert shading (a key light above
+    the camera, so brows, nose and lips cast soft shadows) at yaws
     `LANDMARK_YAWS`; dlib's points are cast onto each head, carried to the mean
     head through the shared topology (same face, same barycentric weights), and the
     median per landmark is snapped onto the mean surface. Averaging over shapes and
@@ -599,7 +600,7 @@ def detect_model_landmarks(
     come from the frontal renders only.
     """
     from headfit.dlib_face import detect_faces
-    from headfit.render import Scene, render_shaded
+    from headfit.render import Scene, key_light, render_shaded
 
     rng = np.random.default_rng(seed)
     shapes = [mean]
@@ -615,7 +616,7 @@ def detect_model_landmarks(
         for yaw in LANDMARK_YAWS:
             n_views += 1
             cam = orbit_camera(verts.mean(axis=0), yaw, 0.0, distance=600.0)
-            found = detect_faces(render_shaded(scene, cam))
+            found = detect_faces(render_shaded(scene, cam, light_dir=key_light(cam)))
             if not found:
                 continue
             n_found += 1

@@ -7,7 +7,7 @@ import numpy as np
 from headfit.dlib_face import detect_faces
 from headfit.model import JAWLINE, NON_JAWLINE, MorphableModel
 from headfit.model_build import orbit_camera
-from headfit.render import Scene, render_shaded
+from headfit.render import Scene, key_light, render_shaded
 
 
 def landmark_agreement(
@@ -16,6 +16,7 @@ def landmark_agreement(
     yaw_deg: float,
     pitch_deg: float = 0.0,
     size: int = 800,
+    light: str = "key",
 ) -> dict[str, float | bool]:
     """Render `vertices` (model space, mm) and compare dlib's 68 points with the
     model's landmarks projected by the same camera.
@@ -26,7 +27,7 @@ def landmark_agreement(
     scene = Scene()
     scene.add(vertices, model.faces)
     cam = orbit_camera(vertices.mean(axis=0), yaw_deg, pitch_deg, distance=600.0, size=size)
-    img = render_shaded(scene, cam)
+    img = render_shaded(scene, cam, light_dir=key_light(cam) if light == "key" else None)
     truth, _ = cam.project(model.landmarks(vertices))
     faces = detect_faces(img)
     if not faces:

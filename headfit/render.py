@@ -128,6 +128,16 @@ def lambert(
     return ambient + (1 - ambient) * cos
 
 
+def key_light(camera: Camera, elevation_deg: float = 35.0) -> np.ndarray:
+    """Direction (world) of a light above the camera, tilted down onto the subject:
+    shadows under brows, nose and lips, as in ordinary indoor lighting."""
+    forward = camera.R[2]
+    down = camera.R[1]  # image y points down
+    e = np.radians(elevation_deg)
+    d = np.cos(e) * forward + np.sin(e) * down
+    return d / np.linalg.norm(d)
+
+
 def render_shaded(
     scene: Scene,
     camera: Camera,
@@ -136,7 +146,10 @@ def render_shaded(
     light_dir: np.ndarray | None = None,
     background: int = 0,
 ) -> np.ndarray:
-    """A grey Lambert image (H, W) uint8 of the scene, anti-aliased by supersampling."""
+    """A grey Lambert image (H, W) uint8 of the scene, anti-aliased by supersampling.
+
+    `light_dir`: the direction the light travels (world); None lights from the camera.
+    """
     rays = camera.rays(supersample)
     hits = scene.cast(rays)
     shade = lambert(hits["primitive_normals"], rays[..., 3:], light_dir)
