@@ -30,15 +30,19 @@ def main() -> None:
     found = [r for r in rows if r["found"]]
     rms = float(np.sqrt(np.mean([r["rms_no_jaw"] ** 2 for r in found])))
     jaw = float(np.sqrt(np.mean([r["rms_jaw"] ** 2 for r in found])))
-    write(args.out, "model", {
-        **info,
-        "landmark_renders": len(rows),
-        "landmark_found_fraction": len(found) / len(rows),
-        "landmark_rms_iod_no_jawline": round(rms, 4),
-        "landmark_rms_iod_jawline": round(jaw, 4),
-        "seconds": round(time.perf_counter() - t0, 2),
-        "meets_target": rms <= 0.05 and info["n_components"] >= 30,
-    })
+    write(
+        args.out,
+        "model",
+        {
+            **info,
+            "landmark_renders": len(rows),
+            "landmark_found_fraction": len(found) / len(rows),
+            "landmark_rms_iod_no_jawline": round(rms, 4),
+            "landmark_rms_iod_jawline": round(jaw, 4),
+            "seconds": round(time.perf_counter() - t0, 2),
+            "meets_target": rms <= 0.05 and info["n_components"] >= 30,
+        },
+    )
 
 
 if __name__ == "__main__":

@@ -120,6 +120,27 @@ def cmd_model_convert(args: argparse.Namespace) -> None:
     print(f"wrote {args.out}: V={model.n_vertices} K={model.n_components}")
 
 
+def cmd_synth(args: argparse.Namespace) -> None:
+    from headfit.synth import SynthConfig, run
+
+    cfg = SynthConfig(
+        seed=args.seed,
+        session=args.session,
+        model=args.model,
+        n_frames=args.frames,
+        width=args.width,
+        height=args.height,
+        fps=args.fps,
+        azimuth_span_deg=args.azimuth_span,
+        out_of_span_mm=args.out_of_span,
+        hair=args.hair,
+        motion_blur=args.motion_blur,
+        noise_sd=args.noise,
+        exposure_drift=args.exposure_drift,
+    )
+    run(cfg, args.out)
+
+
 def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("-v", "--verbose", action="count", default=0, help="debug logging")
     p.add_argument("--log", type=Path, default=None, help="also log to this file")
@@ -181,6 +202,24 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--masks", type=Path, help="FLAME_masks.pkl (regions)")
     q.add_argument("--unit-mm", type=float, default=None, help="millimetres per model unit")
     q.set_defaults(func=cmd_model_convert)
+
+    p = sub.add_parser("synth", help="render a ground-truth video of a synthetic head")
+    _add_common(p)
+    p.add_argument("--seed", type=int, default=1, help="the subject")
+    p.add_argument("--session", type=int, default=1, help="the capture of that subject")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--model", default="open")
+    p.add_argument("--frames", type=int, default=250)
+    p.add_argument("--width", type=int, default=1920)
+    p.add_argument("--height", type=int, default=1080)
+    p.add_argument("--fps", type=float, default=30.0)
+    p.add_argument("--azimuth-span", type=float, default=360.0, help="degrees of orbit")
+    p.add_argument("--out-of-span", type=float, default=3.0, help="RMS mm of deformation")
+    p.add_argument("--hair", choices=["bald", "short"], default="bald")
+    p.add_argument("--motion-blur", action="store_true")
+    p.add_argument("--noise", type=float, default=0.0, help="sensor noise sd (8-bit levels)")
+    p.add_argument("--exposure-drift", type=float, default=0.0)
+    p.set_defaults(func=cmd_synth)
 
     return parser
 

@@ -1,0 +1,166 @@
+"""The synthesiser: ground truth consistent with the rendered video, dlib on its
+frontal frames, determinism, and the annotation file."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from conftest import run_cli
+
+from headfit import synth
+from headfit.annotations import ratios, read_annotations
+from headfit.meshio import read_mesh
+from headfit.model import NON_JAWLINE
+from headfit.render import Camera
+
+
+def _decode(path: Path) -> list[np.ndarray]:
+    cap = cv2.VideoCapture(str(path))
+    frames = []
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            break
+        frames.append(f)
+    return frames
+
+
+def _cameras(truth: dict) -> list[Camera]:
+    K = np.array(truth["intrinsics"]["K"])
+    w, h = truth["intrinsics"]["width"], truth["intrinsics"]["height"]
+    cams = []
+    for fr in truth["frames"]:
+        m = np.array(fr["cam_from_world"])
+        cams.append(Camera(K, m[:3, :3], m[:3, 3], w, h))
+    return cams
+
+
+@pytest.fixture(scope="module")
+def frontal(tmp_path_factory) -> tuple[synth.SynthConfig, Path]:
+    """A partial orbit over the face at 1080p (yaws within about +-35 degrees)."""
+    cfg = synth.SynthConfig(seed=3, n_frames=14, azimuth_span_deg=70.0)
+    out = tmp_path_factory.mktemp("synth") / "s3"
+    synth.run(cfg, out)
+    return cfg, out
+
+
+def test_outputs_exist_and_video_decodes(frontal):
+    cfg, out = frontal
+    frames = _decode(out / "video.mp4")
+    assert len(frames) == cfg.n_frames and frames[0].shape == (1080, 1920, 3)
+    truth = synth.load_truth(out)
+    assert len(truth["frames"]) == cfg.n_frames == len(truth["landmarks"])
+    assert truth["units"] == "mm" and len(truth["alpha"]) > 30
+    assert 1.0 < truth["deformation_rms_mm"] < 5.0
+    v, f = read_mesh(out / "truth" / "mesh.ply")
+    assert len(v) == 3138 and len(f) == 6232
+
+
+def test_true_mesh_projects_onto_the_rendered_head(frontal):
+    """Project truth/mesh.ply with the cameras in truth.json (an independent polygon
+    fill) and compare with the renderer's head mask: IoU >= 0.99."""
+    cfg, out = frontal
+    truth = synth.load_truth(out)
+    v, f = read_mesh(out / "truth" / "mesh.ply")
+    model = synth.load_model(cfg.model)
+    subject = synth.make_subject(cfg, model)
+    world = synth.build_world(subject, np.random.default_rng([cfg.seed, 31337]))
+    cams = _cameras(truth)
+    K = cams[0].K
+    renderer = synth.Renderer(
+        world, subject, cfg.width, cfg.height, K, np.array([0, -1.0, -1]), 0.4
+    )
+    for i in (0, 5, 13):
+        _, rendered = renderer.render(cams[i])
+        uv, z = cams[i].project(v)
+        assert (z > 0).all()
+        # rasterise at 8x, pixel centres at +0.5 as the camera convention says
+        S = 8
+        big = np.zeros((cfg.height * S, cfg.width * S), np.uint8)
+        pts = np.round((uv * S - 0.5) * 16).astype(np.int32)
+        for tri in pts[f]:  # one by one: fillPoly on many contours fills even-odd
+            cv2.fillConvexPoly(big, tri, 1, lineType=cv2.LINE_8, shift=4)
+        projected = (
+            cv2.resize(
+                big.astype(np.float32), (cfg.width, cfg.height), interpolation=cv2.INTER_AREA
+            )
+            >= 0.5
+        )
+        iou = (projected & rendered).sum() / (projected | rendered).sum()
+        assert iou >= 0.99, (i, iou)
+
+
+def test_dlib_finds_the_face_and_agrees_with_true_landmarks(frontal):
+    from headfit.dlib_face import detect_faces
+
+    cfg, out = frontal
+    truth = synth.load_truth(out)
+    frames = _decode(out / "video.mp4")
+    yaws = np.array([fr["yaw_deg"] for fr in truth["frames"]])
+    near = np.nonzero(np.abs(yaws) <= 30)[0]
+    assert len(near) >= 8
+    found, errs = 0, []
+    for i in near:
+        faces = detect_faces(cv2.cvtColor(frames[i], cv2.COLOR_BGR2RGB))
+        if not faces:
+            continue
+        found += 1
+        gt = np.array(truth["landmarks"][i]["points"])
+        face = min(faces, key=lambda fc: np.linalg.norm(fc.points.mean(0) - gt.mean(0)))
+        iod = np.linalg.norm(gt[36] - gt[45])
+        errs.append(np.sqrt(np.mean(np.sum((face.points - gt)[NON_JAWLINE] ** 2, axis=1))) / iod)
+    assert found / len(near) >= 0.9
+    rms = np.sqrt(np.mean(np.square(errs)))
+    print(f"synth dlib: found {found}/{len(near)}, RMS {rms:.4f} IOD (jawline excluded)")
+    assert rms <= 0.05
+
+
+def test_same_seed_same_frames_and_truth(tmp_path):
+    cfg = synth.SynthConfig(seed=5, session=2, n_frames=4, width=320, height=180, workers=2)
+    a, b = synth.run(cfg, tmp_path / "a"), synth.run(cfg, tmp_path / "b")
+    fa, fb = _decode(a / "video.mp4"), _decode(b / "video.mp4")
+    assert len(fa) == 4 and all(np.array_equal(x, y) for x, y in zip(fa, fb, strict=True))
+    assert (a / "truth" / "truth.json").read_bytes() == (b / "truth" / "truth.json").read_bytes()
+    assert (a / "truth" / "mesh.ply").read_bytes() == (b / "truth" / "mesh.ply").read_bytes()
+    # another session: same subject, another capture
+    c = synth.run(
+        synth.SynthConfig(seed=5, session=3, n_frames=4, width=320, height=180), tmp_path / "c"
+    )
+    assert (c / "truth" / "mesh.ply").read_bytes() == (a / "truth" / "mesh.ply").read_bytes()
+    ta, tc = synth.load_truth(a), synth.load_truth(c)
+    assert ta["frames"][0]["cam_from_world"] != tc["frames"][0]["cam_from_world"]
+
+
+def test_annotation_file_matches_truth_ratios(frontal):
+    cfg, out = frontal
+    ann = read_annotations(out / "truth" / "annotations.json")
+    r = ratios(ann["measurements"])
+    truth = synth.load_truth(out)
+    assert r["portrait_height_width"] == pytest.approx(truth["ratios"]["portrait_height_width"])
+    # a near-frontal perspective view reads roughly the 3D proportions
+    assert r["portrait_height_width"] == pytest.approx(
+        truth["ratios"]["height_breadth_3d"], rel=0.15
+    )
+    views = {m["view"] for m in ann["measurements"]}
+    assert views == {"portrait", "lateral"}
+
+
+def test_cli_rejects_bad_options(tmp_path):
+    proc = run_cli("synth", "--seed", "1", "--out", str(tmp_path / "x"), "--frames", "1")
+    assert proc.returncode == 2 and "at least 2 frames" in proc.stderr
+    assert not (tmp_path / "x").exists()
+
+
+def test_bad_annotation_file_is_named(tmp_path):
+    from headfit.errors import InputError
+
+    p = tmp_path / "a.json"
+    p.write_text(
+        json.dumps({"measurements": [{"view": "portrait", "source_index": 3, "points": {}}]})
+    )
+    with pytest.raises(InputError, match=r"a.json: measurement 0 \(portrait\): point 'vertex'"):
+        read_annotations(p)
