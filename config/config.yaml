@@ -4,8 +4,19 @@ samples: config/samples.tsv
 results: results
 
 frames:
-  n_frames: 250
+  n_frames: 80
   min_frames: 30
   max_side: 0
   jpeg_quality: 95
   allow_truncated: false
+
+# The demo cohort's videos are rendered by the workflow itself (`synth` column of
+# the sample sheet): small enough for `make run` on a laptop.
+synth:
+  n_frames: 80
+  width: 960
+  height: 540
+  fps: 30
+  azimuth_span: 360
+  out_of_span_mm: 3.0
+  hair: bald

@@ -219,6 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--motion-blur", action="store_true")
     p.add_argument("--noise", type=float, default=0.0, help="sensor noise sd (8-bit levels)")
     p.add_argument("--exposure-drift", type=float, default=0.0)
+    p.add_argument("--workers", type=int, default=2, help="rendering processes")
     p.set_defaults(func=cmd_synth)
 
     return parser

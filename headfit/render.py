@@ -80,9 +80,10 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: tuple[float, float, float] 
 class Scene:
     """Triangle meshes to ray-cast; each added mesh gets a geometry id."""
 
-    def __init__(self) -> None:
+    def __init__(self, nthreads: int = 0) -> None:
         self._scene = o3d.t.geometry.RaycastingScene()
         self.meshes: list[tuple[np.ndarray, np.ndarray]] = []
+        self.nthreads = nthreads  # 0: all cores
 
     def add(self, vertices: np.ndarray, faces: np.ndarray) -> int:
         mesh = o3d.t.geometry.TriangleMesh()
@@ -94,7 +95,9 @@ class Scene:
 
     def cast(self, rays: np.ndarray) -> dict[str, np.ndarray]:
         """Hits of rays (..., 6): t_hit (inf on miss), geometry_ids, primitive_ids, uvs, normals."""
-        ans = self._scene.cast_rays(o3d.core.Tensor(np.ascontiguousarray(rays, dtype=np.float32)))
+        ans = self._scene.cast_rays(
+            o3d.core.Tensor(np.ascontiguousarray(rays, dtype=np.float32)), nthreads=self.nthreads
+        )
         out = {k: v.numpy() for k, v in ans.items()}
         out["hit"] = np.isfinite(out["t_hit"])
         return out

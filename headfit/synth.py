@@ -710,6 +710,7 @@ def run(cfg: SynthConfig, out_dir: Path | str) -> Path:
         # scene is shared) and encode in order.
         workers = max(1, min(cfg.workers, cfg.n_frames))
         if workers > 1:
+            world.scene.nthreads = 1  # one core per worker process
             pool = mp.get_context("fork").Pool(workers)
             frames = pool.imap(_render_frame, range(cfg.n_frames), chunksize=2)
         else:
@@ -721,6 +722,7 @@ def run(cfg: SynthConfig, out_dir: Path | str) -> Path:
             if pool is not None:
                 pool.terminate()
             _FRAME_JOB = None
+            world.scene.nthreads = 0
         write_ply(tmp / "truth" / "mesh.ply", subject.vertices, model.faces)
         yaw, elev = head_angles(cams, subject)
         measures = head_measures(model, subject.vertices)

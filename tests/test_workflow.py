@@ -89,3 +89,30 @@ def test_run_writes_frames_and_isolates_a_bad_video(workdir: Path):
     assert "broken.mp4: not a readable video" in log
     assert not (workdir / "results/subj9/session1/frames.json").exists()
     assert not (workdir / "results/subj9/session1/frames").exists()
+
+
+def test_synth_rows_are_rendered_then_sampled(workdir: Path):
+    rows = [
+        "subject\tvideo\tpath\tground_truth\tsynth",
+        "syn1\ts1\tresults/synth/syn1/s1/video.mp4\tresults/synth/syn1/s1/truth\tseed=4;session=1",
+    ]
+    (workdir / "config" / "samples.tsv").write_text("\n".join(rows) + "\n")
+    cfg = yaml.safe_load((workdir / "config" / "config.yaml").read_text())
+    cfg["frames"]["n_frames"] = 30
+    cfg["synth"].update(n_frames=32, width=192, height=108)
+    (workdir / "config" / "config.yaml").write_text(yaml.safe_dump(cfg))
+    proc = run_snakemake(workdir)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    truth = json.loads((workdir / "results/synth/syn1/s1/truth/truth.json").read_text())
+    assert truth["config"]["seed"] == 4 and len(truth["frames"]) == 32
+    meta = json.loads((workdir / "results/syn1/s1/frames.json").read_text())
+    assert meta["total_frames"] == 32 and meta["n_frames"] == 30
+    assert (meta["frames"][0]["width"], meta["frames"][0]["height"]) == (192, 108)
+
+
+def test_synth_row_with_a_wrong_path_is_rejected(workdir: Path):
+    rows = ["subject\tvideo\tpath\tsynth", "syn1\ts1\telsewhere.mp4\tseed=4"]
+    (workdir / "config" / "samples.tsv").write_text("\n".join(rows) + "\n")
+    proc = run_snakemake(workdir, "-n")
+    assert proc.returncode != 0
+    assert "its path must be results/synth/syn1/s1/video.mp4" in proc.stdout + proc.stderr

@@ -3,7 +3,8 @@ import re
 
 from snakemake.utils import validate
 
-from headfit.samples import load_samples
+from headfit.errors import ConfigError
+from headfit.samples import load_samples, parse_synth_spec
 
 validate(config, "../schemas/config.schema.yaml")
 
@@ -35,3 +36,21 @@ def per_video(pattern):
         pattern.format(results=RESULTS, subject=s, video=v)
         for s, v in zip(samples["subject"], samples["video"])
     ]
+
+
+def synth_spec(wildcards):
+    """seed and session of a `synth` row."""
+    spec = parse_synth_spec(sample(wildcards)["synth"])
+    return {"seed": spec["seed"], "session": spec.get("session", 1)}
+
+
+# A synth row's video is rendered by the `synth` rule, so its path must be where
+# that rule writes.
+for _s, _v, _path, _spec in zip(
+    samples["subject"], samples["video"], samples["path"], samples["synth"]
+):
+    _want = f"{RESULTS}/synth/{_s}/{_v}/video.mp4"
+    if _spec and _path != _want:
+        raise ConfigError(
+            f"{config['samples']}: sample {_s}/{_v} is synthetic; its path must be {_want}"
+        )

@@ -40,6 +40,41 @@ properties:
         type: boolean
         default: false
         description: use the decodable part of a truncated video instead of failing
+  synth:
+    type: object
+    default: {}
+    additionalProperties: false
+    description: how `synth` rows of the sample sheet are rendered (headfit synth)
+    properties:
+      n_frames:
+        type: integer
+        minimum: 2
+        default: 80
+      width:
+        type: integer
+        minimum: 64
+        default: 960
+      height:
+        type: integer
+        minimum: 64
+        default: 540
+      fps:
+        type: number
+        exclusiveMinimum: 0
+        default: 30
+      azimuth_span:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 360
+        default: 360
+      out_of_span_mm:
+        type: number
+        minimum: 0
+        default: 3.0
+      hair:
+        type: string
+        enum: [bald, short]
+        default: bald
 required:
   - samples
 additionalProperties: true

@@ -1,0 +1,31 @@
+"""Synthesiser: render and encode 250 frames at 1080p (target: 180 s on this machine)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from common import BIN, parser, run_timed, write  # noqa: E402
+
+TARGET_S = 180.0
+
+
+def main() -> None:
+    args = parser(__doc__).parse_args()
+    out = args.cache / "synth_seed1"
+    figures = run_timed([str(BIN / "headfit"), "synth", "--seed", "1", "--out", str(out),
+                         "--frames", "250", "--width", "1920", "--height", "1080"])
+    truth = json.loads((out / "truth" / "truth.json").read_text())
+    write(args.out, "synth", {
+        **figures,
+        "n_frames": len(truth["frames"]),
+        "size": "1920x1080",
+        "target_seconds": TARGET_S,
+        "meets_target": figures["seconds"] <= TARGET_S,
+    })
+
+
+if __name__ == "__main__":
+    main()
