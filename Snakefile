@@ -14,7 +14,7 @@ include: "workflow/rules/frames.smk"
 
 
 rule all:
-    default_target: True
     """Every stage of every video in the sample sheet."""
+    default_target: True
     input:
         per_video("{results}/{subject}/{video}/frames.json"),
