@@ -15,16 +15,34 @@ TARGET_S = 180.0
 def main() -> None:
     args = parser(__doc__).parse_args()
     out = args.cache / "synth_seed1"
-    figures = run_timed([str(BIN / "headfit"), "synth", "--seed", "1", "--out", str(out),
-                         "--frames", "250", "--width", "1920", "--height", "1080"])
+    figures = run_timed(
+        [
+            str(BIN / "headfit"),
+            "synth",
+            "--seed",
+            "1",
+            "--out",
+            str(out),
+            "--frames",
+            "250",
+            "--width",
+            "1920",
+            "--height",
+            "1080",
+        ]
+    )
     truth = json.loads((out / "truth" / "truth.json").read_text())
-    write(args.out, "synth", {
-        **figures,
-        "n_frames": len(truth["frames"]),
-        "size": "1920x1080",
-        "target_seconds": TARGET_S,
-        "meets_target": figures["seconds"] <= TARGET_S,
-    })
+    write(
+        args.out,
+        "synth",
+        {
+            **figures,
+            "n_frames": len(truth["frames"]),
+            "size": "1920x1080",
+            "target_seconds": TARGET_S,
+            "meets_target": figures["seconds"] <= TARGET_S,
+        },
+    )
 
 
 if __name__ == "__main__":

@@ -137,6 +137,8 @@ def cmd_synth(args: argparse.Namespace) -> None:
         motion_blur=args.motion_blur,
         noise_sd=args.noise,
         exposure_drift=args.exposure_drift,
+        workers=args.workers,
+        lidar=args.lidar,
     )
     run(cfg, args.out)
 
@@ -220,6 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise", type=float, default=0.0, help="sensor noise sd (8-bit levels)")
     p.add_argument("--exposure-drift", type=float, default=0.0)
     p.add_argument("--workers", type=int, default=2, help="rendering processes")
+    p.add_argument("--lidar", action="store_true", help="also write truth/lidar.db3")
     p.set_defaults(func=cmd_synth)
 
     return parser

@@ -20,6 +20,7 @@ Output folder:
   `cam_from_world`, 68 landmarks in 2D with visibility, head measures and ratios
 - `truth/annotations.json`: the anthropometric annotation a clinician would make
   (see `headfit.annotations`), filled in from the truth
+- `truth/lidar.db3` (with `lidar=True`): a RealSense depth + colour recording
 """
 
 from __future__ import annotations
@@ -67,6 +68,8 @@ class SynthConfig:
     exposure_drift: float = 0.0  # peak relative change of exposure over the video
     crf: int = 18
     workers: int = 2  # rendering processes
+    lidar: bool = False  # also write truth/lidar.db3, a RealSense-style recording
+    lidar_frames: int = 30
 
     def __post_init__(self) -> None:
         if self.n_frames < 2 or self.width < 64 or self.height < 64:
@@ -754,6 +757,22 @@ def run(cfg: SynthConfig, out_dir: Path | str) -> Path:
             "landmarks": landmark_truth(subject, cams, world.scene),
             "measures": {k: v for k, v in measures.items()},
         }
+        if cfg.lidar:
+            truth["lidar"] = {
+                "file": "lidar.db3",
+                "depth_units_m": 0.001,
+                "width": LIDAR_SIZE[0],
+                "height": LIDAR_SIZE[1],
+                "frames": lidar_capture(
+                    cfg,
+                    world,
+                    subject,
+                    renderer.light,
+                    renderer.ambient,
+                    centre,
+                    tmp / "truth" / "lidar.db3",
+                ),
+            }
         annotation = annotation_from_truth(model, subject.vertices, cams, yaw, elev)
         truth["ratios"] = annotation["truth_ratios"]
         atomic.write_json(tmp / "truth" / "annotations.json", annotation["annotation"])
@@ -793,6 +812,53 @@ def _render_frame(i: int) -> np.ndarray:
         rng = np.random.default_rng([job.cfg.seed, job.cfg.session, 2, i])
         img = np.clip(img + rng.normal(0, job.cfg.noise_sd, img.shape), 0, 255).astype(np.uint8)
     return img
+
+
+LIDAR_SIZE = (640, 480)  # L515 depth resolution
+LIDAR_HFOV_DEG = 70.0
+
+
+def lidar_capture(
+    cfg: SynthConfig,
+    world: World,
+    subject: Subject,
+    light: np.ndarray,
+    ambient: float,
+    centre: np.ndarray,
+    path: Path,
+) -> list[dict[str, Any]]:
+    """Write a RealSense-style depth + colour recording of the subject: a frontal arc
+    (yaw -70..70 degrees) at 0.5 m, depth with L515-like noise (Gaussian, 0.5 mm plus
+    0.1% of the range; dropouts at grazing angles and at random). Returns the
+    recording's camera poses (world mm)."""
+    from headfit.realsense import write_recording
+
+    rng = np.random.default_rng([cfg.seed, cfg.session, 5381])
+    w, h = LIDAR_SIZE
+    f = 0.5 * w / np.tan(np.radians(LIDAR_HFOV_DEG) / 2)
+    K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1.0]])
+    renderer = Renderer(world, subject, w, h, K, light, ambient)
+    depths, colours, poses = [], [], []
+    for i, yaw in enumerate(np.linspace(-70, 70, cfg.lidar_frames)):
+        a, e = np.radians(yaw), np.radians(5.0)
+        eye = centre + 500.0 * np.array([np.sin(a) * np.cos(e), np.sin(e), np.cos(a) * np.cos(e)])
+        R, t = look_at(eye, centre)
+        cam = Camera(K, R, t, w, h)
+        img, _ = renderer.render(cam)
+        d_world = renderer.d_cam @ R.astype(np.float32)
+        rays = np.concatenate(
+            [np.broadcast_to(cam.centre.astype(np.float32), d_world.shape), d_world], 1
+        )
+        hit = world.scene.cast(rays)
+        z = np.where(hit["hit"], hit["t_hit"] * renderer.d_cam[:, 2], 0.0)
+        cos = np.abs(np.einsum("ij,ij->i", hit["primitive_normals"], d_world))
+        z = z + rng.normal(0, 1, z.shape) * (0.5 + 0.001 * z)
+        z[(cos < 0.2) | (rng.uniform(size=z.shape) < 0.01) | (z > 9000)] = 0
+        depths.append(np.round(z).astype(np.uint16).reshape(h, w))
+        colours.append(img)
+        poses.append({"index": i, "cam_from_world": cam.cam_from_world.tolist()})
+    write_recording(path, depths, colours, K, fps=30)
+    return poses
 
 
 def _motion_blur(img: np.ndarray, prev: Camera, cam: Camera, centre: np.ndarray) -> np.ndarray:
