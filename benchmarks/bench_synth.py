@@ -1,4 +1,5 @@
-"""Synthesiser: render and encode 250 frames at 1080p (target: 180 s on this machine)."""
+"""Synthesiser: render and encode 250 frames at 1080p (target: 180 s on this machine),
+then dlib on its frames with |yaw| <= 30 (targets: found in 90%, RMS <= 5% IOD)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from common import BIN, parser, run_timed, write  # noqa: E402
+from synth_dlib import evaluate  # noqa: E402
 
 TARGET_S = 180.0
 
@@ -40,7 +42,9 @@ def main() -> None:
             "n_frames": len(truth["frames"]),
             "size": "1920x1080",
             "target_seconds": TARGET_S,
-            "meets_target": figures["seconds"] <= TARGET_S,
+            "meets_target": figures["seconds"] <= TARGET_S
+        and dlib["found_fraction"] >= 0.9
+        and dlib["rms_iod_no_jawline"] <= 0.05,
         },
     )
 
