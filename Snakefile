@@ -11,10 +11,11 @@ configfile: "config/config.yaml"
 include: "workflow/rules/common.smk"
 include: "workflow/rules/synth.smk"
 include: "workflow/rules/frames.smk"
+include: "workflow/rules/landmarks.smk"
 
 
 rule all:
     """Every stage of every video in the sample sheet."""
     default_target: True
     input:
-        per_video("{results}/{subject}/{video}/frames.json"),
+        per_video("{results}/{subject}/{video}/landmarks.json"),

@@ -9,7 +9,6 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from common import BIN, parser, run_timed, write  # noqa: E402
-from synth_dlib import evaluate  # noqa: E402
 
 TARGET_S = 180.0
 
@@ -43,8 +42,8 @@ def main() -> None:
             "size": "1920x1080",
             "target_seconds": TARGET_S,
             "meets_target": figures["seconds"] <= TARGET_S
-        and dlib["found_fraction"] >= 0.9
-        and dlib["rms_iod_no_jawline"] <= 0.05,
+            and dlib["found_fraction"] >= 0.9
+            and dlib["rms_iod_no_jawline"] <= 0.05,
         },
     )
 

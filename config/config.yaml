@@ -10,6 +10,12 @@ frames:
   jpeg_quality: 95
   allow_truncated: false
 
+landmarks:
+  detector: hog
+  detect_max_side: 960
+  upsample: 0
+  min_frontal: 6
+
 # The demo cohort's videos are rendered by the workflow itself (`synth` column of
 # the sample sheet): small enough for `make run` on a laptop.
 synth:

@@ -120,6 +120,18 @@ def cmd_model_convert(args: argparse.Namespace) -> None:
     print(f"wrote {args.out}: V={model.n_vertices} K={model.n_components}")
 
 
+def cmd_landmarks(args: argparse.Namespace) -> None:
+    from headfit.landmarks import LandmarksConfig, run
+
+    cfg = LandmarksConfig(
+        detector=args.detector,
+        detect_max_side=args.detect_max_side,
+        upsample=args.upsample,
+        min_frontal=args.min_frontal,
+    )
+    run(args.frames, args.out, cfg, video=args.video)
+
+
 def cmd_synth(args: argparse.Namespace) -> None:
     from headfit.synth import SynthConfig, run
 
@@ -166,6 +178,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--allow-truncated", action="store_true")
     p.add_argument("--threads", type=int, default=1)
     p.set_defaults(func=cmd_frames)
+
+    p = sub.add_parser("landmarks", help="the subject's face and 68 landmarks in every frame")
+    _add_common(p)
+    p.add_argument("--frames", type=Path, required=True, help="the frames/ folder")
+    p.add_argument("--out", type=Path, required=True, help="landmarks.json")
+    p.add_argument("--video", default="", help="name used in messages (subject/video)")
+    p.add_argument("--detector", choices=["hog", "cnn"], default="hog")
+    p.add_argument("--detect-max-side", type=int, default=960)
+    p.add_argument("--upsample", type=int, default=0)
+    p.add_argument("--min-frontal", type=int, default=6)
+    p.set_defaults(func=cmd_landmarks)
 
     p = sub.add_parser("samples", help="check a sample sheet")
     _add_common(p)

@@ -77,7 +77,8 @@ def test_run_writes_frames_and_isolates_a_bad_video(workdir: Path):
     (workdir / "broken.mp4").write_text("not a video")
     sheet = workdir / "config" / "samples.tsv"
     sheet.write_text(sheet.read_text() + "subj9\tsession1\tbroken.mp4\n")
-    proc = run_snakemake(workdir, "--keep-going")
+    targets = [f"results/subj{i}/session1/frames.json" for i in (0, 1, 9)]
+    proc = run_snakemake(workdir, "--keep-going", *targets)
     assert proc.returncode != 0  # the broken one fails ...
     for i in range(2):  # ... and the others finish
         meta = json.loads((workdir / f"results/subj{i}/session1/frames.json").read_text())
@@ -101,7 +102,8 @@ def test_synth_rows_are_rendered_then_sampled(workdir: Path):
     cfg["frames"]["n_frames"] = 30
     cfg["synth"].update(n_frames=32, width=192, height=108)
     (workdir / "config" / "config.yaml").write_text(yaml.safe_dump(cfg))
-    proc = run_snakemake(workdir)
+    # up to the frames stage: these tiny frames are too small for face detection
+    proc = run_snakemake(workdir, "results/syn1/s1/frames.json")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     truth = json.loads((workdir / "results/synth/syn1/s1/truth/truth.json").read_text())
     assert truth["config"]["seed"] == 4 and len(truth["frames"]) == 32

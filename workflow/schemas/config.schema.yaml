@@ -40,6 +40,30 @@ properties:
         type: boolean
         default: false
         description: use the decodable part of a truncated video instead of failing
+  landmarks:
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      detector:
+        type: string
+        enum: [hog, cnn]
+        default: hog
+      detect_max_side:
+        type: integer
+        minimum: 64
+        default: 960
+        description: faces are detected on frames shrunk to this longest side
+      upsample:
+        type: integer
+        minimum: 0
+        maximum: 2
+        default: 0
+      min_frontal:
+        type: integer
+        minimum: 1
+        default: 6
+        description: fewer frontal frames than this fails the video
   synth:
     type: object
     default: {}

@@ -1,0 +1,307 @@
+"""Stage `landmarks`: the subject's face and 68 iBUG points in every frame.
+
+Detection runs on frames shrunk to `detect_max_side`; the 68-point predictor runs
+on the full-resolution frame. Every frame's candidates (all faces found) are
+cached as they are computed (`landmarks_cache.jsonl` beside the output), so a
+killed run resumes where it stopped. The subject's face is then chosen in every
+frame at once: a dynamic programme over frames prefers large, confident faces and
+penalises jumps in position and size between consecutive chosen faces, so a second
+face (a person in the background, a poster) is not taken.
+
+Frontal frames, as in the paper, are the frames where the face is detected (about
+the frontal half of the head, profiles included when detected), kept only where the
+68 points fit the open model's mean landmarks under a perspective camera (PnP) with
+a small reprojection error: a detector false positive on the back of the head does
+not fit a face. The PnP pose also gives an approximate yaw. The frontal frames are
+split deterministically into a fit half and a withheld half (alternating in frame
+order), as the paper fits on one half and measures landmark error on the other.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from headfit import atomic
+from headfit.errors import ConfigError, HeadfitError, InputError
+from headfit.log import get_logger
+
+log = get_logger()
+SCHEMA_VERSION = 1
+
+
+@dataclass(frozen=True)
+class LandmarksConfig:
+    detector: str = "hog"  # "hog" (dlib frontal HOG) or "cnn" (dlib MMOD)
+    detect_max_side: int = 960  # detection on frames shrunk to this longest side
+    upsample: int = 0  # dlib detector upsampling on the shrunk frame
+    min_frontal: int = 6  # fewer frontal frames than this is an error
+    max_pnp_error: float = 0.12  # PnP reprojection RMS / inter-ocular distance
+    jump_weight: float = 2.0  # subject tracking: cost per face-size of centre jump
+
+    def __post_init__(self) -> None:
+        if self.detector not in ("hog", "cnn"):
+            raise ConfigError(f"landmarks.detector must be 'hog' or 'cnn', got {self.detector!r}")
+        if self.detect_max_side < 64:
+            raise ConfigError("landmarks.detect_max_side must be at least 64")
+        if self.min_frontal < 1:
+            raise ConfigError("landmarks.min_frontal must be at least 1")
+
+
+def _detector(kind: str):
+    import dlib
+
+    from headfit.dlib_face import model_file
+
+    if kind == "hog":
+        det = dlib.get_frontal_face_detector()
+        return lambda img, up: list(zip(*det.run(img, up, 0.0)[:2], strict=True))
+    cnn = dlib.cnn_face_detection_model_v1(str(model_file("mmod_human_face_detector.dat")))
+    return lambda img, up: [(d.rect, float(d.confidence)) for d in cnn(img, up)]
+
+
+def detect_candidates(
+    rgb: np.ndarray, cfg: LandmarksConfig, detector, predictor
+) -> list[dict[str, Any]]:
+    """All faces in one frame: box (full-frame px), score, 68 points (+0.5 pixel
+    centre convention)."""
+    import dlib
+
+    h, w = rgb.shape[:2]
+    s = max(1.0, max(h, w) / cfg.detect_max_side)
+    small = (
+        rgb
+        if s == 1.0
+        else cv2.resize(rgb, (round(w / s), round(h / s)), interpolation=cv2.INTER_AREA)
+    )
+    out = []
+    for rect, score in detector(small, cfg.upsample):
+        full = dlib.rectangle(
+            int(round(rect.left() * s)),
+            int(round(rect.top() * s)),
+            int(round(rect.right() * s)),
+            int(round(rect.bottom() * s)),
+        )
+        shape = predictor(rgb, full)
+        pts = np.array([[p.x, p.y] for p in shape.parts()], dtype=np.float64) + 0.5
+        out.append(
+            {
+                "box": [full.left(), full.top(), full.right(), full.bottom()],
+                "score": round(float(score), 4),
+                "points": np.round(pts, 2).tolist(),
+            }
+        )
+    return out
+
+
+def choose_subject(candidates: list[list[dict[str, Any]]], jump_weight: float) -> list[int | None]:
+    """Index of the subject's face in each frame (None: no face), by dynamic
+    programming over frames that have candidates."""
+    sizes = [
+        np.sqrt((c["box"][2] - c["box"][0]) * (c["box"][3] - c["box"][1]))
+        for frame in candidates
+        for c in frame
+    ]
+    if not sizes:
+        return [None] * len(candidates)
+    big = max(sizes)
+
+    def unary(c: dict[str, Any]) -> float:
+        size = np.sqrt((c["box"][2] - c["box"][0]) * (c["box"][3] - c["box"][1]))
+        return -np.log(size / big) * 3.0 - 0.5 * c["score"]
+
+    def centre(c):
+        b = c["box"]
+        return np.array([(b[0] + b[2]) / 2, (b[1] + b[3]) / 2]), np.sqrt(
+            (b[2] - b[0]) * (b[3] - b[1])
+        )
+
+    frames = [i for i, f in enumerate(candidates) if f]
+    cost: list[np.ndarray] = []
+    back: list[np.ndarray] = []
+    for k, i in enumerate(frames):
+        u = np.array([unary(c) for c in candidates[i]])
+        if k == 0:
+            cost.append(u)
+            back.append(np.zeros(len(u), dtype=int))
+            continue
+        prev = candidates[frames[k - 1]]
+        gap = i - frames[k - 1]
+        pair = np.zeros((len(prev), len(candidates[i])))
+        for a, pa in enumerate(prev):
+            ca, sa = centre(pa)
+            for b, pb in enumerate(candidates[i]):
+                cb, sb = centre(pb)
+                pair[a, b] = (
+                    jump_weight
+                    * (np.linalg.norm(ca - cb) / max(sa, sb) + abs(np.log(sa / sb)))
+                    / np.sqrt(gap)
+                )
+        total = cost[-1][:, None] + pair
+        back.append(total.argmin(axis=0))
+        cost.append(total.min(axis=0) + u)
+    choice: list[int | None] = [None] * len(candidates)
+    j = int(np.argmin(cost[-1]))
+    for k in range(len(frames) - 1, -1, -1):
+        choice[frames[k]] = j
+        j = int(back[k][j])
+    return choice
+
+
+def pnp_yaw(
+    points: np.ndarray, model_lm: np.ndarray, width: int, height: int
+) -> tuple[float, float]:
+    """Yaw (degrees, 0 = frontal, positive = the subject turned to their left) and the
+    RMS reprojection error / inter-ocular distance of a 68-point fit of the model's
+    mean landmarks (non-jawline), with a phone-like focal length."""
+    f = float(max(width, height))
+    K = np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1.0]])
+    idx = np.arange(17, 68)
+    obj = model_lm[idx].astype(np.float64)
+    img = points[idx].astype(np.float64)
+    ok, rvec, tvec = cv2.solvePnP(obj, img, K, None, flags=cv2.SOLVEPNP_ITERATIVE)
+    if not ok:
+        return float("nan"), float("inf")
+    proj, _ = cv2.projectPoints(obj, rvec, tvec, K, None)
+    iod = np.linalg.norm(points[36] - points[45]) + 1e-9
+    rms = float(np.sqrt(np.mean(np.sum((proj[:, 0] - img) ** 2, axis=1))) / iod)
+    R, _ = cv2.Rodrigues(rvec)
+    # model +z (out of the face) seen in camera coordinates; camera looks along +z
+    fwd = R @ np.array([0.0, 0.0, 1.0])
+    yaw = float(np.degrees(np.arctan2(-fwd[0], -fwd[2])))
+    return yaw, rms
+
+
+def run(
+    frames_dir: Path | str,
+    out_path: Path | str,
+    cfg: LandmarksConfig | None = None,
+    video: str = "",
+) -> Path:
+    """Detect the subject's landmarks in every frame of `frames_dir`; write `out_path`
+    (landmarks.json)."""
+    from headfit.dlib_face import _predictor
+    from headfit.model import load_model
+
+    cfg = cfg or LandmarksConfig()
+    frames_dir, out_path = Path(frames_dir), Path(out_path)
+    name = video or str(frames_dir)
+    atomic.remove(out_path)
+    files = sorted(frames_dir.glob("*.jpg"))
+    if not files:
+        raise InputError(frames_dir, "no frames (*.jpg)")
+    t0 = time.perf_counter()
+    cache_path = out_path.with_name(out_path.stem + "_cache.jsonl")
+    cache = _read_cache(cache_path, cfg)
+    detector = _detector(cfg.detector)
+    predictor = _predictor()
+    candidates: list[list[dict[str, Any]]] = []
+    sizes: list[tuple[int, int]] = []
+    with cache_path.open("a") as fh:
+        if cache_path.stat().st_size == 0:
+            fh.write(json.dumps({"config": dataclasses.asdict(cfg)}) + "\n")
+        for f in files:
+            img = cv2.imread(str(f), cv2.IMREAD_COLOR)
+            if img is None:
+                raise InputError(f, "not a readable frame")
+            sizes.append((img.shape[1], img.shape[0]))
+            key = f"{f.name}:{f.stat().st_size}"
+            if key in cache:
+                candidates.append(cache[key])
+                continue
+            cands = detect_candidates(
+                cv2.cvtColor(img, cv2.COLOR_BGR2RGB), cfg, detector, predictor
+            )
+            candidates.append(cands)
+            fh.write(json.dumps({"key": key, "candidates": cands}) + "\n")
+            fh.flush()
+    choice = choose_subject(candidates, cfg.jump_weight)
+    model_lm = load_model("open").landmarks()
+    records, frontal = [], []
+    for i, (f, cands, j) in enumerate(zip(files, candidates, choice, strict=True)):
+        rec: dict[str, Any] = {
+            "file": f.name,
+            "index": i,
+            "n_faces": len(cands),
+            "face": None,
+            "frontal": False,
+        }
+        if j is not None:
+            face = dict(cands[j])
+            yaw, err = pnp_yaw(np.array(face["points"]), model_lm, *sizes[i])
+            face["yaw_deg"] = round(yaw, 2) if np.isfinite(yaw) else None
+            face["pnp_error"] = round(err, 4) if np.isfinite(err) else None
+            rec["face"] = face
+            rec["frontal"] = bool(np.isfinite(err) and err <= cfg.max_pnp_error)
+            if rec["frontal"]:
+                frontal.append(f.name)
+        records.append(rec)
+    with_face = sum(r["face"] is not None for r in records)
+    if with_face == 0:
+        raise HeadfitError(f"{name}: no face found in any of {len(files)} frames")
+    if len(frontal) < cfg.min_frontal:
+        raise HeadfitError(
+            f"{name}: only {len(frontal)} frontal frames (faces in {with_face} of {len(files)}), "
+            f"fewer than landmarks.min_frontal={cfg.min_frontal}"
+        )
+    fit, withheld = frontal[0::2], frontal[1::2]
+    atomic.write_json(
+        out_path,
+        {
+            "schema_version": SCHEMA_VERSION,
+            "frames": records,
+            "frontal": frontal,
+            "fit": fit,
+            "withheld": withheld,
+            "config": dataclasses.asdict(cfg),
+            "convention": "pixels of the frame; centre of the top-left pixel at (0.5, 0.5); iBUG 68",
+        },
+    )
+    log.info(
+        "%s: faces in %d of %d frames, %d frontal (%d fit, %d withheld) in %.1f s",
+        name,
+        with_face,
+        len(files),
+        len(frontal),
+        len(fit),
+        len(withheld),
+        time.perf_counter() - t0,
+    )
+    return out_path
+
+
+def _read_cache(path: Path, cfg: LandmarksConfig) -> dict[str, list[dict[str, Any]]]:
+    """Detections of an earlier (possibly killed) run with the same settings."""
+    if not path.is_file():
+        return {}
+    out: dict[str, list[dict[str, Any]]] = {}
+    lines = path.read_text().splitlines()
+    try:
+        head = json.loads(lines[0]) if lines else {}
+    except ValueError:
+        head = {}
+    if head.get("config") != dataclasses.asdict(cfg):
+        path.unlink()  # other settings: start again
+        return {}
+    good = [lines[0]]
+    for line in lines[1:]:
+        try:
+            rec = json.loads(line)
+        except ValueError:
+            break  # a line cut by a kill ends the usable part
+        out[rec["key"]] = rec["candidates"]
+        good.append(line)
+    if len(good) < len(lines):
+        path.write_text("\n".join(good) + "\n")
+    return out
+
+
+def load(path: Path | str) -> dict[str, Any]:
+    return atomic.read_json(path)

@@ -1,0 +1,128 @@
+"""The landmarks stage on synthetic frames with known landmarks, a second face,
+no face, and a resumed run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from conftest import run_cli
+
+from headfit import frames, landmarks, synth
+from headfit.errors import HeadfitError
+from headfit.model import NON_JAWLINE
+
+
+@pytest.fixture(scope="module")
+def video(tmp_path_factory) -> Path:
+    """12 frames of a partial orbit over the face (yaw about -35..35), 1080p."""
+    out = tmp_path_factory.mktemp("lm") / "v"
+    synth.run(synth.SynthConfig(seed=4, n_frames=12, azimuth_span_deg=70.0), out / "synth")
+    frames.run(out / "synth" / "video.mp4", out, frames.FramesConfig(n_frames=12, min_frames=10))
+    return out
+
+
+def test_faces_landmarks_yaw_and_split(video: Path):
+    path = landmarks.run(video / "frames", video / "landmarks.json")
+    rec = json.loads(path.read_text())
+    truth = synth.load_truth(video / "synth")
+    yaws = np.array([f["yaw_deg"] for f in truth["frames"]])
+    near = [r for r in rec["frames"] if abs(yaws[r["index"]]) <= 30]
+    assert sum(r["face"] is not None for r in near) / len(near) >= 0.9
+    errs = []
+    for r in rec["frames"]:
+        if r["face"] is None:
+            continue
+        gt = np.array(truth["landmarks"][r["index"]]["points"])
+        pts = np.array(r["face"]["points"])
+        iod = np.linalg.norm(gt[36] - gt[45])
+        errs.append(np.sqrt(np.mean(np.sum((pts - gt)[NON_JAWLINE] ** 2, axis=1))) / iod)
+        assert abs(r["face"]["yaw_deg"] - yaws[r["index"]]) < 15
+    assert np.sqrt(np.mean(np.square(errs))) < 0.07
+    # deterministic alternating split of the frontal frames
+    assert rec["fit"] == rec["frontal"][0::2] and rec["withheld"] == rec["frontal"][1::2]
+    assert set(rec["fit"]).isdisjoint(rec["withheld"])
+    assert len(rec["frontal"]) >= 6
+
+
+def test_second_face_is_not_taken(video: Path, tmp_path: Path):
+    """Paste a smaller copy of the subject's face (a poster) into every frame."""
+    src = (
+        json.loads((video / "landmarks.json").read_text())
+        if (video / "landmarks.json").exists()
+        else json.loads(landmarks.run(video / "frames", video / "landmarks.json").read_text())
+    )
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for r in src["frames"]:
+        img = cv2.imread(str(video / "frames" / r["file"]))
+        if r["face"] is not None:
+            x0, y0, x1, y1 = r["face"]["box"]
+            pad = (x1 - x0) // 3
+            crop = img[max(0, y0 - pad) : y1 + pad, max(0, x0 - pad) : x1 + pad]
+            poster = cv2.resize(crop, None, fx=0.6, fy=0.6)
+            img[40 : 40 + poster.shape[0], 40 : 40 + poster.shape[1]] = poster
+        cv2.imwrite(str(folder / r["file"]), img)
+    out = json.loads(landmarks.run(folder, tmp_path / "landmarks.json").read_text())
+    two = 0
+    for a, b in zip(src["frames"], out["frames"], strict=True):
+        if a["face"] is None or b["face"] is None:
+            continue
+        two += b["n_faces"] >= 2
+        assert np.allclose(a["face"]["box"], b["face"]["box"], atol=12), (
+            a["file"],
+            b["face"]["box"],
+        )
+    assert two >= 3  # the poster was detected in several frames, and never chosen
+
+
+def test_no_face_anywhere_is_an_error(tmp_path: Path):
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(8):
+        cv2.imwrite(str(folder / f"{i:04d}.jpg"), rng.integers(0, 255, (240, 320, 3), np.uint8))
+    proc = run_cli(
+        "landmarks",
+        "--frames",
+        str(folder),
+        "--out",
+        str(tmp_path / "l.json"),
+        "--video",
+        "subjX/visit1",
+    )
+    assert proc.returncode == 2
+    assert "subjX/visit1: no face found in any of 8 frames" in proc.stderr
+    assert not (tmp_path / "l.json").exists()
+
+
+def test_too_few_frontal_frames_is_an_error(video: Path, tmp_path: Path):
+    with pytest.raises(
+        HeadfitError, match=r"only \d+ frontal frames .* fewer than landmarks.min_frontal=50"
+    ):
+        landmarks.run(
+            video / "frames", tmp_path / "l.json", landmarks.LandmarksConfig(min_frontal=50)
+        )
+    assert not (tmp_path / "l.json").exists()
+
+
+def test_resume_reuses_cached_detections(video: Path, tmp_path: Path, monkeypatch):
+    out = tmp_path / "landmarks.json"
+    first = json.loads(landmarks.run(video / "frames", out).read_text())
+    cache = out.with_name("landmarks_cache.jsonl")
+    lines = cache.read_text().splitlines()
+    assert len(lines) == 13  # header + one line per frame
+    # a kill after 5 frames, in the middle of writing the 6th
+    cache.write_text("\n".join(lines[:6]) + "\n" + lines[6][:20])
+    out.unlink()
+    calls = []
+    real = landmarks.detect_candidates
+    monkeypatch.setattr(
+        landmarks, "detect_candidates", lambda *a, **k: calls.append(1) or real(*a, **k)
+    )
+    second = json.loads(landmarks.run(video / "frames", out).read_text())
+    assert len(calls) == 12 - 5  # only the frames not in the cache
+    assert second["frames"] == first["frames"]
