@@ -9,6 +9,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from common import BIN, parser, run_timed, write  # noqa: E402
+from synth_dlib import evaluate  # noqa: E402
 
 TARGET_S = 180.0
 
@@ -16,36 +17,38 @@ TARGET_S = 180.0
 def main() -> None:
     args = parser(__doc__).parse_args()
     out = args.cache / "synth_seed1"
-    figures = run_timed(
-        [
-            str(BIN / "headfit"),
-            "synth",
-            "--seed",
-            "1",
-            "--out",
-            str(out),
-            "--frames",
-            "250",
-            "--width",
-            "1920",
-            "--height",
-            "1080",
-        ]
-    )
-    truth = json.loads((out / "truth" / "truth.json").read_text())
-    write(
-        args.out,
+    cmd = [
+        str(BIN / "headfit"),
         "synth",
-        {
-            **figures,
-            "n_frames": len(truth["frames"]),
-            "size": "1920x1080",
-            "target_seconds": TARGET_S,
-            "meets_target": figures["seconds"] <= TARGET_S
-            and dlib["found_fraction"] >= 0.9
-            and dlib["rms_iod_no_jawline"] <= 0.05,
-        },
+        "--seed",
+        "1",
+        "--out",
+        str(out),
+        "--frames",
+        "250",
+        "--width",
+        "1920",
+        "--height",
+        "1080",
+    ]
+    figures = run_timed(cmd)
+    truth = json.loads((out / "truth" / "truth.json").read_text())
+    dlib = evaluate(out)
+    record = {
+        **figures,
+        "n_frames": len(truth["frames"]),
+        "size": "1920x1080",
+        "target_seconds": TARGET_S,
+        "dlib_found_fraction_yaw30": round(dlib["found_fraction"], 4),
+        "dlib_rms_iod_no_jawline": round(dlib["rms_iod_no_jawline"], 4),
+        "dlib_rms_iod_jawline": round(dlib["rms_iod_jawline"], 4),
+    }
+    record["meets_target"] = (
+        figures["seconds"] <= TARGET_S
+        and dlib["found_fraction"] >= 0.9
+        and dlib["rms_iod_no_jawline"] <= 0.05
     )
+    write(args.out, "synth", record)
 
 
 if __name__ == "__main__":

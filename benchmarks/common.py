@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import resource
 import subprocess
 import sys
 import time
@@ -28,19 +27,28 @@ def parser(description: str) -> argparse.ArgumentParser:
 
 
 def run_timed(cmd: list[str]) -> dict[str, float]:
-    """Run `cmd` in a child process; wall seconds and the child's peak RSS in MB.
+    """Run `cmd` in a child process; wall seconds and its peak memory in MB (the
+    largest sum of resident memory over the child and its own children, sampled
+    every 50 ms with psutil, so worker processes count)."""
+    import psutil
 
-    Each benchmark times one command per process, so RUSAGE_CHILDREN's maximum is that
-    command's own peak.
-    """
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    ps = psutil.Process(proc.pid)
+    peak = 0
+    while proc.poll() is None:
+        try:
+            procs = [ps, *ps.children(recursive=True)]
+            peak = max(peak, sum(p.memory_info().rss for p in procs))
+        except psutil.Error:
+            pass
+        time.sleep(0.05)
     seconds = time.perf_counter() - t0
+    out = proc.stdout.read() if proc.stdout else ""
     if proc.returncode != 0:
-        sys.stderr.write(proc.stdout + proc.stderr)
+        sys.stderr.write(out)
         raise SystemExit(f"benchmark command failed: {' '.join(cmd)}")
-    peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    return {"seconds": round(seconds, 3), "peak_mb": round(peak_kb / 1024.0, 1)}
+    return {"seconds": round(seconds, 3), "peak_mb": round(peak / 2**20, 1)}
 
 
 def write(out_dir: Path, stage: str, record: dict[str, Any]) -> Path:

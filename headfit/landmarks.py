@@ -261,7 +261,7 @@ def run(
             "fit": fit,
             "withheld": withheld,
             "config": dataclasses.asdict(cfg),
-            "convention": "pixels of the frame; centre of the top-left pixel at (0.5, 0.5); iBUG 68",
+            "convention": "frame pixels; top-left pixel centre at (0.5, 0.5); iBUG 68",
         },
     )
     log.info(
