@@ -128,6 +128,12 @@ def cmd_landmarks(args: argparse.Namespace) -> None:
         detect_max_side=args.detect_max_side,
         upsample=args.upsample,
         min_frontal=args.min_frontal,
+        backend=args.backend,
+        onnx_model=args.onnx_model,
+        onnx_input_size=args.onnx_input_size,
+        onnx_mean=tuple(float(x) for x in args.onnx_mean.split(",")),
+        onnx_std=tuple(float(x) for x in args.onnx_std.split(",")),
+        onnx_crop_scale=args.onnx_crop_scale,
     )
     run(args.frames, args.out, cfg, video=args.video)
 
@@ -188,6 +194,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--detect-max-side", type=int, default=960)
     p.add_argument("--upsample", type=int, default=0)
     p.add_argument("--min-frontal", type=int, default=6)
+    p.add_argument("--backend", choices=["dlib", "onnx"], default="dlib")
+    p.add_argument("--onnx-model", default="", help="FAN-style heatmap model (.onnx)")
+    p.add_argument("--onnx-input-size", type=int, default=256)
+    p.add_argument("--onnx-mean", default="0,0,0", help="per channel, RGB in [0, 1]")
+    p.add_argument("--onnx-std", default="1,1,1")
+    p.add_argument("--onnx-crop-scale", type=float, default=1.25)
     p.set_defaults(func=cmd_landmarks)
 
     p = sub.add_parser("samples", help="check a sample sheet")

@@ -45,10 +45,22 @@ class LandmarksConfig:
     min_frontal: int = 6  # fewer frontal frames than this is an error
     max_pnp_error: float = 0.12  # PnP reprojection RMS / inter-ocular distance
     jump_weight: float = 2.0  # subject tracking: cost per face-size of centre jump
+    # Landmark backend: dlib's 68-point predictor, or a user-supplied FAN-style ONNX
+    # model (input (1, 3, S, S) RGB, output (1, 68, h, w) heatmaps).
+    backend: str = "dlib"
+    onnx_model: str = ""
+    onnx_input_size: int = 256
+    onnx_mean: tuple[float, float, float] = (0.0, 0.0, 0.0)  # on RGB scaled to [0, 1]
+    onnx_std: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    onnx_crop_scale: float = 1.25  # square crop: this times the detector box's longer side
 
     def __post_init__(self) -> None:
         if self.detector not in ("hog", "cnn"):
             raise ConfigError(f"landmarks.detector must be 'hog' or 'cnn', got {self.detector!r}")
+        if self.backend not in ("dlib", "onnx"):
+            raise ConfigError(f"landmarks.backend must be 'dlib' or 'onnx', got {self.backend!r}")
+        if self.backend == "onnx" and not Path(self.onnx_model).is_file():
+            raise ConfigError(f"landmarks.onnx_model {self.onnx_model!r} is not a file")
         if self.detect_max_side < 64:
             raise ConfigError("landmarks.detect_max_side must be at least 64")
         if self.min_frontal < 1:
@@ -65,6 +77,80 @@ def _detector(kind: str):
         return lambda img, up: list(zip(*det.run(img, up, 0.0)[:2], strict=True))
     cnn = dlib.cnn_face_detection_model_v1(str(model_file("mmod_human_face_detector.dat")))
     return lambda img, up: [(d.rect, float(d.confidence)) for d in cnn(img, up)]
+
+
+def decode_heatmaps(heatmaps: np.ndarray) -> np.ndarray:
+    """Sub-pixel peaks (K, 2) of heatmaps (K, h, w), in heatmap pixels with pixel
+    centres at +0.5: the arg-max refined by the vertex of a parabola through it and
+    its two neighbours, on each axis."""
+    k, h, w = heatmaps.shape
+    flat = heatmaps.reshape(k, -1).argmax(axis=1)
+    py, px = np.divmod(flat, w)
+    out = np.zeros((k, 2))
+    for i in range(k):
+        hm, y, x = heatmaps[i], py[i], px[i]
+        dx = dy = 0.0
+        if 0 < x < w - 1:
+            a, b, c = hm[y, x - 1], hm[y, x], hm[y, x + 1]
+            den = a - 2 * b + c
+            dx = float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) if den < 0 else 0.0
+        if 0 < y < h - 1:
+            a, b, c = hm[y - 1, x], hm[y, x], hm[y + 1, x]
+            den = a - 2 * b + c
+            dy = float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) if den < 0 else 0.0
+        out[i] = (x + 0.5 + dx, y + 0.5 + dy)
+    return out
+
+
+def crop_square(box: list[int], scale: float) -> tuple[float, float, float]:
+    """(x0, y0, side) of the square crop centred on a detector box (full-frame px)."""
+    cx, cy = (box[0] + box[2]) / 2, (box[1] + box[3]) / 2
+    side = scale * max(box[2] - box[0], box[3] - box[1])
+    return cx - side / 2, cy - side / 2, side
+
+
+class OnnxLandmarks:
+    """68 landmarks from a FAN-style heatmap model run with onnxruntime."""
+
+    def __init__(self, cfg: LandmarksConfig):
+        import onnxruntime as ort
+
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = 1
+        opts.inter_op_num_threads = 1
+        try:
+            self.session = ort.InferenceSession(
+                cfg.onnx_model, opts, providers=["CPUExecutionProvider"]
+            )
+        except Exception as exc:  # onnxruntime raises its own exception types
+            raise InputError(cfg.onnx_model, f"not a loadable ONNX model ({exc})") from exc
+        self.input = self.session.get_inputs()[0].name
+        self.cfg = cfg
+
+    def __call__(self, rgb: np.ndarray, box: list[int]) -> np.ndarray:
+        S = self.cfg.onnx_input_size
+        x0, y0, side = crop_square(box, self.cfg.onnx_crop_scale)
+        # crop pixel u (OpenCV index) has its centre at frame point x0 + (u + 0.5) * side / S
+        a = side / S
+        M = np.array([[a, 0, x0 + 0.5 * a - 0.5], [0, a, y0 + 0.5 * a - 0.5]])
+        crop = cv2.warpAffine(
+            rgb,
+            M,
+            (S, S),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_CONSTANT,
+        )
+        mean = np.array(self.cfg.onnx_mean, np.float32)
+        std = np.array(self.cfg.onnx_std, np.float32)
+        x = (crop.astype(np.float32) / 255.0 - mean) / std
+        heat = self.session.run(None, {self.input: x.transpose(2, 0, 1)[None]})[0]
+        if heat.ndim != 4 or heat.shape[1] != 68:
+            raise InputError(
+                self.cfg.onnx_model, f"expected (1, 68, h, w) heatmaps, got {heat.shape}"
+            )
+        peaks = decode_heatmaps(heat[0])  # heatmap px
+        h, w = heat.shape[2:]
+        return np.c_[x0 + peaks[:, 0] * side / w, y0 + peaks[:, 1] * side / h]
 
 
 def detect_candidates(
@@ -89,11 +175,15 @@ def detect_candidates(
             int(round(rect.right() * s)),
             int(round(rect.bottom() * s)),
         )
-        shape = predictor(rgb, full)
-        pts = np.array([[p.x, p.y] for p in shape.parts()], dtype=np.float64) + 0.5
+        box = [full.left(), full.top(), full.right(), full.bottom()]
+        if isinstance(predictor, OnnxLandmarks):
+            pts = predictor(rgb, box)
+        else:
+            shape = predictor(rgb, full)
+            pts = np.array([[p.x, p.y] for p in shape.parts()], dtype=np.float64) + 0.5
         out.append(
             {
-                "box": [full.left(), full.top(), full.right(), full.bottom()],
+                "box": box,
                 "score": round(float(score), 4),
                 "points": np.round(pts, 2).tolist(),
             }
@@ -201,12 +291,12 @@ def run(
     cache_path = out_path.with_name(out_path.stem + "_cache.jsonl")
     cache = _read_cache(cache_path, cfg)
     detector = _detector(cfg.detector)
-    predictor = _predictor()
+    predictor = OnnxLandmarks(cfg) if cfg.backend == "onnx" else _predictor()
     candidates: list[list[dict[str, Any]]] = []
     sizes: list[tuple[int, int]] = []
     with cache_path.open("a") as fh:
         if cache_path.stat().st_size == 0:
-            fh.write(json.dumps({"config": dataclasses.asdict(cfg)}) + "\n")
+            fh.write(json.dumps({"config": _cache_key(cfg)}) + "\n")
         for f in files:
             img = cv2.imread(str(f), cv2.IMREAD_COLOR)
             if img is None:
@@ -277,6 +367,11 @@ def run(
     return out_path
 
 
+def _cache_key(cfg: LandmarksConfig) -> dict[str, Any]:
+    """The settings that change detections (JSON-normalised)."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
 def _read_cache(path: Path, cfg: LandmarksConfig) -> dict[str, list[dict[str, Any]]]:
     """Detections of an earlier (possibly killed) run with the same settings."""
     if not path.is_file():
@@ -287,7 +382,7 @@ def _read_cache(path: Path, cfg: LandmarksConfig) -> dict[str, list[dict[str, An
         head = json.loads(lines[0]) if lines else {}
     except ValueError:
         head = {}
-    if head.get("config") != dataclasses.asdict(cfg):
+    if head.get("config") != _cache_key(cfg):
         path.unlink()  # other settings: start again
         return {}
     good = [lines[0]]

@@ -654,7 +654,7 @@ def _encode(frames_iter, path: Path, cfg: SynthConfig) -> None:
         macro_block_size=1,
         pix_fmt_in="rgb24",
         pix_fmt_out="yuv420p",
-        output_params=["-crf", str(cfg.crf), "-preset", "veryfast", "-threads", "2"],
+        output_params=["-crf", str(cfg.crf), "-preset", "ultrafast", "-threads", "2"],
         ffmpeg_log_level="error",
     )
     writer.send(None)

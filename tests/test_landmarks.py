@@ -126,3 +126,67 @@ def test_resume_reuses_cached_detections(video: Path, tmp_path: Path, monkeypatc
     second = json.loads(landmarks.run(video / "frames", out).read_text())
     assert len(calls) == 12 - 5  # only the frames not in the cache
     assert second["frames"] == first["frames"]
+
+
+def test_heatmap_decoding_is_sub_pixel():
+    h, w = 32, 40
+    yy, xx = np.mgrid[0:h, 0:w] + 0.5  # pixel centres
+    truth = np.array([[7.3, 9.8], [20.55, 4.1], [33.9, 27.2]])
+    maps = np.stack([np.exp(-((xx - x) ** 2 + (yy - y) ** 2) / (2 * 1.5**2)) for x, y in truth])
+    assert np.abs(landmarks.decode_heatmaps(maps) - truth).max() < 0.08
+
+
+def _tiny_fan(path: Path, size: int, peaks_hm: np.ndarray, hm: int) -> None:
+    """An ONNX model whose output is fixed heatmaps (Gaussians at `peaks_hm`) plus
+    0 * mean(input), so it runs on any (1, 3, size, size) input."""
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    yy, xx = np.mgrid[0:hm, 0:hm] + 0.5
+    maps = np.stack([np.exp(-((xx - x) ** 2 + (yy - y) ** 2) / (2 * 1.2**2)) for x, y in peaks_hm])
+    const = numpy_helper.from_array(maps[None].astype(np.float32), "maps")
+    zero = numpy_helper.from_array(np.zeros((1,), np.float32), "zero")
+    nodes = [
+        helper.make_node("ReduceMean", ["input"], ["m"], keepdims=1),
+        helper.make_node("Mul", ["m", "zero"], ["z"]),
+        helper.make_node("Add", ["maps", "z"], ["heatmaps"]),
+    ]
+    graph = helper.make_graph(
+        nodes,
+        "tiny_fan",
+        [helper.make_tensor_value_info("input", TensorProto.FLOAT, [1, 3, size, size])],
+        [helper.make_tensor_value_info("heatmaps", TensorProto.FLOAT, [1, 68, hm, hm])],
+        initializer=[const, zero],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    onnx.save(model, str(path))
+
+
+def test_onnx_backend_maps_heatmaps_through_the_crop(video: Path, tmp_path: Path):
+    rng = np.random.default_rng(3)
+    hm = 64
+    peaks = rng.uniform(8, 56, (68, 2))
+    onnx_path = tmp_path / "fan.onnx"
+    _tiny_fan(onnx_path, 128, peaks, hm)
+    cfg = landmarks.LandmarksConfig(
+        backend="onnx",
+        onnx_model=str(onnx_path),
+        onnx_input_size=128,
+        onnx_crop_scale=1.3,
+        max_pnp_error=10.0,
+    )
+    rec = json.loads(landmarks.run(video / "frames", tmp_path / "l.json", cfg).read_text())
+    faces = [r["face"] for r in rec["frames"] if r["face"] is not None]
+    assert faces
+    for face in faces:
+        x0, y0, side = landmarks.crop_square(face["box"], 1.3)
+        expected = np.c_[x0 + peaks[:, 0] * side / hm, y0 + peaks[:, 1] * side / hm]
+        assert np.abs(np.array(face["points"]) - expected).max() < 0.05 * side / hm + 0.01
+
+
+def test_onnx_model_must_exist(tmp_path: Path):
+    from headfit.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="onnx_model"):
+        landmarks.LandmarksConfig(backend="onnx", onnx_model=str(tmp_path / "none.onnx"))

@@ -100,16 +100,18 @@ def test_synth_rows_are_rendered_then_sampled(workdir: Path):
     (workdir / "config" / "samples.tsv").write_text("\n".join(rows) + "\n")
     cfg = yaml.safe_load((workdir / "config" / "config.yaml").read_text())
     cfg["frames"]["n_frames"] = 30
-    cfg["synth"].update(n_frames=32, width=192, height=108)
+    # a partial orbit over the face, so the landmarks stage finds it
+    cfg["synth"].update(n_frames=32, width=800, height=450, azimuth_span=60)
     (workdir / "config" / "config.yaml").write_text(yaml.safe_dump(cfg))
-    # up to the frames stage: these tiny frames are too small for face detection
-    proc = run_snakemake(workdir, "results/syn1/s1/frames.json")
+    proc = run_snakemake(workdir)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    lm = json.loads((workdir / "results/syn1/s1/landmarks.json").read_text())
+    assert len(lm["frames"]) == 30 and len(lm["frontal"]) >= 20
     truth = json.loads((workdir / "results/synth/syn1/s1/truth/truth.json").read_text())
     assert truth["config"]["seed"] == 4 and len(truth["frames"]) == 32
     meta = json.loads((workdir / "results/syn1/s1/frames.json").read_text())
     assert meta["total_frames"] == 32 and meta["n_frames"] == 30
-    assert (meta["frames"][0]["width"], meta["frames"][0]["height"]) == (192, 108)
+    assert (meta["frames"][0]["width"], meta["frames"][0]["height"]) == (800, 450)
 
 
 def test_synth_row_with_a_wrong_path_is_rejected(workdir: Path):

@@ -64,6 +64,34 @@ properties:
         minimum: 1
         default: 6
         description: fewer frontal frames than this fails the video
+      backend:
+        type: string
+        enum: [dlib, onnx]
+        default: dlib
+        description: 68-point landmarks from dlib, or from a FAN-style ONNX heatmap model
+      onnx_model:
+        type: string
+        default: ""
+      onnx_input_size:
+        type: integer
+        minimum: 16
+        default: 256
+      onnx_mean:
+        type: array
+        items: {type: number}
+        minItems: 3
+        maxItems: 3
+        default: [0.0, 0.0, 0.0]
+      onnx_std:
+        type: array
+        items: {type: number, exclusiveMinimum: 0}
+        minItems: 3
+        maxItems: 3
+        default: [1.0, 1.0, 1.0]
+      onnx_crop_scale:
+        type: number
+        exclusiveMinimum: 0
+        default: 1.25
   synth:
     type: object
     default: {}
