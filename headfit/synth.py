@@ -577,11 +577,22 @@ class Renderer:
         col *= light[:, None]
         return col, {"gid": gid, "t": t}
 
+    def _shade_chunked(self, origin: np.ndarray, d: np.ndarray, chunk: int = 1 << 17):
+        """`shade` over blocks of rays: smaller temporaries stay in cache (faster when
+        several render processes share the memory bus)."""
+        cols, gids, ts = [], [], []
+        for a in range(0, len(d), chunk):
+            c, inf = self.shade(origin, d[a : a + chunk])
+            cols.append(c)
+            gids.append(inf["gid"])
+            ts.append(inf["t"])
+        return np.concatenate(cols), {"gid": np.concatenate(gids), "t": np.concatenate(ts)}
+
     def render(self, cam: Camera, exposure: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
         """RGB uint8 (H, W, 3) and the head mask (H, W) bool of one frame."""
         d = self.d_cam @ cam.R.astype(np.float32)  # unit vectors stay unit
         origin = cam.centre
-        col, info = self.shade(origin, d)
+        col, info = self._shade_chunked(origin, d)
         gid = info["gid"].reshape(self.h, self.w)
         depth = info["t"].reshape(self.h, self.w)
         # Anti-aliasing where the first hit changes object or depth jumps: average
