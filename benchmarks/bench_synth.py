@@ -9,7 +9,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from common import BIN, parser, run_timed, write  # noqa: E402
-from synth_dlib import evaluate  # noqa: E402
+
+from headfit.model_check import synth_video_agreement  # noqa: E402
 
 TARGET_S = 180.0
 
@@ -33,7 +34,7 @@ def main() -> None:
     ]
     figures = run_timed(cmd)
     truth = json.loads((out / "truth" / "truth.json").read_text())
-    dlib = evaluate(out)
+    dlib = synth_video_agreement(out, downscale=2.0)
     record = {
         **figures,
         "n_frames": len(truth["frames"]),

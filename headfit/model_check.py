@@ -42,3 +42,47 @@ def landmark_agreement(
         "rms_no_jaw": float(np.sqrt(np.mean(err[NON_JAWLINE] ** 2)) / iod),
         "rms_jaw": float(np.sqrt(np.mean(err[JAWLINE] ** 2)) / iod),
     }
+
+
+def synth_video_agreement(
+    folder, max_yaw: float = 30.0, downscale: float = 2.0
+) -> dict[str, float | int | None]:
+    """dlib on a `headfit synth` video: the fraction of frames with |yaw| <= `max_yaw`
+    where a face is found, and the RMS of its 68 points against the true landmark
+    projections (fractions of the inter-ocular distance; jawline separately).
+    Detection runs on frames shrunk by `downscale`, the predictor at full size."""
+    import json
+    from pathlib import Path
+
+    import cv2
+
+    folder = Path(folder)
+    truth = json.loads((folder / "truth" / "truth.json").read_text())
+    yaws = np.array([f["yaw_deg"] for f in truth["frames"]])
+    cap = cv2.VideoCapture(str(folder / "video.mp4"))
+    found = total = 0
+    errs, jaw = [], []
+    i = -1
+    while True:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        i += 1
+        if abs(yaws[i]) > max_yaw:
+            continue
+        total += 1
+        faces = detect_faces(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB), downscale=downscale)
+        if not faces:
+            continue
+        found += 1
+        gt = np.array(truth["landmarks"][i]["points"])
+        face = min(faces, key=lambda f: np.linalg.norm(f.points.mean(0) - gt.mean(0)))
+        e = np.linalg.norm(face.points - gt, axis=1) / np.linalg.norm(gt[36] - gt[45])
+        errs.append(np.sqrt(np.mean(e[NON_JAWLINE] ** 2)))
+        jaw.append(np.sqrt(np.mean(e[JAWLINE] ** 2)))
+    return {
+        "frames_within_yaw": total,
+        "found_fraction": found / max(total, 1),
+        "rms_iod_no_jawline": float(np.sqrt(np.mean(np.square(errs)))) if errs else None,
+        "rms_iod_jawline": float(np.sqrt(np.mean(np.square(jaw)))) if jaw else None,
+    }

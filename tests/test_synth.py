@@ -14,7 +14,6 @@ from conftest import run_cli
 from headfit import synth
 from headfit.annotations import ratios, read_annotations
 from headfit.meshio import read_mesh
-from headfit.model import NON_JAWLINE
 from headfit.render import Camera
 
 
@@ -95,28 +94,14 @@ def test_true_mesh_projects_onto_the_rendered_head(frontal):
 
 
 def test_dlib_finds_the_face_and_agrees_with_true_landmarks(frontal):
-    from headfit.dlib_face import detect_faces
+    from headfit.model_check import synth_video_agreement
 
-    cfg, out = frontal
-    truth = synth.load_truth(out)
-    frames = _decode(out / "video.mp4")
-    yaws = np.array([fr["yaw_deg"] for fr in truth["frames"]])
-    near = np.nonzero(np.abs(yaws) <= 30)[0]
-    assert len(near) >= 8
-    found, errs = 0, []
-    for i in near:
-        faces = detect_faces(cv2.cvtColor(frames[i], cv2.COLOR_BGR2RGB))
-        if not faces:
-            continue
-        found += 1
-        gt = np.array(truth["landmarks"][i]["points"])
-        face = min(faces, key=lambda fc: np.linalg.norm(fc.points.mean(0) - gt.mean(0)))
-        iod = np.linalg.norm(gt[36] - gt[45])
-        errs.append(np.sqrt(np.mean(np.sum((face.points - gt)[NON_JAWLINE] ** 2, axis=1))) / iod)
-    assert found / len(near) >= 0.9
-    rms = np.sqrt(np.mean(np.square(errs)))
-    print(f"synth dlib: found {found}/{len(near)}, RMS {rms:.4f} IOD (jawline excluded)")
-    assert rms <= 0.05
+    _, out = frontal
+    r = synth_video_agreement(out, max_yaw=30.0, downscale=1.0)
+    print(f"synth dlib: {r}")
+    assert r["frames_within_yaw"] >= 8
+    assert r["found_fraction"] >= 0.9
+    assert r["rms_iod_no_jawline"] <= 0.05
 
 
 def test_same_seed_same_frames_and_truth(tmp_path):
