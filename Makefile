@@ -39,7 +39,8 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 test-slow: $(STAMP)
-	$(BIN)/python -m pytest -q -m slow
+	@# pytest exits 5 when no test carries the marker yet
+	$(BIN)/python -m pytest -q -m slow; rc=$$?; [ $$rc -eq 5 ] && echo "no slow tests yet" && exit 0; exit $$rc
 
 lint: $(STAMP)
 	$(BIN)/ruff check headfit tests benchmarks
