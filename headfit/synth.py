@@ -400,7 +400,6 @@ class World:
     materials: dict[int, Material]
     head_id: int
     torso_id: int
-    head_world: np.ndarray
     shoulder_y: float
 
 
@@ -454,7 +453,7 @@ def build_world(subject: Subject, rng: np.random.Generator) -> World:
             mm_per_texel=2.0,
             contrast=0.5,
         )
-    return World(scene, materials, head_id, torso_id, subject.vertices, shoulder_y)
+    return World(scene, materials, head_id, torso_id, shoulder_y)
 
 
 # -- camera path ------------------------------------------------------------------------
