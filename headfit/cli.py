@@ -161,6 +161,89 @@ def cmd_synth(args: argparse.Namespace) -> None:
     run(cfg, args.out)
 
 
+def _add_options(p: argparse.ArgumentParser, cls: type) -> None:
+    """One flag per field of a stage's config dataclass (`max_image_size` ->
+    `--max-image-size`), with the dataclass default."""
+    import dataclasses
+
+    for f in dataclasses.fields(cls):
+        flag = "--" + f.name.replace("_", "-")
+        kind = type(f.default)
+        if kind is bool:
+            p.add_argument(
+                flag,
+                type=lambda x: x.lower() in ("1", "true", "yes"),
+                default=f.default,
+                metavar="BOOL",
+            )
+        else:
+            p.add_argument(flag, type=kind, default=f.default, help=f"default {f.default}")
+
+
+def _options(cls: type, args: argparse.Namespace):
+    import dataclasses
+
+    return cls(**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls)})
+
+
+def cmd_sfm(args: argparse.Namespace) -> None:
+    from headfit.sfm import SfmConfig, run
+
+    _set_threads(args.threads)
+    run(
+        args.frames,
+        args.out_dir,
+        _options(SfmConfig, args),
+        video=args.video,
+        ground_truth=args.ground_truth or None,
+        stop_after=args.stop_after,
+    )
+
+
+def cmd_dense(args: argparse.Namespace) -> None:
+    from headfit.dense import DenseConfig, run
+
+    _set_threads(args.threads)
+    run(
+        args.frames,
+        args.sfm,
+        args.out_dir,
+        _options(DenseConfig, args),
+        ground_truth=args.ground_truth or None,
+    )
+
+
+def cmd_mesh(args: argparse.Namespace) -> None:
+    from headfit.mesh import MeshConfig, run
+
+    run(
+        args.mesh_raw,
+        args.out,
+        _options(MeshConfig, args),
+        sfm_dir=args.sfm,
+        frames_meta=args.frames_meta,
+        ground_truth=args.ground_truth or None,
+    )
+
+
+def cmd_silhouettes(args: argparse.Namespace) -> None:
+    from headfit.silhouettes import run
+
+    run(args.mesh, args.sfm, args.out_dir, threads=args.threads)
+
+
+def cmd_import(args: argparse.Namespace) -> None:
+    from headfit.recon_import import run
+
+    run(
+        args.reconstruction,
+        args.frames_meta,
+        args.sfm_out,
+        args.dense_out,
+        ground_truth=args.ground_truth or None,
+    )
+
+
 def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("-v", "--verbose", action="count", default=0, help="debug logging")
     p.add_argument("--log", type=Path, default=None, help="also log to this file")
@@ -259,6 +342,56 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=2, help="rendering processes")
     p.add_argument("--lidar", action="store_true", help="also write truth/lidar.db3")
     p.set_defaults(func=cmd_synth)
+
+    from headfit.dense import DenseConfig
+    from headfit.mesh import MeshConfig
+    from headfit.sfm import SfmConfig
+
+    p = sub.add_parser("sfm", help="structure from motion (resumable): sfm/model, summary.json")
+    _add_common(p)
+    p.add_argument("--frames", type=Path, required=True, help="the frames/ folder")
+    p.add_argument("--out-dir", type=Path, required=True, help="the sfm/ folder")
+    p.add_argument("--video", default="", help="name used in messages (subject/video)")
+    p.add_argument("--ground-truth", default="", help="synthetic truth folder: pose errors")
+    p.add_argument("--stop-after", choices=["", "features", "matches"], default="")
+    _add_options(p, SfmConfig)
+    p.set_defaults(func=cmd_sfm)
+
+    p = sub.add_parser("dense", help="depth maps (resumable), fused.ply, mesh_raw.ply")
+    _add_common(p)
+    p.add_argument("--frames", type=Path, required=True, help="the frames/ folder")
+    p.add_argument("--sfm", type=Path, required=True, help="the sfm/ folder")
+    p.add_argument("--out-dir", type=Path, required=True, help="the dense/ folder")
+    p.add_argument("--ground-truth", default="", help="synthetic truth folder: mesh errors")
+    _add_options(p, DenseConfig)
+    p.set_defaults(func=cmd_dense)
+
+    p = sub.add_parser("mesh", help="filter mesh_raw.ply into G (pymeshlab)")
+    _add_common(p)
+    p.add_argument("--mesh-raw", type=Path, required=True)
+    p.add_argument("--out", type=Path, required=True, help="mesh/G.ply")
+    p.add_argument("--sfm", type=Path, default=None, help="the sfm/ folder (for --ground-truth)")
+    p.add_argument("--frames-meta", type=Path, default=None, help="frames.json (ground truth)")
+    p.add_argument("--ground-truth", default="", help="synthetic truth folder: G's errors")
+    _add_options(p, MeshConfig)
+    p.set_defaults(func=cmd_mesh)
+
+    p = sub.add_parser("silhouettes", help="mask of G in every registered frame (PNG)")
+    _add_common(p)
+    p.add_argument("--mesh", type=Path, required=True, help="mesh/G.ply")
+    p.add_argument("--sfm", type=Path, required=True, help="the sfm/ folder")
+    p.add_argument("--out-dir", type=Path, required=True, help="the silhouettes/ folder")
+    p.add_argument("--threads", type=int, default=1)
+    p.set_defaults(func=cmd_silhouettes)
+
+    p = sub.add_parser("import", help="import a COLMAP or Meshroom reconstruction")
+    _add_common(p)
+    p.add_argument("--reconstruction", required=True, help="colmap:PATH or meshroom:PATH")
+    p.add_argument("--frames-meta", type=Path, required=True, help="frames.json")
+    p.add_argument("--sfm-out", type=Path, required=True, help="the sfm/ folder")
+    p.add_argument("--dense-out", type=Path, default=None, help="the dense/ folder (if a mesh)")
+    p.add_argument("--ground-truth", default="")
+    p.set_defaults(func=cmd_import)
 
     return parser
 

@@ -98,6 +98,16 @@ def noise_texture(rng: np.random.Generator, size: int, octaves: tuple[int, ...])
     return np.clip(out / (3 * out.std() + 1e-9), -1, 1)
 
 
+def room_texture(rng: np.random.Generator, size: int) -> np.ndarray:
+    """Wall and furniture texture: soft multi-scale noise plus hard-edged blobs.
+
+    Real rooms are full of edges and corners (posters, shelves, sockets); smooth
+    noise alone gives SIFT too few stable features for a 360-degree orbit."""
+    soft = noise_texture(rng, size, (4, 16, 64, 256))
+    blobs = np.tanh(8.0 * noise_texture(rng, size, (24, 96)))
+    return np.clip(0.5 * soft + 0.6 * blobs, -1, 1).astype(np.float32)
+
+
 @dataclass
 class Material:
     """Colour = base * (1 + contrast * texture), texture looked up triplanar in mm."""
@@ -434,7 +444,7 @@ def build_world(subject: Subject, rng: np.random.Generator) -> World:
         gid = scene.add(*box_mesh(centre, size))
         materials[gid] = Material(
             rng.uniform(0.35, 0.85, 3),
-            noise_texture(rng, 1024, (4, 16, 64, 256)),
+            room_texture(rng, 1024),
             mm_per_texel=3.0,
             contrast=0.45,
             stripes=float(rng.uniform(0, 0.2)),
@@ -449,7 +459,7 @@ def build_world(subject: Subject, rng: np.random.Generator) -> World:
         gid = scene.add(*box_mesh(centre, size))
         materials[gid] = Material(
             rng.uniform(0.1, 0.9, 3),
-            noise_texture(rng, 512, (4, 32, 128)),
+            room_texture(rng, 512),
             mm_per_texel=2.0,
             contrast=0.5,
         )

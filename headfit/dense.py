@@ -1,0 +1,548 @@
+"""Dense reconstruction: depth maps, their consistency filter, TSDF fusion into a mesh.
+
+Two depth back-ends, one contract:
+- CUDA (pycolmap built with CUDA): COLMAP's undistorter and PatchMatch stereo.
+- CPU (PyPI pycolmap): our own multi-view plane sweep, below.
+
+CPU plane sweep, per reference frame:
+1. undistort the frame to a pinhole image of `work_max_side` px (area-downscaled);
+2. fronto-parallel planes uniform in inverse depth between the depths of the sparse
+   points seen by the frame inside the region of interest (ROI: a sphere around the
+   point where the camera axes converge, i.e. the head the camera orbits);
+3. for each plane, warp `n_src` neighbour frames by the plane's homography and score
+   them with windowed NCC; the per-pixel cost is the mean of the best half of the
+   neighbours' costs (a neighbour that sees an occluder does not count);
+4. winner-take-all, then a parabola through the three costs around the minimum for
+   sub-plane depth; drop pixels with low NCC, no texture or outside the ROI.
+Then every depth map is checked against the others (a depth must agree with at
+least `min_consistent` other maps within `consistency_rel`), and the survivors are
+fused with Open3D's tensor VoxelBlockGrid TSDF into `mesh_raw.ply`.
+
+Depth maps are written one file per reference frame as they finish
+(`depth/NNNN.npz`): a rerun skips those, so a killed run resumes.
+
+Frames and units: depths and meshes are in SfM space (COLMAP's world frame and
+unit); image coordinates put pixel centres at +0.5 (COLMAP's SfM convention); OpenCV
+warps index pixels by their centres, hence the 0.5 shifts below.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from headfit.atomic import atomic_file, read_json, write_json
+from headfit.errors import HeadfitError, InputError
+from headfit.geometry import axes_convergence
+from headfit.log import get_logger
+
+log = get_logger()
+
+
+@dataclass(frozen=True)
+class DenseConfig:
+    """Options of the dense stage (config section `dense`)."""
+
+    backend: str = "auto"  # auto (CUDA PatchMatch when pycolmap has CUDA), cpu, cuda
+    work_max_side: int = 640  # depth maps at this long side (px)
+    n_refs: int = 60  # reference frames (evenly spaced over the registered ones)
+    n_src: int = 4  # neighbour frames per reference
+    min_angle_deg: float = 4.0  # neighbour baseline, as seen from the ROI centre
+    max_angle_deg: float = 25.0
+    preferred_angle_deg: float = 10.0
+    max_planes: int = 96
+    plane_step_px: float = 1.0  # disparity step between planes for the widest neighbour
+    window: int = 7  # NCC window (px, odd)
+    min_ncc: float = 0.5
+    min_texture: float = 1.5  # grey-level standard deviation in the window
+    roi_radius: float = 0.6  # ROI radius as a fraction of the median camera distance
+    consistency_rel: float = 0.004
+    min_consistent: int = 2
+    voxel_rel: float = 1.0 / 300.0  # TSDF voxel as a fraction of the camera distance
+    trunc_voxels: float = 4.0
+    min_weight: float = 3.0  # TSDF weight a surface needs to be extracted
+    threads: int = 1
+
+    def __post_init__(self) -> None:
+        if self.backend not in ("auto", "cpu", "cuda"):
+            raise HeadfitError(f"dense: backend must be auto, cpu or cuda, not {self.backend!r}")
+        if self.window % 2 == 0 or self.window < 3:
+            raise HeadfitError("dense: window must be odd and >= 3")
+        if self.n_src < 1 or self.n_refs < 2 or self.work_max_side < 64:
+            raise HeadfitError("dense: n_src >= 1, n_refs >= 2, work_max_side >= 64")
+
+
+# -- cameras ----------------------------------------------------------------------------
+@dataclass
+class View:
+    """One registered frame at working resolution, undistorted (pinhole)."""
+
+    name: str
+    K: np.ndarray  # (3, 3) pixels at working resolution, centres at +0.5
+    R: np.ndarray  # (3, 3) cam_from_world rotation, SfM space
+    t: np.ndarray  # (3,) SfM units
+    width: int
+    height: int
+    point_ids: np.ndarray  # 3D point ids this frame observes
+
+    @property
+    def centre(self) -> np.ndarray:
+        return -self.R.T @ self.t
+
+    @property
+    def axis(self) -> np.ndarray:
+        return self.R[2]
+
+
+def views_from_model(rec, work_max_side: int) -> tuple[list[View], Any]:
+    """Working-resolution pinhole views of every registered image, sorted by name."""
+    cam = next(iter(rec.cameras.values()))
+    scale = min(1.0, work_max_side / max(cam.width, cam.height))
+    w, h = round(cam.width * scale), round(cam.height * scale)
+    views = []
+    for im in sorted(rec.images.values(), key=lambda i: i.name):
+        if not im.has_pose:
+            continue
+        c = rec.cameras[im.camera_id]
+        f = c.mean_focal_length() * scale
+        K = np.array(
+            [[f, 0, c.principal_point_x * scale], [0, f, c.principal_point_y * scale], [0, 0, 1.0]]
+        )
+        m = im.cam_from_world().matrix()
+        pids = np.array([p.point3D_id for p in im.points2D if p.has_point3D()], dtype=np.int64)
+        views.append(View(im.name, K, m[:, :3].copy(), m[:, 3].copy(), w, h, pids))
+    return views, cam
+
+
+def undistort_maps(cam, view: View) -> tuple[np.ndarray, np.ndarray]:
+    """cv2.remap maps from the working pinhole image into the area-downscaled frame.
+
+    Both images index pixels by centre; the camera model works in continuous
+    coordinates (centre +0.5), scaled by the same factor as the frame."""
+    scale = view.width / cam.width
+    u, v = np.meshgrid(np.arange(view.width) + 0.5, np.arange(view.height) + 0.5)
+    x = (u - view.K[0, 2]) / view.K[0, 0]
+    y = (v - view.K[1, 2]) / view.K[1, 1]
+    img = cam.img_from_cam(np.stack([x.ravel(), y.ravel(), np.ones(x.size)], axis=1))
+    img = img.reshape(view.height, view.width, 2) * scale - 0.5
+    return img[..., 0].astype(np.float32), img[..., 1].astype(np.float32)
+
+
+def load_view_image(frames_dir: Path, cam, view: View, maps) -> np.ndarray:
+    """The undistorted grey frame at working resolution, float32 in [0, 255]."""
+    img = cv2.imread(str(frames_dir / view.name), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise InputError(frames_dir / view.name, "cannot read the frame")
+    if img.shape != (cam.height, cam.width):
+        raise InputError(frames_dir / view.name, f"size {img.shape[::-1]} is not the SfM camera's")
+    small = cv2.resize(img, (view.width, view.height), interpolation=cv2.INTER_AREA)
+    return cv2.remap(small, maps[0], maps[1], cv2.INTER_LINEAR).astype(np.float32)
+
+
+# -- region of interest and neighbours ----------------------------------------------------
+@dataclass(frozen=True)
+class Roi:
+    centre: np.ndarray  # (3,) SfM space
+    radius: float  # SfM units
+    camera_distance: float  # median camera distance to the centre
+
+
+def region_of_interest(views: list[View], radius_fraction: float) -> Roi:
+    centres = np.array([v.centre for v in views])
+    axes = np.array([v.axis for v in views])
+    centre = axes_convergence(centres, axes)
+    dist = float(np.median(np.linalg.norm(centres - centre, axis=1)))
+    return Roi(centre, radius_fraction * dist, dist)
+
+
+def pick_references(n_views: int, n_refs: int) -> list[int]:
+    if n_views <= n_refs:
+        return list(range(n_views))
+    return sorted({int(round(x)) for x in np.linspace(0, n_views - 1, n_refs)})
+
+
+def pick_sources(views: list[View], ref: int, roi: Roi, cfg: DenseConfig) -> list[int]:
+    """Neighbours whose viewing angle to the ROI centre differs by min..max degrees,
+    nearest the preferred angle first, spread over both sides of the reference."""
+    d = np.array([v.centre - roi.centre for v in views])
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    ang = np.degrees(np.arccos(np.clip(d @ d[ref], -1, 1)))
+    ok = np.flatnonzero((ang >= cfg.min_angle_deg) & (ang <= cfg.max_angle_deg))
+    ok = ok[ok != ref]
+    # Side of the reference each candidate lies on (sign along the baseline direction).
+    order = ok[np.argsort(np.abs(ang[ok] - cfg.preferred_angle_deg), kind="stable")]
+    if len(order) == 0:
+        return []
+    side_axis = d[order[0]] - d[ref]
+    sides = np.sign((d[order] - d[ref]) @ side_axis)
+    chosen: list[int] = []
+    for want in (1, -1):  # alternate sides so that occlusions differ between neighbours
+        chosen += [int(i) for i, s in zip(order, sides, strict=False) if s == want][
+            : (cfg.n_src + 1) // 2
+        ]
+    if len(chosen) < cfg.n_src:
+        chosen += [int(i) for i in order if int(i) not in chosen][: cfg.n_src - len(chosen)]
+    return chosen[: cfg.n_src]
+
+
+def depth_range(view: View, points3d: dict[int, np.ndarray], roi: Roi) -> tuple[float, float]:
+    """Near and far depth for the sweep: the frame's sparse points inside the ROI,
+    or, without enough of them, the ROI sphere along the optical axis."""
+    pts = np.array([points3d[i] for i in view.point_ids if i in points3d]).reshape(-1, 3)
+    if len(pts):
+        pts = pts[np.linalg.norm(pts - roi.centre, axis=1) < roi.radius]
+    if len(pts) >= 20:
+        z = (pts @ view.R.T + view.t)[:, 2]
+        near, far = np.percentile(z, [1, 99])
+        margin = 0.1 * (far - near) + 0.02 * roi.radius
+        near, far = near - margin, far + margin
+    else:
+        zc = (view.R @ roi.centre + view.t)[2]
+        near, far = zc - roi.radius, zc + roi.radius
+    near = max(near, 0.05 * roi.camera_distance)
+    return float(near), float(far)
+
+
+# -- plane sweep ------------------------------------------------------------------------
+def _box(img: np.ndarray, w: int) -> np.ndarray:
+    return cv2.boxFilter(img, cv2.CV_32F, (w, w), borderType=cv2.BORDER_REFLECT)
+
+
+def _shift(H: np.ndarray) -> np.ndarray:
+    """A homography between +0.5-centred coordinates, re-expressed on pixel indices."""
+    T = np.array([[1, 0, 0.5], [0, 1, 0.5], [0, 0, 1.0]])
+    Ti = np.array([[1, 0, -0.5], [0, 1, -0.5], [0, 0, 1.0]])
+    return Ti @ H @ T
+
+
+def plane_sweep(
+    ref: View,
+    ref_img: np.ndarray,
+    srcs: list[tuple[View, np.ndarray]],
+    near: float,
+    far: float,
+    cfg: DenseConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Depth (SfM units, 0 = none) and best NCC per pixel of the reference frame."""
+    w = cfg.window
+    h_, w_ = ref_img.shape
+    mu_r = _box(ref_img, w)
+    var_r = np.maximum(_box(ref_img * ref_img, w) - mu_r * mu_r, 0)
+    sd_r = np.sqrt(var_r)
+    Kr_inv = np.linalg.inv(ref.K)
+    rel = []
+    max_base = 0.0
+    for src, img in srcs:
+        R = src.R @ ref.R.T
+        t = src.t - R @ ref.t
+        rel.append((src, img, R, t))
+        max_base = max(max_base, float(np.linalg.norm(t)))
+    f = ref.K[0, 0]
+    span_px = f * max_base * (1 / near - 1 / far)
+    n_planes = int(np.clip(math.ceil(span_px / cfg.plane_step_px), 16, cfg.max_planes))
+    inv_d = np.linspace(1 / near, 1 / far, n_planes)
+    n_keep = max(1, (len(srcs) + 1) // 2)
+    cost = np.empty((n_planes, h_, w_), np.float32)
+    e3 = np.array([0.0, 0.0, 1.0])
+    for k, inv in enumerate(inv_d):
+        per_src = np.empty((len(rel), h_, w_), np.float32)
+        for j, (src, img, R, t) in enumerate(rel):
+            H = src.K @ (R + np.outer(t, e3) * inv) @ Kr_inv  # ref pixel -> src pixel
+            warped = cv2.warpPerspective(
+                img,
+                _shift(H),
+                (w_, h_),
+                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=-1000.0,
+            )
+            mu_s = _box(warped, w)
+            var_s = np.maximum(_box(warped * warped, w) - mu_s * mu_s, 0)
+            cov = _box(warped * ref_img, w) - mu_s * mu_r
+            ncc = cov / np.sqrt(var_r * var_s + 1e-6)
+            # Out-of-image samples (-1000) make var_s huge: NCC ~ 0, cost ~ 1.
+            per_src[j] = 1.0 - np.clip(ncc, -1, 1)
+        if n_keep < len(rel):
+            per_src.partition(n_keep - 1, axis=0)
+        cost[k] = per_src[:n_keep].mean(0)
+    best = np.argmin(cost, axis=0)
+    rows, cols = np.indices(best.shape)
+    c0 = cost[best, rows, cols]
+    inner = (best > 0) & (best < n_planes - 1)
+    bm, bp = np.clip(best - 1, 0, n_planes - 1), np.clip(best + 1, 0, n_planes - 1)
+    cm, cp = cost[bm, rows, cols], cost[bp, rows, cols]
+    denom = cm - 2 * c0 + cp
+    offset = np.where(inner & (denom > 1e-6), 0.5 * (cm - cp) / np.maximum(denom, 1e-6), 0.0)
+    step = inv_d[1] - inv_d[0]
+    inv_best = inv_d[best] + np.clip(offset, -0.5, 0.5) * step
+    depth = (1.0 / inv_best).astype(np.float32)
+    ncc = 1.0 - c0
+    valid = inner & (ncc >= cfg.min_ncc) & (sd_r >= cfg.min_texture)
+    depth[~valid] = 0
+    return depth, ncc.astype(np.float32)
+
+
+def mask_roi(depth: np.ndarray, view: View, roi: Roi) -> np.ndarray:
+    """Zero the depths whose 3D point falls outside the ROI sphere."""
+    pts = backproject(depth, view)
+    out = depth.copy()
+    far = np.linalg.norm(pts - roi.centre, axis=-1) > roi.radius
+    out[far] = 0
+    return out
+
+
+def backproject(depth: np.ndarray, view: View) -> np.ndarray:
+    """(H, W, 3) SfM-space points of a depth map (zeros where depth is 0)."""
+    u, v = np.meshgrid(np.arange(view.width) + 0.5, np.arange(view.height) + 0.5)
+    rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(view.K).T
+    pc = rays * depth[..., None]
+    return (pc - view.t) @ view.R  # R^T (x - t), applied to row vectors
+
+
+# -- consistency filter and fusion --------------------------------------------------------
+def consistency_filter(
+    depths: dict[int, np.ndarray], views: list[View], roi: Roi, cfg: DenseConfig
+) -> dict[int, np.ndarray]:
+    """Keep a depth only where `min_consistent` other maps see the same surface."""
+    refs = sorted(depths)
+    out = {}
+    d_dirs = {
+        r: (views[r].centre - roi.centre) / np.linalg.norm(views[r].centre - roi.centre)
+        for r in refs
+    }
+    for r in refs:
+        d = depths[r]
+        pts = backproject(d, views[r]).reshape(-1, 3)
+        has = d.ravel() > 0
+        count = np.zeros(has.shape, np.int32)
+        for o in refs:
+            if o == r:
+                continue
+            ang = np.degrees(np.arccos(np.clip(d_dirs[r] @ d_dirs[o], -1, 1)))
+            if ang > 2 * cfg.max_angle_deg:
+                continue
+            vo = views[o]
+            pc = pts[has] @ vo.R.T + vo.t
+            z = pc[:, 2]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                uv = pc[:, :2] / z[:, None] * [vo.K[0, 0], vo.K[1, 1]] + [vo.K[0, 2], vo.K[1, 2]]
+            ui = np.floor(uv[:, 0]).astype(np.int64)
+            vi = np.floor(uv[:, 1]).astype(np.int64)
+            inside = (z > 0) & (ui >= 0) & (ui < vo.width) & (vi >= 0) & (vi < vo.height)
+            zo = np.zeros_like(z)
+            zo[inside] = depths[o][vi[inside], ui[inside]]
+            ok = inside & (zo > 0) & (np.abs(zo - z) <= cfg.consistency_rel * z)
+            idx = np.flatnonzero(has)
+            count[idx[ok]] += 1
+        keep = (count >= cfg.min_consistent).reshape(d.shape)
+        out[r] = np.where(keep, d, 0).astype(np.float32)
+    return out
+
+
+def fuse_tsdf(
+    depths: dict[int, np.ndarray],
+    images: dict[int, np.ndarray],
+    views: list[View],
+    roi: Roi,
+    cfg: DenseConfig,
+):
+    """TSDF-fuse the filtered depth maps: (vertices, faces) in SfM space."""
+    import open3d as o3d
+    import open3d.core as o3c
+
+    voxel = cfg.voxel_rel * roi.camera_distance
+    vbg = o3d.t.geometry.VoxelBlockGrid(
+        attr_names=("tsdf", "weight", "color"),
+        attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
+        attr_channels=((1), (1), (3)),
+        voxel_size=voxel,
+        block_resolution=8,
+        block_count=50000,
+        device=o3c.Device("CPU:0"),
+    )
+    depth_max = roi.camera_distance + 1.2 * roi.radius
+    for r in sorted(depths):
+        v = views[r]
+        depth = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(depths[r])))
+        grey = np.ascontiguousarray(images[r] / 255.0, dtype=np.float32)
+        colour = o3d.t.geometry.Image(o3c.Tensor(np.repeat(grey[..., None], 3, axis=2)))
+        # Open3D's pinhole model puts pixel centres at integer coordinates.
+        K = v.K.copy()
+        K[0, 2] -= 0.5
+        K[1, 2] -= 0.5
+        intr = o3c.Tensor(K, o3c.float64)
+        extr = o3c.Tensor(np.vstack([np.c_[v.R, v.t], [0, 0, 0, 1]]), o3c.float64)
+        blocks = vbg.compute_unique_block_coordinates(
+            depth,
+            intr,
+            extr,
+            depth_scale=1.0,
+            depth_max=depth_max,
+            trunc_voxel_multiplier=cfg.trunc_voxels,
+        )
+        vbg.integrate(blocks, depth, colour, intr, extr, 1.0, depth_max, cfg.trunc_voxels)
+    mesh = vbg.extract_triangle_mesh(weight_threshold=cfg.min_weight).to_legacy()
+    return np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+
+
+# -- stage ------------------------------------------------------------------------------
+def _depth_file(out_dir: Path, name: str) -> Path:
+    return out_dir / "depth" / (Path(name).stem + ".npz")
+
+
+def save_depth(path: Path, depth: np.ndarray, ncc: np.ndarray, view: View) -> None:
+    with atomic_file(path, ".npz") as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(
+                fh, depth=depth, ncc=ncc.astype(np.float16), K=view.K, R=view.R, t=view.t
+            )
+
+
+def compute_depth_maps(
+    frames_dir: Path, out_dir: Path, rec, cfg: DenseConfig
+) -> tuple[list[View], Roi, dict[int, np.ndarray], dict[int, np.ndarray], int]:
+    """Plane-sweep depth maps for the reference frames (resuming finished ones)."""
+    views, cam = views_from_model(rec, cfg.work_max_side)
+    if len(views) < 3:
+        raise HeadfitError(f"{frames_dir}: {len(views)} registered frames, dense needs 3")
+    roi = region_of_interest(views, cfg.roi_radius)
+    points3d = {int(i): np.asarray(p.xyz) for i, p in rec.points3D.items()}
+    refs = pick_references(len(views), cfg.n_refs)
+    maps = undistort_maps(cam, views[0])  # one camera for the whole video
+    cache: dict[int, np.ndarray] = {}
+
+    def image(i: int) -> np.ndarray:
+        if i not in cache:
+            cache[i] = load_view_image(frames_dir, cam, views[i], maps)
+        return cache[i]
+
+    plan = {r: pick_sources(views, r, roi, cfg) for r in refs}
+    for r in plan:  # load images up front: the threads below only read the cache
+        image(r)
+        for s in plan[r]:
+            image(s)
+    computed = 0
+
+    def one(r: int) -> np.ndarray:
+        path = _depth_file(out_dir, views[r].name)
+        if path.is_file():
+            with np.load(path) as z:
+                return z["depth"]
+        srcs = plan[r]
+        if not srcs:
+            log.warning("dense: %s has no neighbour in range; skipped", views[r].name)
+            return np.zeros((views[r].height, views[r].width), np.float32)
+        near, far = depth_range(views[r], points3d, roi)
+        depth, ncc = plane_sweep(
+            views[r], image(r), [(views[s], image(s)) for s in srcs], near, far, cfg
+        )
+        depth = mask_roi(depth, views[r], roi)
+        save_depth(path, depth, ncc, views[r])
+        return depth
+
+    todo = [r for r in refs if not _depth_file(out_dir, views[r].name).is_file()]
+    computed = len(todo)
+    log.info(
+        "dense: %d reference frames (%d to compute), ROI radius %.3g",
+        len(refs),
+        computed,
+        roi.radius,
+    )
+    (out_dir / "depth").mkdir(parents=True, exist_ok=True)
+    cv2.setNumThreads(1)  # parallel over frames instead
+    with ThreadPoolExecutor(max_workers=max(1, cfg.threads)) as pool:
+        depths = dict(zip(refs, pool.map(one, refs), strict=False))
+    images = {r: image(r) for r in refs}
+    return views, roi, depths, images, computed
+
+
+def _write_points(path: Path, pts: np.ndarray, grey: np.ndarray) -> None:
+    from headfit.meshio import write_ply
+
+    col = np.repeat(np.clip(grey, 0, 255).astype(np.uint8)[:, None], 3, axis=1)
+    write_ply(path, pts, np.zeros((0, 3), np.int32), colors=col)
+
+
+def run(
+    frames_dir: Path | str,
+    sfm_dir: Path | str,
+    out_dir: Path | str,
+    cfg: DenseConfig,
+    ground_truth: Path | str | None = None,
+) -> dict[str, Any]:
+    """Depth maps, `fused.ply` and `mesh_raw.ply` for one video; returns the summary."""
+    import pycolmap
+
+    from headfit.meshio import write_ply
+    from headfit.sfm import load_model
+
+    frames_dir, sfm_dir, out_dir = Path(frames_dir), Path(sfm_dir), Path(out_dir)
+    rec = load_model(sfm_dir)
+    backend = cfg.backend
+    if backend == "auto":
+        backend = "cuda" if pycolmap.has_cuda else "cpu"
+    if backend == "cuda" and not pycolmap.has_cuda:
+        raise HeadfitError("dense: backend 'cuda' needs pycolmap built with CUDA (pycolmap-cuda12)")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    if backend == "cuda":
+        from headfit.dense_cuda import patch_match_depths
+
+        views, roi, depths, images, computed = patch_match_depths(frames_dir, out_dir, rec, cfg)
+    else:
+        views, roi, depths, images, computed = compute_depth_maps(frames_dir, out_dir, rec, cfg)
+    t_depth = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    filtered = consistency_filter(depths, views, roi, cfg)
+    t_filter = time.perf_counter() - t0
+    n_raw = int(sum((d > 0).sum() for d in depths.values()))
+    n_kept = int(sum((d > 0).sum() for d in filtered.values()))
+    if n_kept < 1000:
+        raise HeadfitError(
+            f"{frames_dir}: only {n_kept} consistent depth samples in {len(depths)} depth maps: "
+            "the frames lack texture or the camera poses are wrong"
+        )
+    pts = np.concatenate([backproject(filtered[r], views[r])[filtered[r] > 0] for r in filtered])
+    grey = np.concatenate([images[r][filtered[r] > 0] for r in filtered])
+    _write_points(out_dir / "fused.ply", pts, grey)
+    t0 = time.perf_counter()
+    verts, faces = fuse_tsdf(filtered, images, views, roi, cfg)
+    t_fuse = time.perf_counter() - t0
+    if len(faces) == 0:
+        raise HeadfitError(f"{frames_dir}: TSDF fusion produced an empty mesh")
+    write_ply(out_dir / "mesh_raw.ply", verts, faces)
+    summary: dict[str, Any] = {
+        "backend": backend,
+        "n_depth_maps": len(depths),
+        "depth_maps_computed": computed,
+        "depth_samples": n_raw,
+        "consistent_samples": n_kept,
+        "consistent_fraction": round(n_kept / max(n_raw, 1), 4),
+        "roi_centre": [round(float(x), 6) for x in roi.centre],
+        "roi_radius": round(roi.radius, 6),
+        "voxel_size": round(cfg.voxel_rel * roi.camera_distance, 8),
+        "mesh_raw_vertices": len(verts),
+        "mesh_raw_faces": len(faces),
+        "timings": {
+            "depth_s": round(t_depth, 2),
+            "filter_s": round(t_filter, 2),
+            "fusion_s": round(t_fuse, 2),
+        },
+        "config": asdict(cfg),
+    }
+    if ground_truth:
+        from headfit.recon_truth import reconstruction_poses, surface_errors, truth_similarity
+
+        meta = read_json(frames_dir.parent / "frames.json")
+        sim = truth_similarity(reconstruction_poses(rec), meta, ground_truth)
+        summary["truth_mesh_raw"] = surface_errors(verts, faces, sim, ground_truth)
+    write_json(out_dir / "summary.json", summary)
+    log.info("dense: %d/%d consistent samples, mesh %d faces", n_kept, n_raw, len(faces))
+    return summary

@@ -1,0 +1,123 @@
+"""The generic reconstruction G: `mesh_raw.ply` filtered with pymeshlab (the paper's 3.2).
+
+Keep the largest connected component (head, neck and torso are always the
+largest), remove faces with an edge longer than `max_edge_factor` times the median
+edge (TSDF bridges over holes and stray sheets), keep the largest component again
+(the removal can split it), smooth (`smooth_iterations` Laplacian steps). SfM space
+in, SfM space out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from headfit.atomic import write_json
+from headfit.errors import HeadfitError, InputError
+from headfit.log import get_logger
+from headfit.meshio import read_mesh, write_ply
+
+log = get_logger()
+
+
+@dataclass(frozen=True)
+class MeshConfig:
+    """Options of the mesh stage (config section `mesh`)."""
+
+    max_edge_factor: float = 4.0
+    smooth_iterations: int = 5
+    min_faces: int = 2000  # a G with fewer faces is an error, not a head
+
+    def __post_init__(self) -> None:
+        if self.max_edge_factor <= 1 or self.smooth_iterations < 0 or self.min_faces < 1:
+            raise HeadfitError("mesh: max_edge_factor > 1, smooth_iterations >= 0, min_faces >= 1")
+
+
+def _keep_largest(ms) -> None:
+    # Components below 99.9% of the largest one's face count: all but the largest.
+    ms.compute_selection_by_small_disconnected_components_per_face(nbfaceratio=0.999)
+    ms.meshing_remove_selected_vertices_and_faces()
+    ms.meshing_remove_unreferenced_vertices()
+
+
+def median_edge(vertices: np.ndarray, faces: np.ndarray) -> float:
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    return float(np.median(np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1)))
+
+
+def filter_mesh(vertices: np.ndarray, faces: np.ndarray, cfg: MeshConfig):
+    """(vertices, faces, stats) of G from a raw mesh (any frame and unit)."""
+    import pymeshlab
+
+    if len(faces) == 0:
+        raise HeadfitError("the raw mesh has no faces")
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int32)))
+    ms.meshing_remove_duplicate_vertices()
+    _keep_largest(ms)
+    m = ms.current_mesh()
+    med = median_edge(m.vertex_matrix(), m.face_matrix())
+    ms.compute_selection_by_edge_length(threshold=float(cfg.max_edge_factor * med))
+    n_long = ms.current_mesh().selected_face_number()
+    ms.meshing_remove_selected_faces()
+    ms.meshing_remove_unreferenced_vertices()
+    if ms.current_mesh().face_number() == 0:
+        raise HeadfitError("no face left after removing long edges")
+    _keep_largest(ms)
+    if cfg.smooth_iterations:
+        ms.apply_coord_laplacian_smoothing(
+            stepsmoothnum=cfg.smooth_iterations, cotangentweight=False
+        )
+    m = ms.current_mesh()
+    stats = {
+        "input_faces": int(len(faces)),
+        "median_edge": med,
+        "long_edge_faces_removed": int(n_long),
+        "faces": int(m.face_number()),
+        "vertices": int(m.vertex_number()),
+    }
+    return m.vertex_matrix().copy(), m.face_matrix().copy(), stats
+
+
+def run(
+    mesh_raw: Path | str,
+    out: Path | str,
+    cfg: MeshConfig,
+    sfm_dir: Path | str | None = None,
+    frames_meta: Path | str | None = None,
+    ground_truth: Path | str | None = None,
+) -> dict[str, Any]:
+    """Write G (`mesh/G.ply`) and `mesh/summary.json`."""
+    mesh_raw, out = Path(mesh_raw), Path(out)
+    v, f = read_mesh(mesh_raw)
+    try:
+        gv, gf, stats = filter_mesh(v, f, cfg)
+    except HeadfitError as exc:
+        raise InputError(mesh_raw, str(exc)) from exc
+    if len(gf) < cfg.min_faces:
+        raise InputError(
+            mesh_raw,
+            f"G has {len(gf)} faces after filtering (min_faces {cfg.min_faces}): "
+            "the reconstruction is empty or tiny",
+        )
+    write_ply(out, gv, gf)
+    summary: dict[str, Any] = {**stats, "config": asdict(cfg)}
+    if ground_truth and sfm_dir and frames_meta:
+        from headfit.atomic import read_json
+        from headfit.recon_truth import reconstruction_poses, surface_errors, truth_similarity
+        from headfit.sfm import load_model
+
+        sim = truth_similarity(
+            reconstruction_poses(load_model(sfm_dir)), read_json(frames_meta), ground_truth
+        )
+        summary["truth"] = surface_errors(gv, gf, sim, ground_truth)
+    write_json(out.parent / "summary.json", summary)
+    log.info(
+        "mesh: G has %d faces (%d long-edge faces removed)",
+        len(gf),
+        stats["long_edge_faces_removed"],
+    )
+    return summary

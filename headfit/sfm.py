@@ -1,0 +1,373 @@
+"""Structure from motion with pycolmap: SIFT, sequential + loop-closing matching, mapping.
+
+Inputs: `frames/` and `frames.json` (the frames stage). Outputs in `sfm/`:
+`database.db` (features and matches: the resume point), `model/` (COLMAP binary
+model of the largest reconstruction, in SfM space: COLMAP's world frame, unknown
+scale), `summary.json`.
+
+Loop closing never uses COLMAP's loop detection: it needs a vocabulary tree that
+COLMAP downloads, and offline it aborts the whole process. Instead every k-th frame
+is matched exhaustively with the others of that subset, which closes a 360-degree
+orbit just as well for a video.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from headfit.atomic import atomic_dir, read_json, remove, write_json
+from headfit.errors import HeadfitError, InputError
+from headfit.log import get_logger
+
+log = get_logger()
+
+
+@dataclass(frozen=True)
+class SfmConfig:
+    """Options of the sfm stage (config section `sfm`)."""
+
+    max_image_size: int = 1024  # SIFT runs on frames downscaled to this long side (px)
+    max_num_features: int = 4096
+    first_octave: int = 0  # COLMAP default -1 doubles the image first: 4x the work
+    focal_factor: float = 0.8  # initial focal = factor * long side, without metadata
+    overlap: int = 10  # sequential matching: each frame with the next `overlap`
+    loop_every: int = 10  # loop closing: exhaustive among every k-th frame (0: off)
+    mapper: str = "incremental"  # or "global" (GLOMAP in COLMAP); see the README
+    ba_global_ratio: float = 1.6  # incremental: global BA when the model grew by 60%
+    min_registered_fraction: float = 0.5
+    seed: int = 0
+    threads: int = 1
+
+    def __post_init__(self) -> None:
+        if self.mapper not in ("global", "incremental"):
+            raise HeadfitError(
+                f"sfm: mapper must be 'global' or 'incremental', not {self.mapper!r}"
+            )
+        if not 0.0 < self.min_registered_fraction <= 1.0:
+            raise HeadfitError("sfm: min_registered_fraction must be in (0, 1]")
+        if self.overlap < 1 or self.max_image_size < 64 or self.focal_factor <= 0:
+            raise HeadfitError("sfm: overlap >= 1, max_image_size >= 64, focal_factor > 0")
+
+
+def _device():
+    import pycolmap
+
+    return pycolmap.Device.cuda if pycolmap.has_cuda else pycolmap.Device.cpu
+
+
+def frame_names(frames_dir: Path, meta: dict[str, Any]) -> list[str]:
+    names = [f["file"] for f in meta["frames"]]
+    missing = [n for n in names if not (frames_dir / n).is_file()]
+    if missing:
+        raise InputError(frames_dir, f"{len(missing)} frames listed in frames.json are missing")
+    return names
+
+
+def _initial_camera(meta: dict[str, Any], cfg: SfmConfig) -> str:
+    """SIMPLE_RADIAL parameters "f,cx,cy,k" for the one camera of the video."""
+    w, h = meta["frames"][0]["width"], meta["frames"][0]["height"]
+    f = None
+    f35 = meta.get("focal_35mm")  # EXIF FocalLengthIn35mmFilm when the frames have it
+    if f35:
+        f = float(f35) / 36.0 * max(w, h)
+    if f is None:
+        f = cfg.focal_factor * max(w, h)
+    return f"{f:.3f},{w / 2:.3f},{h / 2:.3f},0"
+
+
+def extract(db_path: Path, frames_dir: Path, names: list[str], meta: dict, cfg: SfmConfig) -> int:
+    """SIFT for every frame not yet in the database; returns how many were extracted now."""
+    import pycolmap
+
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        done = {
+            im.name
+            for im in db.read_all_images()
+            if db.exists_keypoints(im.image_id) and db.exists_descriptors(im.image_id)
+        }
+        camera_ids = [c.camera_id for c in db.read_all_cameras()]
+    finally:
+        db.close()
+    todo = [n for n in names if n not in done]
+    if not todo:
+        log.info("features: all %d frames already in %s", len(names), db_path)
+        return 0
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = "SIMPLE_RADIAL"
+    reader.camera_params = _initial_camera(meta, cfg)
+    if camera_ids:  # a resumed run: keep the one shared camera
+        reader.existing_camera_id = camera_ids[0]
+    ext = pycolmap.FeatureExtractionOptions()
+    ext.max_image_size = cfg.max_image_size
+    ext.num_threads = cfg.threads
+    ext.use_gpu = bool(pycolmap.has_cuda)
+    ext.sift.max_num_features = cfg.max_num_features
+    ext.sift.first_octave = cfg.first_octave
+    log.info("features: extracting %d of %d frames", len(todo), len(names))
+    pycolmap.extract_features(
+        str(db_path),
+        str(frames_dir),
+        image_names=todo,
+        camera_mode=pycolmap.CameraMode.SINGLE,
+        reader_options=reader,
+        extraction_options=ext,
+        device=_device(),
+    )
+    return len(todo)
+
+
+def loop_pairs(names: list[str], every: int, overlap: int) -> list[tuple[str, str]]:
+    """Exhaustive pairs among every `every`-th frame, minus those sequential matching covers."""
+    if every <= 0:
+        return []
+    idx = list(range(0, len(names), every))
+    return [(names[i], names[j]) for i, j in itertools.combinations(idx, 2) if j - i > overlap]
+
+
+def match(db_path: Path, names: list[str], cfg: SfmConfig, work: Path) -> None:
+    """Sequential and loop-closing matching; COLMAP skips pairs already in the database."""
+    import pycolmap
+
+    mopt = pycolmap.FeatureMatchingOptions()
+    mopt.num_threads = cfg.threads
+    mopt.use_gpu = bool(pycolmap.has_cuda)
+    seq = pycolmap.SequentialPairingOptions()
+    seq.overlap = cfg.overlap
+    seq.quadratic_overlap = False  # True pairs frames 1, 2, 4, 8 ... apart
+    seq.loop_detection = False  # never: it downloads a vocabulary tree, then aborts offline
+    seq.num_threads = cfg.threads
+    verify = pycolmap.TwoViewGeometryOptions()
+    verify.ransac.random_seed = cfg.seed
+    t0 = time.perf_counter()
+    pycolmap.match_sequential(
+        str(db_path),
+        matching_options=mopt,
+        pairing_options=seq,
+        verification_options=verify,
+        device=_device(),
+    )
+    log.info("matching: sequential in %.1f s", time.perf_counter() - t0)
+    pairs = loop_pairs(names, cfg.loop_every, cfg.overlap)
+    if pairs:
+        pair_file = work / "loop_pairs.txt"
+        pair_file.write_text("".join(f"{a} {b}\n" for a, b in pairs))
+        imp = pycolmap.ImportedPairingOptions()
+        imp.match_list_path = str(pair_file)
+        t0 = time.perf_counter()
+        pycolmap.match_image_pairs(
+            str(db_path),
+            matching_options=mopt,
+            pairing_options=imp,
+            verification_options=verify,
+            device=_device(),
+        )
+        log.info("matching: %d loop pairs in %.1f s", len(pairs), time.perf_counter() - t0)
+
+
+def _map(db_path: Path, frames_dir: Path, out: Path, cfg: SfmConfig, mapper: str) -> dict:
+    import pycolmap
+
+    if mapper == "global":
+        opt = pycolmap.GlobalPipelineOptions()
+        opt.num_threads = cfg.threads
+        opt.random_seed = cfg.seed
+        opt.mapper.num_threads = cfg.threads
+        opt.mapper.random_seed = cfg.seed
+        opt.mapper.rotation_averaging.random_seed = cfg.seed
+        opt.mapper.global_positioning.random_seed = cfg.seed
+        opt.mapper.retriangulation.random_seed = cfg.seed
+        if not pycolmap.has_cuda:
+            opt.mapper.global_positioning.use_gpu = False
+            opt.mapper.bundle_adjustment.ceres.use_gpu = False
+        return pycolmap.global_mapping(str(db_path), str(frames_dir), str(out), opt)
+    opt = pycolmap.IncrementalPipelineOptions()
+    opt.num_threads = cfg.threads
+    opt.random_seed = cfg.seed
+    opt.mapper.num_threads = cfg.threads
+    opt.mapper.random_seed = cfg.seed
+    opt.extract_colors = False  # re-reads every frame; nothing downstream uses the colours
+    # A video's frames form a chain: global bundle adjustment less often than COLMAP's
+    # default (every 10% of growth) keeps the accuracy at a fraction of the time.
+    opt.ba_global_frames_ratio = cfg.ba_global_ratio
+    opt.ba_global_points_ratio = cfg.ba_global_ratio
+    opt.ba_global_max_refinements = 2
+    opt.mapper.ba_global_ignore_redundant_points3D = True
+    return pycolmap.incremental_mapping(str(db_path), str(frames_dir), str(out), opt)
+
+
+def reconstruct(db_path: Path, frames_dir: Path, n_frames: int, cfg: SfmConfig, work: Path):
+    """The largest reconstruction, with the mapper that produced it and the model sizes."""
+    tried: list[dict[str, Any]] = []
+    best = None
+    order = [cfg.mapper] + [m for m in ("global", "incremental") if m != cfg.mapper]
+    for mapper in order:
+        out = work / f"mapping_{mapper}"
+        out.mkdir(parents=True, exist_ok=True)
+        t0 = time.perf_counter()
+        try:
+            models = _map(db_path, frames_dir, out, cfg, mapper)
+        except Exception as exc:  # a mapper failure is a reason to try the other one
+            log.warning("mapping: %s mapper failed: %s", mapper, exc)
+            models = {}
+        sizes = sorted((r.num_reg_images() for r in models.values()), reverse=True)
+        tried.append(
+            {"mapper": mapper, "seconds": round(time.perf_counter() - t0, 2), "models": sizes}
+        )
+        log.info("mapping: %s gave models of %s registered frames", mapper, sizes or "no")
+        if models:
+            rec = max(models.values(), key=lambda r: r.num_reg_images())
+            if best is None or rec.num_reg_images() > best[0].num_reg_images():
+                best = (rec, mapper, sizes)
+            if rec.num_reg_images() >= cfg.min_registered_fraction * n_frames:
+                break
+    return best, tried
+
+
+def reprojection_errors(rec) -> np.ndarray:
+    """Per-observation reprojection errors (px) of a pycolmap Reconstruction."""
+    errs = [p.error for p in rec.points3D.values()]
+    return np.asarray(errs, dtype=np.float64)
+
+
+def run(
+    frames_dir: Path | str,
+    out_dir: Path | str,
+    cfg: SfmConfig,
+    video: str = "",
+    ground_truth: Path | str | None = None,
+    stop_after: str = "",
+) -> dict[str, Any]:
+    """Run (or resume) SfM for one video; returns the summary written to summary.json.
+
+    `stop_after` ("features" or "matches") ends the run early, leaving the database
+    for a later run to resume (and lets a cluster split the steps over jobs).
+    """
+    import pycolmap
+
+    frames_dir, out_dir = Path(frames_dir), Path(out_dir)
+    name = video or str(frames_dir)
+    meta = read_json(frames_dir.parent / "frames.json")
+    names = frame_names(frames_dir, meta)
+    if len(names) < 3:
+        raise InputError(frames_dir, f"{len(names)} frames: SfM needs at least 3")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    pycolmap.set_random_seed(cfg.seed)
+    db_path = out_dir / "database.db"
+    timings: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+    n_new = extract(db_path, frames_dir, names, meta, cfg)
+    timings["features_s"] = round(time.perf_counter() - t0, 2)
+    n_kp = _keypoint_counts(db_path)
+    if np.median(n_kp) < 50:
+        raise HeadfitError(
+            f"{name}: median {int(np.median(n_kp))} SIFT features per frame: the frames have "
+            "too little texture (blurred, over-exposed or blank) for SfM"
+        )
+    if stop_after == "features":
+        return {"stopped_after": "features", "features_extracted": n_new}
+
+    with tempfile.TemporaryDirectory(prefix=".sfm.", dir=out_dir) as tmp:
+        work = Path(tmp)
+        t0 = time.perf_counter()
+        match(db_path, names, cfg, work)
+        timings["matching_s"] = round(time.perf_counter() - t0, 2)
+        if stop_after == "matches":
+            return {"stopped_after": "matches", "features_extracted": n_new}
+        t0 = time.perf_counter()
+        best, tried = reconstruct(db_path, frames_dir, len(names), cfg, work)
+        timings["mapping_s"] = round(time.perf_counter() - t0, 2)
+        if best is None:
+            raise HeadfitError(f"{name}: SfM registered no frames (no reconstruction)")
+        rec, mapper, sizes = best
+        n_reg = rec.num_reg_images()
+        fraction = n_reg / len(names)
+        if len(sizes) > 1 and sizes[1] >= 3:
+            log.warning(
+                "%s: the frames split into %d models (%s registered frames); keeping the largest",
+                name,
+                len(sizes),
+                sizes,
+            )
+        if fraction < cfg.min_registered_fraction:
+            raise HeadfitError(
+                f"{name}: SfM registered {n_reg} of {len(names)} frames ({fraction:.0%}), "
+                f"below min_registered_fraction {cfg.min_registered_fraction:.0%}"
+            )
+        with atomic_dir(out_dir / "model") as model_tmp:
+            rec.write_binary(str(model_tmp))
+
+    errs = reprojection_errors(rec)
+    cam = next(iter(rec.cameras.values()))
+    summary: dict[str, Any] = {
+        "video": name,
+        "n_frames": len(names),
+        "registered": n_reg,
+        "registered_fraction": round(fraction, 4),
+        "n_models": len(sizes),
+        "model_sizes": sizes,
+        "mapper": mapper,
+        "mapping_attempts": tried,
+        "points3d": rec.num_points3D(),
+        "reprojection_error_px": round(float(errs.mean()), 4) if len(errs) else None,
+        "camera": {
+            "model": cam.model.name,
+            "width": cam.width,
+            "height": cam.height,
+            "params": [round(float(p), 6) for p in cam.params],
+        },
+        "features_extracted": n_new,
+        "median_features": int(np.median(n_kp)),
+        "timings": timings,
+        "config": asdict(cfg),
+        "cuda": bool(pycolmap.has_cuda),
+    }
+    if ground_truth:
+        from headfit.recon_truth import camera_errors
+
+        summary["truth"] = camera_errors(rec, meta, ground_truth)
+    write_json(out_dir / "summary.json", summary)
+    log.info(
+        "%s: registered %d/%d frames, %d points, reprojection %.2f px",
+        name,
+        n_reg,
+        len(names),
+        rec.num_points3D(),
+        summary["reprojection_error_px"] or math.nan,
+    )
+    return summary
+
+
+def _keypoint_counts(db_path: Path) -> np.ndarray:
+    import pycolmap
+
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        return np.array([db.num_keypoints_for_image(im.image_id) for im in db.read_all_images()])
+    finally:
+        db.close()
+
+
+def load_model(sfm_dir: Path | str):
+    """The pycolmap Reconstruction in `sfm/model`, with an error naming the folder."""
+    import pycolmap
+
+    model_dir = Path(sfm_dir) / "model"
+    if not (model_dir / "images.bin").is_file():
+        raise InputError(model_dir, "no COLMAP model (images.bin) here; run the sfm stage")
+    return pycolmap.Reconstruction(str(model_dir))
+
+
+def clean(out_dir: Path) -> None:
+    """Remove a run's outputs (not the database) so that a rerun rewrites them."""
+    for p in ("model", "summary.json"):
+        remove(out_dir / p)

@@ -1,0 +1,99 @@
+"""Silhouettes: the mask of G in every registered frame, at full frame resolution.
+
+Ray casting with Open3D (no OpenGL). Casting every pixel of a 1080p frame is
+2 million rays; instead the mask is cast at half resolution, upsampled, and only
+the pixels within two pixels of its edge are re-cast at full resolution, which
+gives the same mask as a full cast wherever G is larger than a coarse pixel.
+Rays go through the SfM camera including its lens distortion (pixel centres at
++0.5, COLMAP's convention), so masks line up with the original frames.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from headfit.atomic import atomic_dir, write_json
+from headfit.errors import HeadfitError
+from headfit.log import get_logger
+from headfit.meshio import read_mesh
+
+log = get_logger()
+
+
+def _rays(cam, R: np.ndarray, t: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(N, 6) float32 world rays through continuous image points (u, v)."""
+    xy = cam.cam_from_img(np.stack([u, v], axis=1).astype(np.float64))
+    d = np.concatenate([xy, np.ones((len(xy), 1))], axis=1) @ R  # R^T applied to rows
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o = np.broadcast_to(-R.T @ t, d.shape)
+    return np.concatenate([o, d], axis=1).astype(np.float32)
+
+
+def silhouette(scene, cam, R: np.ndarray, t: np.ndarray, coarse: int = 2) -> np.ndarray:
+    """uint8 mask (H, W), 255 where a pixel's ray hits G."""
+    import open3d as o3d
+
+    W, H = cam.width, cam.height
+    w, h = -(-W // coarse), -(-H // coarse)
+    uu, vv = np.meshgrid((np.arange(w) + 0.5) * coarse, (np.arange(h) + 0.5) * coarse)
+    hits = scene.test_occlusions(o3d.core.Tensor(_rays(cam, R, t, uu.ravel(), vv.ravel())))
+    small = hits.numpy().reshape(h, w).astype(np.uint8) * 255
+    mask = cv2.resize(small, (w * coarse, h * coarse), interpolation=cv2.INTER_NEAREST)[:H, :W]
+    k = np.ones((2 * coarse + 1, 2 * coarse + 1), np.uint8)
+    band = cv2.dilate(mask, k) != cv2.erode(mask, k)
+    vb, ub = np.nonzero(band)
+    if len(vb):
+        hb = scene.test_occlusions(o3d.core.Tensor(_rays(cam, R, t, ub + 0.5, vb + 0.5)))
+        mask[vb, ub] = hb.numpy().astype(np.uint8) * 255
+    return mask
+
+
+def make_scene(vertices: np.ndarray, faces: np.ndarray, threads: int = 1):
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene(nthreads=threads)
+    scene.add_triangles(
+        o3d.core.Tensor(np.asarray(vertices, np.float32)),
+        o3d.core.Tensor(np.asarray(faces, np.uint32)),
+    )
+    return scene
+
+
+def run(mesh_path: Path | str, sfm_dir: Path | str, out_dir: Path | str, threads: int = 1) -> dict:
+    """Write `silhouettes/NNNN.png` for every registered frame, and a summary."""
+    from headfit.sfm import load_model
+
+    out_dir = Path(out_dir)
+    verts, faces = read_mesh(mesh_path)
+    rec = load_model(sfm_dir)
+    scene = make_scene(verts, faces, threads)
+    t0 = time.perf_counter()
+    coverage: dict[str, Any] = {}
+    with atomic_dir(out_dir) as tmp:
+        for im in sorted(rec.images.values(), key=lambda i: i.name):
+            if not im.has_pose:
+                continue
+            cam = rec.cameras[im.camera_id]
+            m = im.cam_from_world().matrix()
+            mask = silhouette(scene, cam, m[:, :3], m[:, 3])
+            if not cv2.imwrite(str(tmp / (Path(im.name).stem + ".png")), mask):
+                raise HeadfitError(f"could not write the silhouette of {im.name}")
+            coverage[im.name] = round(float((mask > 0).mean()), 5)
+        write_json(
+            tmp / "silhouettes.json",
+            {
+                "frames": coverage,
+                "mesh": str(mesh_path),
+                "seconds": round(time.perf_counter() - t0, 2),
+            },
+        )
+    empty = [n for n, c in coverage.items() if c == 0]
+    if empty:
+        log.warning("silhouettes: G is outside %d frames (%s...)", len(empty), empty[:3])
+    log.info("silhouettes: %d frames in %.1f s", len(coverage), time.perf_counter() - t0)
+    return coverage
