@@ -29,6 +29,7 @@ class MeshConfig:
 
     max_edge_factor: float = 4.0
     smooth_iterations: int = 5
+    max_hole_edges: int = 60  # close holes with at most this many boundary edges (0: off)
     min_faces: int = 2000  # a G with fewer faces is an error, not a head
 
     def __post_init__(self) -> None:
@@ -49,7 +50,10 @@ def median_edge(vertices: np.ndarray, faces: np.ndarray) -> float:
 
 
 def filter_mesh(vertices: np.ndarray, faces: np.ndarray, cfg: MeshConfig):
-    """(vertices, faces, stats) of G from a raw mesh (any frame and unit)."""
+    """(vertices, faces, stats) of G from a raw mesh (any frame and unit).
+
+    Order: largest component, long edges, largest component again, small holes,
+    smoothing."""
     import pymeshlab
 
     if len(faces) == 0:
@@ -67,6 +71,14 @@ def filter_mesh(vertices: np.ndarray, faces: np.ndarray, cfg: MeshConfig):
     if ms.current_mesh().face_number() == 0:
         raise HeadfitError("no face left after removing long edges")
     _keep_largest(ms)
+    if cfg.max_hole_edges:
+        # Small holes are where no depth map agreed (shadows, grazing views), not
+        # openings of the head; the torso's cut and the neck stay open (larger).
+        ms.meshing_repair_non_manifold_edges()
+        try:
+            ms.meshing_close_holes(maxholesize=cfg.max_hole_edges, newfaceselected=False)
+        except pymeshlab.PyMeshLabException as exc:
+            log.warning("mesh: could not close holes (%s)", exc)
     if cfg.smooth_iterations:
         ms.apply_coord_laplacian_smoothing(
             stepsmoothnum=cfg.smooth_iterations, cotangentweight=False

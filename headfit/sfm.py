@@ -35,7 +35,7 @@ class SfmConfig:
     """Options of the sfm stage (config section `sfm`)."""
 
     max_image_size: int = 1024  # SIFT runs on frames downscaled to this long side (px)
-    max_num_features: int = 4096
+    max_num_features: int = 1024
     first_octave: int = 0  # COLMAP default -1 doubles the image first: 4x the work
     focal_factor: float = 0.8  # initial focal = factor * long side, without metadata
     overlap: int = 10  # sequential matching: each frame with the next `overlap`

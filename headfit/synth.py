@@ -287,7 +287,7 @@ def make_subject(cfg: SynthConfig, model: MorphableModel) -> Subject:
         hair = Material(
             np.array([0.18, 0.13, 0.10]) * rng.uniform(0.7, 1.3),
             noise_texture(rng, 1024, (64, 256, 512)),
-            mm_per_texel=0.12,
+            mm_per_texel=0.25,  # period 256 mm: no repeat on the head
             contrast=0.6,
         )
     mm_per_px = 0.25
@@ -422,7 +422,7 @@ def build_world(subject: Subject, rng: np.random.Generator) -> World:
     materials[torso_id] = Material(
         rng.uniform(0.15, 0.7, 3),
         noise_texture(rng, 512, (8, 64, 256)),
-        mm_per_texel=1.0,
+        mm_per_texel=2.5,  # period 1.28 m, more than the torso's girth
         contrast=0.35,
         stripes=0.25,
         stripe_period_mm=float(rng.uniform(20, 60)),
@@ -445,7 +445,9 @@ def build_world(subject: Subject, rng: np.random.Generator) -> World:
         materials[gid] = Material(
             rng.uniform(0.35, 0.85, 3),
             room_texture(rng, 1024),
-            mm_per_texel=3.0,
+            # Period 4.6 m, more than a wall: a texture that repeats within a wall
+            # makes SfM place cameras one period off (duplicate structure).
+            mm_per_texel=4.5,
             contrast=0.45,
             stripes=float(rng.uniform(0, 0.2)),
             stripe_period_mm=float(rng.uniform(100, 400)),
@@ -460,7 +462,7 @@ def build_world(subject: Subject, rng: np.random.Generator) -> World:
         materials[gid] = Material(
             rng.uniform(0.1, 0.9, 3),
             room_texture(rng, 512),
-            mm_per_texel=2.0,
+            mm_per_texel=3.6,  # period 1.84 m, more than the tallest box
             contrast=0.5,
         )
     return World(scene, materials, head_id, torso_id, shoulder_y)
