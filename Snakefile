@@ -12,6 +12,7 @@ include: "workflow/rules/common.smk"
 include: "workflow/rules/synth.smk"
 include: "workflow/rules/frames.smk"
 include: "workflow/rules/landmarks.smk"
+include: "workflow/rules/recon.smk"
 
 
 rule all:
@@ -19,3 +20,4 @@ rule all:
     default_target: True
     input:
         per_video("{results}/{subject}/{video}/landmarks.json"),
+        per_video("{results}/{subject}/{video}/silhouettes"),

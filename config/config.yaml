@@ -26,3 +26,22 @@ synth:
   azimuth_span: 360
   out_of_span_mm: 3.0
   hair: bald
+
+# Reconstruction (see the README for what each option trades off). The defaults
+# suit 250 frames at 1080p; the demo's 80 frames at 960x540 use them as they are.
+sfm:
+  max_image_size: 1024
+  max_num_features: 1024
+  overlap: 10
+  loop_every: 10
+  mapper: incremental
+  min_registered_fraction: 0.5
+
+dense:
+  backend: auto
+  work_max_side: 480
+  n_refs: 30
+
+mesh:
+  max_edge_factor: 4.0
+  smooth_iterations: 5

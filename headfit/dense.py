@@ -1,8 +1,7 @@
 """Dense reconstruction: depth maps, their consistency filter, TSDF fusion into a mesh.
 
-Two depth back-ends, one contract:
-- CUDA (pycolmap built with CUDA): COLMAP's undistorter and PatchMatch stereo.
-- CPU (PyPI pycolmap): our own multi-view plane sweep, below.
+Depth maps come from our own CPU multi-view plane sweep (PyPI pycolmap has no
+CUDA, so COLMAP's PatchMatch is unavailable here; a CUDA back-end is open work).
 
 CPU plane sweep, per reference frame:
 1. undistort the frame to a pinhole image of `work_max_side` px (area-downscaled);
@@ -50,7 +49,7 @@ log = get_logger()
 class DenseConfig:
     """Options of the dense stage (config section `dense`)."""
 
-    backend: str = "auto"  # auto (CUDA PatchMatch when pycolmap has CUDA), cpu, cuda
+    backend: str = "auto"  # auto = cpu in this version; cuda (PatchMatch) is not wired in yet
     work_max_side: int = 640  # depth maps at this long side (px)
     n_refs: int = 60  # reference frames (evenly spaced over the registered ones)
     n_src: int = 4  # neighbour frames per reference
@@ -369,6 +368,8 @@ def fuse_tsdf(
     )
     depth_max = roi.camera_distance + 1.2 * roi.radius
     for r in sorted(depths):
+        if int((depths[r] > 0).sum()) < 100:
+            continue  # Open3D aborts on a map that touches no block
         v = views[r]
         depth = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(depths[r])))
         grey = np.ascontiguousarray(images[r] / 255.0, dtype=np.float32)
@@ -485,19 +486,17 @@ def run(
 
     frames_dir, sfm_dir, out_dir = Path(frames_dir), Path(sfm_dir), Path(out_dir)
     rec = load_model(sfm_dir)
-    backend = cfg.backend
-    if backend == "auto":
-        backend = "cuda" if pycolmap.has_cuda else "cpu"
-    if backend == "cuda" and not pycolmap.has_cuda:
-        raise HeadfitError("dense: backend 'cuda' needs pycolmap built with CUDA (pycolmap-cuda12)")
+    backend = "cpu" if cfg.backend == "auto" else cfg.backend
+    if backend == "cuda":
+        # COLMAP's PatchMatch needs pycolmap built with CUDA; wiring it in is open work
+        # (see the README's limits), so say so rather than silently use the CPU.
+        raise HeadfitError(
+            "dense: backend 'cuda' (COLMAP PatchMatch) is not available in this version; "
+            f"pycolmap has CUDA: {pycolmap.has_cuda}. Use backend 'cpu' or 'auto'"
+        )
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    if backend == "cuda":
-        from headfit.dense_cuda import patch_match_depths
-
-        views, roi, depths, images, computed = patch_match_depths(frames_dir, out_dir, rec, cfg)
-    else:
-        views, roi, depths, images, computed = compute_depth_maps(frames_dir, out_dir, rec, cfg)
+    views, roi, depths, images, computed = compute_depth_maps(frames_dir, out_dir, rec, cfg)
     t_depth = time.perf_counter() - t0
     t0 = time.perf_counter()
     filtered = consistency_filter(depths, views, roi, cfg)

@@ -166,6 +166,17 @@ def read_meshroom(path: Path) -> tuple[list[dict[str, Any]], Path | None]:
     return views, _meshroom_mesh(path)
 
 
+def has_mesh(spec: str) -> bool:
+    """Whether an import spec (`colmap:PATH`, `meshroom:PATH`) brings a mesh."""
+    kind, _, target = spec.partition(":")
+    path = Path(target)
+    if not path.exists():
+        return False
+    if kind == "colmap":
+        return _colmap_mesh(path) is not None
+    return kind == "meshroom" and _meshroom_mesh(path) is not None
+
+
 # -- writing ----------------------------------------------------------------------------
 def _scaled_params(model: str, params: np.ndarray, sx: float, sy: float) -> np.ndarray:
     import pycolmap

@@ -16,13 +16,20 @@ from headfit.errors import InputError
 from headfit.geometry import Similarity, camera_centres, rotation_angle_deg, umeyama
 
 
-def _truth(folder: Path | str) -> dict[str, Any]:
-    from headfit.synth import load_truth
+def truth_dir(folder: Path | str) -> Path:
+    """The folder holding truth.json and mesh.ply: `folder` itself or `folder/truth`
+    (the sample sheet's `ground_truth` column may name either)."""
+    folder = Path(folder)
+    for cand in (folder, folder / "truth"):
+        if (cand / "truth.json").is_file():
+            return cand
+    raise InputError(folder, "ground_truth folder has no truth.json (nor truth/truth.json)")
 
-    path = Path(folder) / "truth" / "truth.json"
-    if not path.is_file():
-        raise InputError(folder, "ground_truth folder has no truth/truth.json")
-    return load_truth(folder)
+
+def _truth(folder: Path | str) -> dict[str, Any]:
+    from headfit.atomic import read_json
+
+    return read_json(truth_dir(folder) / "truth.json")
 
 
 def matched_cameras(images: dict[str, np.ndarray], meta: dict, truth: dict):
@@ -106,7 +113,7 @@ def surface_errors(
     from headfit.meshio import read_mesh
     from headfit.model import load_model
 
-    tv, tf = read_mesh(Path(truth_folder) / "truth" / "mesh.ply")
+    tv, tf = read_mesh(truth_dir(truth_folder) / "mesh.ply")
     g = sim.apply(np.asarray(mesh_vertices_sfm, np.float64))
     true_scene = o3d.t.geometry.RaycastingScene()
     true_scene.add_triangles(

@@ -1,5 +1,6 @@
 # Helpers shared by the rules: configuration, the sample sheet, final targets.
 import re
+from pathlib import Path
 
 from snakemake.utils import validate
 
@@ -54,3 +55,40 @@ for _s, _v, _path, _spec in zip(
         raise ConfigError(
             f"{config['samples']}: sample {_s}/{_v} is synthetic; its path must be {_want}"
         )
+
+
+def cli_options(section):
+    """`--key-name value` flags for every key of a config section: the options of
+    a headfit stage (the schema fills in the defaults)."""
+    import shlex
+
+    return " ".join(
+        f"--{key.replace('_', '-')} {shlex.quote(str(value))}"
+        for key, value in sorted(config[section].items())
+    )
+
+
+def ground_truth(wildcards):
+    """The sample's ground-truth folder, or "" without one."""
+    return sample(wildcards)["ground_truth"] or ""
+
+
+def truth_json(wildcards):
+    """truth.json of the sample's ground truth (an input, so synth renders first)."""
+    gt = ground_truth(wildcards)
+    if not gt:
+        return []
+    return [f"{gt}/truth.json" if Path(gt).name == "truth" else f"{gt}/truth/truth.json"]
+
+
+def reconstruction(wildcards):
+    """`compute` or the `colmap:PATH` / `meshroom:PATH` to import."""
+    return sample(wildcards)["reconstruction"] or "compute"
+
+
+def imports_mesh(wildcards):
+    """Whether the sample imports a reconstruction that brings its own mesh."""
+    from headfit.recon_import import has_mesh
+
+    spec = reconstruction(wildcards)
+    return spec != "compute" and has_mesh(spec)

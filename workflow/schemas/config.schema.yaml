@@ -127,6 +127,187 @@ properties:
         type: string
         enum: [bald, short]
         default: bald
+  sfm:
+    type: object
+    default: {}
+    additionalProperties: false
+    description: structure from motion (pycolmap); see headfit/sfm.py
+    properties:
+      max_image_size:
+        type: integer
+        default: 1024
+        description: SIFT runs on frames shrunk to this longest side (px)
+        minimum: 0
+      max_num_features:
+        type: integer
+        default: 1024
+        description: SIFT features per frame
+        minimum: 0
+      first_octave:
+        type: integer
+        default: 0
+        description: 'SIFT first octave (-1 doubles the image first: finer features, 4x slower)'
+      focal_factor:
+        type: number
+        default: 0.8
+        description: initial focal length / longest side, when the frames carry no EXIF focal
+        minimum: 0
+      overlap:
+        type: integer
+        default: 10
+        description: 'sequential matching: each frame with the next N'
+        minimum: 0
+      loop_every:
+        type: integer
+        default: 10
+        description: 'loop closing: exhaustive matching among every k-th frame (0: off)'
+        minimum: 0
+      mapper:
+        type: string
+        default: incremental
+        description: incremental (default) or global (GLOMAP); the other is the fallback
+        enum:
+        - incremental
+        - global
+      ba_global_ratio:
+        type: number
+        default: 1.6
+        description: 'incremental mapper: global bundle adjustment when the model grew by this factor'
+        minimum: 0
+      min_registered_fraction:
+        type: number
+        default: 0.5
+        description: fewer registered frames than this fraction fails the video
+        minimum: 0
+      seed:
+        type: integer
+        default: 0
+        description: random seed of RANSAC and the mappers
+  dense:
+    type: object
+    default: {}
+    additionalProperties: false
+    description: depth maps and TSDF fusion; see headfit/dense.py
+    properties:
+      backend:
+        type: string
+        default: auto
+        description: auto is cpu in this version; cuda (COLMAP PatchMatch) is not wired in yet
+        enum:
+        - auto
+        - cpu
+        - cuda
+      work_max_side:
+        type: integer
+        default: 640
+        description: depth maps at this longest side (px)
+        minimum: 0
+      n_refs:
+        type: integer
+        default: 60
+        description: reference frames that get a depth map
+        minimum: 0
+      n_src:
+        type: integer
+        default: 4
+        description: neighbour frames per reference
+        minimum: 0
+      min_angle_deg:
+        type: number
+        default: 4.0
+        description: smallest neighbour baseline angle seen from the head
+        minimum: 0
+      max_angle_deg:
+        type: number
+        default: 25.0
+        description: largest neighbour baseline angle
+        minimum: 0
+      preferred_angle_deg:
+        type: number
+        default: 10.0
+        description: neighbours nearest this angle first
+        minimum: 0
+      max_planes:
+        type: integer
+        default: 96
+        description: most depth planes per sweep
+        minimum: 0
+      plane_step_px:
+        type: number
+        default: 1.0
+        description: disparity step between planes for the widest neighbour (px)
+        minimum: 0
+      window:
+        type: integer
+        default: 7
+        description: NCC window (odd, px)
+        minimum: 0
+      min_ncc:
+        type: number
+        default: 0.5
+        description: drop depths with a lower NCC
+        minimum: 0
+      min_texture:
+        type: number
+        default: 1.5
+        description: drop pixels whose window has a lower grey-level sd
+        minimum: 0
+      roi_radius:
+        type: number
+        default: 0.6
+        description: region of interest radius / median camera distance to the head
+        minimum: 0
+      consistency_rel:
+        type: number
+        default: 0.004
+        description: depth agreement between maps (relative)
+        minimum: 0
+      min_consistent:
+        type: integer
+        default: 2
+        description: other maps that must agree
+        minimum: 0
+      voxel_rel:
+        type: number
+        default: 0.0033333333333333335
+        description: TSDF voxel / median camera distance
+        minimum: 0
+      trunc_voxels:
+        type: number
+        default: 4.0
+        description: TSDF truncation in voxels
+        minimum: 0
+      min_weight:
+        type: number
+        default: 3.0
+        description: TSDF weight a surface needs
+        minimum: 0
+  mesh:
+    type: object
+    default: {}
+    additionalProperties: false
+    description: filtering of mesh_raw into G (pymeshlab)
+    properties:
+      max_edge_factor:
+        type: number
+        default: 4.0
+        description: remove faces with an edge longer than this times the median edge
+        minimum: 0
+      smooth_iterations:
+        type: integer
+        default: 5
+        description: Laplacian smoothing steps
+        minimum: 0
+      max_hole_edges:
+        type: integer
+        default: 60
+        description: 'close holes with at most this many edges (0: off)'
+        minimum: 0
+      min_faces:
+        type: integer
+        default: 2000
+        description: a G with fewer faces fails the video
+        minimum: 0
 required:
   - samples
 additionalProperties: true

@@ -1,0 +1,329 @@
+"""Reconstruction stages on a small synthetic video, against its ground truth."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pycolmap
+import pytest
+from conftest import run_cli
+
+from headfit import dense, mesh, recon_import, sfm, silhouettes, synth
+from headfit.atomic import read_json
+from headfit.errors import HeadfitError
+from headfit.geometry import Similarity, umeyama
+from headfit.meshio import read_mesh, write_ply
+from headfit.recon_truth import truth_similarity
+from headfit.render import Camera, Scene
+
+SFM = sfm.SfmConfig(max_image_size=960, threads=2)
+DENSE = dense.DenseConfig(work_max_side=480, n_refs=30, threads=2)
+
+
+@pytest.fixture(scope="module")
+def video(tmp_path_factory) -> dict[str, Path]:
+    """60 frames at 960x540 around a synthetic head, framed, with SfM run once."""
+    root = tmp_path_factory.mktemp("recon")
+    cfg = synth.SynthConfig(seed=7, n_frames=60, width=960, height=540, workers=2)
+    synth.run(cfg, root / "synth")
+    out = root / "video"
+    r = run_cli(
+        "frames",
+        "--input",
+        str(root / "synth" / "video.mp4"),
+        "--out-dir",
+        str(out),
+        "--n-frames",
+        "60",
+    )
+    assert r.returncode == 0, r.stderr
+    sfm.run(out / "frames", out / "sfm", SFM, ground_truth=root / "synth")
+    return {"root": root, "synth": root / "synth", "out": out}
+
+
+def test_umeyama_recovers_a_known_similarity():
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(30, 3))
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    R = q * np.sign(np.linalg.det(q))
+    dst = 2.5 * src @ R.T + [1.0, -2.0, 3.0]
+    sim = umeyama(src, dst)
+    assert sim.s == pytest.approx(2.5)
+    np.testing.assert_allclose(sim.R, R, atol=1e-9)
+    np.testing.assert_allclose(sim.apply(src), dst, atol=1e-9)
+    with pytest.raises(HeadfitError, match="collinear"):
+        umeyama(np.outer(np.arange(5.0), [1, 2, 3]), np.outer(np.arange(5.0), [1, 2, 3]))
+
+
+def test_loop_pairs_skip_what_sequential_matching_covers():
+    names = [f"{i:04d}.jpg" for i in range(100)]
+    pairs = sfm.loop_pairs(names, every=10, overlap=10)
+    idx = [(int(a[:4]), int(b[:4])) for a, b in pairs]
+    assert all(j - i > 10 and i % 10 == 0 and j % 10 == 0 for i, j in idx)
+    assert len(pairs) == 45 - 9  # 10 choose 2, minus the 9 pairs 10 apart
+    assert sfm.loop_pairs(names, every=0, overlap=10) == []
+
+
+def test_sfm_registers_every_frame_with_true_poses(video):
+    s = read_json(video["out"] / "sfm" / "summary.json")
+    assert s["registered_fraction"] >= 0.95
+    assert s["truth"]["centre_error_median_rel"] <= 0.01
+    assert s["truth"]["rotation_error_median_deg"] <= 0.5
+    assert s["n_models"] >= 1 and s["reprojection_error_px"] < 1.5
+    assert (video["out"] / "sfm" / "model" / "images.bin").is_file()
+
+
+def test_sfm_resumes_from_the_database(video, tmp_path):
+    """A run stopped after features (as a kill would) is resumed without re-extracting
+    (the full resumed run is the `video` fixture's own path through the same code)."""
+    out = tmp_path / "video"
+    shutil.copytree(video["out"] / "frames", out / "frames")
+    shutil.copy(video["out"] / "frames.json", out / "frames.json")
+    first = sfm.run(out / "frames", out / "sfm", SFM, stop_after="features")
+    assert first == {"stopped_after": "features", "features_extracted": 60}
+    assert not (out / "sfm" / "summary.json").exists()
+    db = pycolmap.Database.open(str(out / "sfm" / "database.db"))
+    before = {im.name: db.read_keypoints(im.image_id).copy() for im in db.read_all_images()}
+    db.close()
+    second = sfm.run(out / "frames", out / "sfm", SFM, stop_after="matches")
+    assert second == {"stopped_after": "matches", "features_extracted": 0}
+    db = pycolmap.Database.open(str(out / "sfm" / "database.db"))
+    after = {im.name: db.read_keypoints(im.image_id) for im in db.read_all_images()}
+    db.close()
+    assert before.keys() == after.keys()
+    assert all(np.array_equal(before[k], after[k]) for k in before)
+
+
+def test_dense_mesh_and_silhouettes_match_the_true_head(video):
+    out = video["out"]
+    s = dense.run(out / "frames", out / "sfm", out / "dense", DENSE, ground_truth=video["synth"])
+    assert s["depth_maps_computed"] == s["n_depth_maps"] == 30
+    assert len(list((out / "dense" / "depth").glob("*.npz"))) == 30
+    # 480 px depth maps from 60 frames here; the benchmark's 640 px from 250 do better
+    assert s["truth_mesh_raw"]["mean_error_mm"] <= 2.0
+    # 30 depth maps 12 degrees apart leave the top and the chin thin (0.77 measured);
+    # the benchmark's 60 of 250 frames reach 0.96
+    assert s["truth_mesh_raw"]["completeness_5mm"] >= 0.7
+    m = mesh.run(
+        out / "dense" / "mesh_raw.ply",
+        out / "mesh" / "G.ply",
+        mesh.MeshConfig(),
+        sfm_dir=out / "sfm",
+        frames_meta=out / "frames.json",
+        ground_truth=video["synth"],
+    )
+    assert m["truth"]["mean_error_mm"] <= 2.0
+    assert m["faces"] >= 2000
+
+    # resume: a rerun reuses every depth map
+    again = dense.run(out / "frames", out / "sfm", out / "dense", DENSE)
+    assert again["depth_maps_computed"] == 0
+
+    cover = silhouettes.run(out / "mesh" / "G.ply", out / "sfm", out / "silhouettes", threads=2)
+    registered = read_json(out / "sfm" / "summary.json")["registered"]
+    assert len(cover) == len(list((out / "silhouettes").glob("*.png"))) == registered
+    # The true head, seen with the true camera, lies inside G's mask (G adds the torso).
+    truth = synth.load_truth(video["synth"])
+    tv, tf = read_mesh(video["synth"] / "truth" / "mesh.ply")
+    K = np.array(truth["intrinsics"]["K"])
+    for f in truth["frames"][::15]:
+        m4 = np.array(f["cam_from_world"])
+        cam = Camera(K, m4[:3, :3], m4[:3, 3], 960, 540)
+        scene = Scene()
+        scene.add(tv, tf)
+        head = np.isfinite(np.asarray(scene.cast(cam.rays())["t_hit"]))
+        png = out / "silhouettes" / f"{f['index']:04d}.png"
+        if not png.is_file():
+            continue  # an unregistered frame
+        sil = cv2.imread(str(png), 0) > 0
+        assert (sil & head).sum() / head.sum() >= 0.85  # G has holes where no map agreed
+        assert sil.sum() > head.sum()  # the torso too
+
+
+def test_mesh_keeps_the_largest_component_and_drops_long_edges():
+    import trimesh
+
+    big = trimesh.creation.icosphere(subdivisions=4, radius=100.0)
+    small = trimesh.creation.icosphere(subdivisions=3, radius=10.0)
+    small.vertices += [300.0, 0, 0]
+    v = np.vstack([big.vertices, small.vertices])
+    f = np.vstack([big.faces, small.faces + len(big.vertices)])
+    gv, gf, stats = mesh.filter_mesh(v, f, mesh.MeshConfig(smooth_iterations=0))
+    assert len(gf) == len(big.faces)
+    assert np.abs(np.linalg.norm(gv, axis=1) - 100).max() < 1e-6
+    # a spike: one far vertex pulled out makes its faces' edges long
+    v2 = big.vertices.copy()
+    v2[0] *= 3
+    gv, gf, stats = mesh.filter_mesh(
+        v2, big.faces, mesh.MeshConfig(smooth_iterations=0, max_hole_edges=0)
+    )
+    assert stats["long_edge_faces_removed"] >= 5
+    assert np.linalg.norm(gv, axis=1).max() < 101
+    with pytest.raises(HeadfitError, match="no faces"):
+        mesh.filter_mesh(v, np.zeros((0, 3), int), mesh.MeshConfig())
+
+
+def test_mesh_rejects_a_tiny_g(tmp_path):
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=1)
+    write_ply(tmp_path / "raw.ply", s.vertices, s.faces)
+    r = run_cli("mesh", "--mesh-raw", str(tmp_path / "raw.ply"), "--out", str(tmp_path / "G.ply"))
+    assert r.returncode == 2
+    assert "raw.ply" in r.stderr and "min_faces" in r.stderr
+    assert not (tmp_path / "G.ply").exists()
+
+
+def test_sfm_errors_name_the_problem(tmp_path):
+    frames = tmp_path / "v" / "frames"
+    frames.mkdir(parents=True)
+    meta = {"frames": []}
+    for i in range(12):  # blank frames: no texture at all
+        cv2.imwrite(str(frames / f"{i:04d}.jpg"), np.full((240, 320, 3), 128, np.uint8))
+        meta["frames"].append({"file": f"{i:04d}.jpg", "width": 320, "height": 240})
+    (tmp_path / "v" / "frames.json").write_text(json.dumps(meta))
+    with pytest.raises(HeadfitError, match="too little texture"):
+        sfm.run(frames, tmp_path / "v" / "sfm", SFM, video="s1/v1")
+    assert not (tmp_path / "v" / "sfm" / "summary.json").exists()
+    meta["frames"] = meta["frames"][:2]
+    (tmp_path / "v" / "frames.json").write_text(json.dumps(meta))
+    with pytest.raises(HeadfitError, match="2 frames: SfM needs at least 3"):
+        sfm.run(frames, tmp_path / "v" / "sfm2", SFM)
+
+
+def _image_folder(video, tmp_path) -> tuple[Path, dict]:
+    """The video's frames as a photo folder with camera-like names, framed again."""
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for p in sorted((video["out"] / "frames").glob("*.jpg")):
+        shutil.copy(p, photos / f"IMG_{int(p.stem):04d}.jpg")
+    r = run_cli(
+        "frames", "--input", str(photos), "--out-dir", str(tmp_path / "v"), "--n-frames", "60"
+    )
+    assert r.returncode == 0, r.stderr
+    return photos, read_json(tmp_path / "v" / "frames.json")
+
+
+def test_import_colmap_text_model(video, tmp_path):
+    _, meta = _image_folder(video, tmp_path)
+    truth = synth.load_truth(video["synth"])
+    K = np.array(truth["intrinsics"]["K"])
+    model = tmp_path / "colmap" / "sparse" / "0"
+    model.mkdir(parents=True)
+    (model / "cameras.txt").write_text(
+        f"1 PINHOLE 960 540 {K[0, 0]} {K[1, 1]} {K[0, 2]} {K[1, 2]}\n"
+    )
+    lines = []
+    for f in truth["frames"][:50]:  # the last 10 frames are "unregistered"
+        m = np.array(f["cam_from_world"])
+        q = pycolmap.Rotation3d(m[:3, :3]).quat  # x y z w
+        t = m[:3, 3]
+        lines.append(
+            f"{f['index'] + 1} {q[3]} {q[0]} {q[1]} {q[2]} {t[0]} {t[1]} {t[2]} 1 "
+            f"IMG_{f['index']:04d}.jpg\n\n"
+        )
+    (model / "images.txt").write_text("".join(lines))
+    (model / "points3D.txt").write_text("")
+    s = recon_import.run(
+        f"colmap:{tmp_path / 'colmap'}",
+        tmp_path / "v" / "frames.json",
+        tmp_path / "v" / "sfm",
+        ground_truth=video["synth"],
+    )
+    assert s["registered"] == 50 and s["registered_fraction"] == pytest.approx(50 / 60, abs=1e-4)
+    assert s["truth"]["centre_error_max_mm"] < 1e-3
+    assert s["truth"]["rotation_error_max_deg"] < 1e-3
+    rec = sfm.load_model(tmp_path / "v" / "sfm")
+    assert sorted(im.name for im in rec.images.values())[:2] == ["0000.jpg", "0001.jpg"]
+
+
+def test_import_meshroom_sfm_and_mesh(video, tmp_path):
+    _, meta = _image_folder(video, tmp_path)
+    truth = synth.load_truth(video["synth"])
+    K = np.array(truth["intrinsics"]["K"])
+    mr = tmp_path / "MeshroomCache"
+    (mr / "Texturing").mkdir(parents=True)
+    views, poses = [], []
+    for f in truth["frames"]:
+        m = np.array(f["cam_from_world"])
+        R_c2w, C = m[:3, :3].T, -m[:3, :3].T @ m[:3, 3]
+        views.append(
+            {
+                "viewId": str(100 + f["index"]),
+                "poseId": str(100 + f["index"]),
+                "intrinsicId": "7",
+                "path": f"/home/u/photos/IMG_{f['index']:04d}.jpg",
+                "width": "960",
+                "height": "540",
+            }
+        )
+        poses.append(
+            {
+                "poseId": str(100 + f["index"]),
+                "pose": {
+                    "transform": {
+                        "rotation": [str(x) for x in R_c2w.ravel()],
+                        "center": [str(x) for x in C],
+                    },
+                    "locked": "0",
+                },
+            }
+        )
+    intr = {
+        "intrinsicId": "7",
+        "width": "960",
+        "height": "540",
+        "type": "radial3",
+        "sensorWidth": "36",
+        "focalLength": str(K[0, 0] * 36 / 960),
+        "principalPoint": [str(K[0, 2] - 480), str(K[1, 2] - 270)],
+        "distortionParams": ["0", "0", "0"],
+    }
+    (mr / "cameras.sfm").write_text(
+        json.dumps(
+            {"version": ["1", "2", "4"], "views": views, "intrinsics": [intr], "poses": poses}
+        )
+    )
+    tv, tf = read_mesh(video["synth"] / "truth" / "mesh.ply")
+    with open(mr / "Texturing" / "texturedMesh.obj", "w") as fh:
+        fh.writelines(f"v {x} {y} {z}\n" for x, y, z in tv)
+        fh.writelines(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in tf)
+    s = recon_import.run(
+        f"meshroom:{mr}",
+        tmp_path / "v" / "frames.json",
+        tmp_path / "v" / "sfm",
+        tmp_path / "v" / "dense",
+        ground_truth=video["synth"],
+    )
+    assert s["registered"] == 60
+    assert s["truth"]["centre_error_max_mm"] < 1e-3
+    cam = next(iter(sfm.load_model(tmp_path / "v" / "sfm").cameras.values()))
+    np.testing.assert_allclose(cam.calibration_matrix(), K, atol=1e-6)
+    gv, gf = read_mesh(tmp_path / "v" / "dense" / "mesh_raw.ply")
+    np.testing.assert_allclose(gv, tv, atol=1e-3)
+    assert recon_import.has_mesh(f"meshroom:{mr}")
+    with pytest.raises(HeadfitError, match="match the sample's frames"):
+        bad = tmp_path / "bad"
+        bad.mkdir()
+        (bad / "cameras.sfm").write_text((mr / "cameras.sfm").read_text().replace("IMG_", "DSC_"))
+        recon_import.run(f"meshroom:{bad}", tmp_path / "v" / "frames.json", tmp_path / "v" / "x")
+
+
+def test_truth_alignment_is_exact_on_true_cameras(video):
+    truth = synth.load_truth(video["synth"])
+    meta = read_json(video["out"] / "frames.json")
+    # true poses moved into an arbitrary "SfM" frame by a known similarity
+    T = Similarity(0.01, np.eye(3)[[1, 2, 0]], np.array([1.0, 2.0, 3.0]))
+    poses = {}
+    for f in truth["frames"]:
+        m = np.array(f["cam_from_world"])
+        R = m[:3, :3] @ T.R.T
+        t = T.s * m[:3, 3] - R @ T.t
+        poses[f"{f['index']:04d}.jpg"] = np.vstack([np.c_[R, t], [0, 0, 0, 1]])
+    sim = truth_similarity(poses, meta, video["synth"])
+    assert sim.s == pytest.approx(1 / T.s)
+    np.testing.assert_allclose(sim.R, T.R.T, atol=1e-9)
