@@ -92,7 +92,7 @@ def test_run_writes_frames_and_isolates_a_bad_video(workdir: Path):
     assert not (workdir / "results/subj9/session1/frames").exists()
 
 
-def test_synth_rows_are_rendered_then_sampled(workdir: Path):
+def test_synth_rows_run_through_every_stage(workdir: Path):
     rows = [
         "subject\tvideo\tpath\tground_truth\tsynth",
         "syn1\ts1\tresults/synth/syn1/s1/video.mp4\tresults/synth/syn1/s1/truth\tseed=4;session=1",
@@ -102,9 +102,19 @@ def test_synth_rows_are_rendered_then_sampled(workdir: Path):
     cfg["frames"]["n_frames"] = 30
     # a partial orbit over the face, so the landmarks stage finds it
     cfg["synth"].update(n_frames=32, width=800, height=450, azimuth_span=60)
+    # small reconstruction settings: the chain through every rule, not its accuracy
+    cfg["sfm"].update(max_image_size=800)
+    cfg["dense"].update(work_max_side=320, n_refs=10)
     (workdir / "config" / "config.yaml").write_text(yaml.safe_dump(cfg))
     proc = run_snakemake(workdir)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    out = workdir / "results/syn1/s1"
+    sfm = json.loads((out / "sfm/summary.json").read_text())
+    assert sfm["registered_fraction"] >= 0.9 and "truth" in sfm
+    assert (out / "dense/mesh_raw.ply").is_file() and (out / "mesh/G.ply").is_file()
+    assert "truth" in json.loads((out / "mesh/summary.json").read_text())
+    assert len(list((out / "silhouettes").glob("*.png"))) == sfm["registered"]
+    assert "registered" in (out / "logs/sfm.log").read_text()  # COLMAP's log goes there
     lm = json.loads((workdir / "results/syn1/s1/landmarks.json").read_text())
     assert len(lm["frames"]) == 30 and len(lm["frontal"]) >= 20
     truth = json.loads((workdir / "results/synth/syn1/s1/truth/truth.json").read_text())

@@ -78,7 +78,9 @@ def truth_json(wildcards):
     gt = ground_truth(wildcards)
     if not gt:
         return []
-    return [f"{gt}/truth.json" if Path(gt).name == "truth" else f"{gt}/truth/truth.json"]
+    return [
+        f"{gt}/truth.json" if Path(gt).name == "truth" else f"{gt}/truth/truth.json"
+    ]
 
 
 def reconstruction(wildcards):

@@ -2,6 +2,7 @@
 # COLMAP/Meshroom result in the same layout). Checkpoints that make reruns resume
 # (sfm/database.db, dense/depth/) are not declared outputs, so Snakemake keeps
 # them when a job fails or is killed.
+import os
 
 
 rule sfm:
@@ -60,7 +61,7 @@ rule dense:
         mem_mb=4000,
         runtime=60,
     params:
-        sfm_dir=f"{RESULTS}/{{subject}}/{{video}}/sfm",
+        sfm_dir=lambda wildcards, input: os.path.dirname(input.sfm),
         out_dir=f"{RESULTS}/{{subject}}/{{video}}/dense",
         imported=lambda wc: reconstruction(wc) if imports_mesh(wc) else "",
         truth=ground_truth,
@@ -96,7 +97,7 @@ rule mesh:
         mem_mb=2000,
         runtime=15,
     params:
-        sfm_dir=f"{RESULTS}/{{subject}}/{{video}}/sfm",
+        sfm_dir=lambda wildcards, input: os.path.dirname(input.sfm),
         truth=ground_truth,
         options=cli_options("mesh"),
     message:
@@ -125,7 +126,7 @@ rule silhouettes:
         mem_mb=2000,
         runtime=30,
     params:
-        sfm_dir=f"{RESULTS}/{{subject}}/{{video}}/sfm",
+        sfm_dir=lambda wildcards, input: os.path.dirname(input.sfm),
     message:
         "silhouettes: {wildcards.subject}/{wildcards.video}"
     shell:
