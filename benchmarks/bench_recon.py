@@ -155,10 +155,6 @@ def buddha(cache: Path) -> dict:
             "1368",
             "--max-num-features",
             "4096",
-            "--overlap",
-            "5",
-            "--loop-every",
-            "3",
         )
     )
     meta = json.loads((work / "frames.json").read_text())
@@ -187,8 +183,16 @@ def buddha(cache: Path) -> dict:
 
 
 def main() -> None:
-    args = parser(__doc__).parse_args()
-    record = {"synthetic_250_1080p": synthetic(args.cache), "buddha": buddha(args.cache)}
+    p = parser(__doc__)
+    p.add_argument("--only-buddha", action="store_true", help="rerun the Buddha part only")
+    args = p.parse_args()
+    if args.only_buddha:
+        record = json.loads((args.out / "recon.json").read_text())
+        record.pop("stage", None)
+        record.pop("machine", None)
+        record["buddha"] = buddha(args.cache)
+    else:
+        record = {"synthetic_250_1080p": synthetic(args.cache), "buddha": buddha(args.cache)}
     syn = record["synthetic_250_1080p"]
     record.update({k: syn[k] for k in ("seconds", "peak_mb", "registered_fraction")})
     record["chamfer_g_mm"] = syn["g_mean_error_mm"]

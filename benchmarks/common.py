@@ -30,10 +30,15 @@ def run_timed(cmd: list[str]) -> dict[str, float]:
     """Run `cmd` in a child process; wall seconds and its peak memory in MB (the
     largest sum of resident memory over the child and its own children, sampled
     every 50 ms with psutil, so worker processes count)."""
+    import tempfile
+
     import psutil
 
+    # Output goes to a file, not a pipe: a chatty child (COLMAP logs every image)
+    # would fill a pipe nobody reads until it exits, and block forever.
+    log = tempfile.TemporaryFile(mode="w+")
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True)
     ps = psutil.Process(proc.pid)
     peak = 0
     while proc.poll() is None:
@@ -44,7 +49,9 @@ def run_timed(cmd: list[str]) -> dict[str, float]:
             pass
         time.sleep(0.05)
     seconds = time.perf_counter() - t0
-    out = proc.stdout.read() if proc.stdout else ""
+    log.seek(0)
+    out = log.read()
+    log.close()
     if proc.returncode != 0:
         sys.stderr.write(out)
         raise SystemExit(f"benchmark command failed: {' '.join(cmd)}")

@@ -38,6 +38,7 @@ class SfmConfig:
     max_num_features: int = 1024
     first_octave: int = 0  # COLMAP default -1 doubles the image first: 4x the work
     focal_factor: float = 0.8  # initial focal = factor * long side, without metadata
+    matching: str = "auto"  # auto: exhaustive for photo folders of <= 200, else sequential
     overlap: int = 10  # sequential matching: each frame with the next `overlap`
     loop_every: int = 10  # loop closing: exhaustive among every k-th frame (0: off)
     mapper: str = "incremental"  # or "global" (GLOMAP in COLMAP); see the README
@@ -47,6 +48,10 @@ class SfmConfig:
     threads: int = 1
 
     def __post_init__(self) -> None:
+        if self.matching not in ("auto", "sequential", "exhaustive"):
+            raise HeadfitError(
+                f"sfm: matching must be auto, sequential or exhaustive, not {self.matching!r}"
+            )
         if self.mapper not in ("global", "incremental"):
             raise HeadfitError(
                 f"sfm: mapper must be 'global' or 'incremental', not {self.mapper!r}"
@@ -133,13 +138,39 @@ def loop_pairs(names: list[str], every: int, overlap: int) -> list[tuple[str, st
     return [(names[i], names[j]) for i, j in itertools.combinations(idx, 2) if j - i > overlap]
 
 
-def match(db_path: Path, names: list[str], cfg: SfmConfig, work: Path) -> None:
-    """Sequential and loop-closing matching; COLMAP skips pairs already in the database."""
+def matching_mode(cfg: SfmConfig, meta: dict[str, Any]) -> str:
+    """Photos (a folder of images) need not be in orbit order: match them all with all
+    when there are few; a video's frames are, so sequential plus loop closing."""
+    if cfg.matching != "auto":
+        return cfg.matching
+    photos = meta.get("source_type") == "images"
+    return "exhaustive" if photos and len(meta["frames"]) <= 200 else "sequential"
+
+
+def match(db_path: Path, names: list[str], cfg: SfmConfig, work: Path, mode: str) -> None:
+    """Sequential and loop-closing (or exhaustive) matching; COLMAP skips pairs already
+    in the database."""
     import pycolmap
 
     mopt = pycolmap.FeatureMatchingOptions()
     mopt.num_threads = cfg.threads
     mopt.use_gpu = bool(pycolmap.has_cuda)
+    if mode == "exhaustive":
+        verify = pycolmap.TwoViewGeometryOptions()
+        verify.ransac.random_seed = cfg.seed
+        ex = pycolmap.ExhaustivePairingOptions()
+        t0 = time.perf_counter()
+        pycolmap.match_exhaustive(
+            str(db_path),
+            matching_options=mopt,
+            pairing_options=ex,
+            verification_options=verify,
+            device=_device(),
+        )
+        log.info(
+            "matching: exhaustive over %d images in %.1f s", len(names), time.perf_counter() - t0
+        )
+        return
     seq = pycolmap.SequentialPairingOptions()
     seq.overlap = cfg.overlap
     seq.quadratic_overlap = False  # True pairs frames 1, 2, 4, 8 ... apart
@@ -279,7 +310,8 @@ def run(
     with tempfile.TemporaryDirectory(prefix=".sfm.", dir=out_dir) as tmp:
         work = Path(tmp)
         t0 = time.perf_counter()
-        match(db_path, names, cfg, work)
+        mode = matching_mode(cfg, meta)
+        match(db_path, names, cfg, work, mode)
         timings["matching_s"] = round(time.perf_counter() - t0, 2)
         if stop_after == "matches":
             return {"stopped_after": "matches", "features_extracted": n_new}
@@ -316,6 +348,7 @@ def run(
         "n_models": len(sizes),
         "model_sizes": sizes,
         "mapper": mapper,
+        "matching": mode,
         "mapping_attempts": tried,
         "points3d": rec.num_points3D(),
         "reprojection_error_px": round(float(errs.mean()), 4) if len(errs) else None,

@@ -152,6 +152,11 @@ properties:
         default: 0.8
         description: initial focal length / longest side, when the frames carry no EXIF focal
         minimum: 0
+      matching:
+        type: string
+        enum: [auto, sequential, exhaustive]
+        default: auto
+        description: auto is exhaustive for photo folders of at most 200 images, else sequential plus loop closing
       overlap:
         type: integer
         default: 10
