@@ -147,28 +147,41 @@ def matching_mode(cfg: SfmConfig, meta: dict[str, Any]) -> str:
     return "exhaustive" if photos and len(meta["frames"]) <= 200 else "sequential"
 
 
-def match(db_path: Path, names: list[str], cfg: SfmConfig, work: Path, mode: str) -> None:
-    """Sequential and loop-closing (or exhaustive) matching; COLMAP skips pairs already
-    in the database."""
+def _matcher(db_path: Path, cfg: SfmConfig):
+    """A function running one pycolmap matcher with the shared options, timed."""
     import pycolmap
 
     mopt = pycolmap.FeatureMatchingOptions()
     mopt.num_threads = cfg.threads
     mopt.use_gpu = bool(pycolmap.has_cuda)
-    if mode == "exhaustive":
-        verify = pycolmap.TwoViewGeometryOptions()
-        verify.ransac.random_seed = cfg.seed
-        ex = pycolmap.ExhaustivePairingOptions()
+    verify = pycolmap.TwoViewGeometryOptions()
+    verify.ransac.random_seed = cfg.seed
+
+    def run_matcher(func, pairing, what: str) -> None:
         t0 = time.perf_counter()
-        pycolmap.match_exhaustive(
+        func(
             str(db_path),
             matching_options=mopt,
-            pairing_options=ex,
+            pairing_options=pairing,
             verification_options=verify,
             device=_device(),
         )
-        log.info(
-            "matching: exhaustive over %d images in %.1f s", len(names), time.perf_counter() - t0
+        log.info("matching: %s in %.1f s", what, time.perf_counter() - t0)
+
+    return run_matcher
+
+
+def match(db_path: Path, names: list[str], cfg: SfmConfig, work: Path, mode: str) -> None:
+    """Sequential and loop-closing (or exhaustive) matching; COLMAP skips pairs already
+    in the database."""
+    import pycolmap
+
+    run_matcher = _matcher(db_path, cfg)
+    if mode == "exhaustive":
+        run_matcher(
+            pycolmap.match_exhaustive,
+            pycolmap.ExhaustivePairingOptions(),
+            f"exhaustive over {len(names)} images",
         )
         return
     seq = pycolmap.SequentialPairingOptions()
@@ -176,32 +189,14 @@ def match(db_path: Path, names: list[str], cfg: SfmConfig, work: Path, mode: str
     seq.quadratic_overlap = False  # True pairs frames 1, 2, 4, 8 ... apart
     seq.loop_detection = False  # never: it downloads a vocabulary tree, then aborts offline
     seq.num_threads = cfg.threads
-    verify = pycolmap.TwoViewGeometryOptions()
-    verify.ransac.random_seed = cfg.seed
-    t0 = time.perf_counter()
-    pycolmap.match_sequential(
-        str(db_path),
-        matching_options=mopt,
-        pairing_options=seq,
-        verification_options=verify,
-        device=_device(),
-    )
-    log.info("matching: sequential in %.1f s", time.perf_counter() - t0)
+    run_matcher(pycolmap.match_sequential, seq, f"sequential, overlap {cfg.overlap}")
     pairs = loop_pairs(names, cfg.loop_every, cfg.overlap)
     if pairs:
         pair_file = work / "loop_pairs.txt"
         pair_file.write_text("".join(f"{a} {b}\n" for a, b in pairs))
         imp = pycolmap.ImportedPairingOptions()
         imp.match_list_path = str(pair_file)
-        t0 = time.perf_counter()
-        pycolmap.match_image_pairs(
-            str(db_path),
-            matching_options=mopt,
-            pairing_options=imp,
-            verification_options=verify,
-            device=_device(),
-        )
-        log.info("matching: %d loop pairs in %.1f s", len(pairs), time.perf_counter() - t0)
+        run_matcher(pycolmap.match_image_pairs, imp, f"{len(pairs)} loop pairs")
 
 
 def _map(db_path: Path, frames_dir: Path, out: Path, cfg: SfmConfig, mapper: str) -> dict:
