@@ -41,6 +41,7 @@ dense:
   backend: auto
   work_max_side: 480
   n_refs: 30
+  min_weight: 1.0  # the demo's 30 sparse maps leave the TSDF thin: keep 1-view surfaces
 
 mesh:
   max_edge_factor: 4.0
