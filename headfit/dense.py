@@ -429,7 +429,6 @@ def compute_depth_maps(
         image(r)
         for s in plan[r]:
             image(s)
-    computed = 0
 
     def one(r: int) -> np.ndarray:
         path = _depth_file(out_dir, views[r].name)

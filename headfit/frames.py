@@ -29,6 +29,8 @@ VIDEO_SUFFIXES = {".mp4", ".mov", ".avi", ".m4v", ".mkv"}
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp"}
 # EXIF tag 0x0112; phone photos taken in portrait carry 6 (rotate 90 degrees clockwise).
 EXIF_ORIENTATION = 0x0112
+EXIF_IFD = 0x8769
+EXIF_FOCAL_35MM = 0xA405  # FocalLengthIn35mmFilm
 
 log = get_logger()
 
@@ -117,6 +119,16 @@ def read_upright_image(path: Path) -> tuple[np.ndarray, int]:
     return np.ascontiguousarray(rgb[:, :, ::-1]), orientation
 
 
+def exif_focal_35mm(path: Path) -> float | None:
+    """The photo's 35 mm-equivalent focal length (EXIF), or None; SfM starts from it."""
+    try:
+        with Image.open(path) as im:
+            value = im.getexif().get_ifd(EXIF_IFD).get(EXIF_FOCAL_35MM)
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError):
+        return None
+    return float(value) if value else None
+
+
 def _sample_folder(folder: Path, cfg: FramesConfig, out_dir: Path) -> dict[str, Any]:
     images = list_images(folder)
     if not images:
@@ -152,6 +164,7 @@ def _sample_folder(folder: Path, cfg: FramesConfig, out_dir: Path) -> dict[str, 
         "rotation_deg": None,
         "truncated": False,
         "source_size": source_size,
+        "focal_35mm": exif_focal_35mm(images[chosen[0]]),
         "frames": records,
     }
 

@@ -229,3 +229,22 @@ def test_config_ranges_are_checked():
         frames.FramesConfig(jpeg_quality=101)
     with pytest.raises(ConfigError, match="unknown keys"):
         frames.FramesConfig.from_dict({"n_frame": 3})
+
+
+def test_exif_focal_reaches_the_sfm_initial_camera(tmp_path: Path):
+    from PIL import Image
+
+    from headfit.sfm import SfmConfig, _initial_camera
+
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for i in range(3):
+        im = Image.fromarray(np.full((300, 400, 3), 40 * i, np.uint8))
+        exif = Image.Exif()
+        exif.get_ifd(0x8769)[0xA405] = 27  # FocalLengthIn35mmFilm
+        im.save(photos / f"p{i}.jpg", exif=exif)
+    frames.run(photos, tmp_path / "out", frames.FramesConfig(n_frames=3, min_frames=1))
+    meta = json.loads((tmp_path / "out" / "frames.json").read_text())
+    assert meta["focal_35mm"] == 27.0
+    # f = 27 mm / 36 mm film width x the long side
+    assert _initial_camera(meta, SfmConfig()).startswith("300.000,200.000,150.000")
