@@ -13,11 +13,13 @@ include: "workflow/rules/synth.smk"
 include: "workflow/rules/frames.smk"
 include: "workflow/rules/landmarks.smk"
 include: "workflow/rules/recon.smk"
+include: "workflow/rules/fit.smk"
+include: "workflow/rules/eval.smk"
 
 
 rule all:
-    """Every stage of every video in the sample sheet."""
+    """Every stage of every video in the sample sheet, and the cohort's tables."""
     default_target: True
     input:
-        per_video("{results}/{subject}/{video}/landmarks.json"),
-        per_video("{results}/{subject}/{video}/silhouettes"),
+        per_video("{results}/{subject}/{video}/overlays"),
+        f"{RESULTS}/tables",

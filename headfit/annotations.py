@@ -101,22 +101,50 @@ def measure_points_3d(model, vertices: np.ndarray) -> dict[str, np.ndarray]:
     }
 
 
+def image_points(model, vertices: np.ndarray, project, view: str) -> dict[str, list[float]]:
+    """The points a clinician marks in one frame, measured on a mesh (model space, mm).
+
+    `project` maps (N, 3) model-space points to (N, 2) pixels of that frame. As in
+    the clinic, the outline points are image extremes of the projected head (the
+    cranium: ears and neck excluded), so they do not depend on how the head's own
+    axes are tilted: `vertex` the top-most point, `left`/`right` the widest
+    points above the ears, `opisthocranion` the point farthest from the glabella;
+    `menton` (landmark 8) and `glabella` are anatomical points projected.
+    """
+    from headfit.measures import head_measures
+
+    hm = head_measures(model, vertices)
+    cranium = ~model.regions["ears"] & ~model.regions["neck"]
+    px = project(vertices[cranium])
+    ok = np.isfinite(px).all(axis=1)
+    px = px[ok]
+    menton = project(np.asarray(hm["menton"])[None])[0]
+    out = {"vertex": px[px[:, 1].argmin()], "menton": menton}
+    if view == "portrait":
+        # Above the ears: cranium points higher in the image than the eyes' level.
+        eyes = project(model.landmarks(vertices)[[36, 45]]).mean(axis=0)
+        upper = px[px[:, 1] <= eyes[1]]
+        out["left"] = upper[upper[:, 0].argmin()]
+        out["right"] = upper[upper[:, 0].argmax()]
+    else:
+        glabella = project(np.asarray(hm["glabella"])[None])[0]
+        out["glabella"] = glabella
+        out["opisthocranion"] = px[np.linalg.norm(px - glabella, axis=1).argmax()]
+    return {k: [round(float(v[0]), 2), round(float(v[1]), 2)] for k, v in out.items()}
+
+
 def annotation_from_truth(
     model, vertices: np.ndarray, cams: list, yaw_deg: np.ndarray, elevation_deg: np.ndarray
 ) -> dict[str, Any]:
     """The annotation a clinician would make on a synthetic video, from the truth:
     the frames nearest to yaw 0 and yaw +-90 at low elevation, with the anatomical
     points projected by the true cameras."""
-    pts3 = measure_points_3d(model, vertices)
     cost0 = np.abs(yaw_deg) + 0.5 * np.abs(elevation_deg)
     cost90 = np.abs(np.abs(yaw_deg) - 90) + 0.5 * np.abs(elevation_deg)
     ms = []
     for view, idx in (("portrait", int(cost0.argmin())), ("lateral", int(cost90.argmin()))):
         cam = cams[idx]
-        pts = {}
-        for name in VIEWS[view]:
-            uv, _ = cam.project(pts3[name][None])
-            pts[name] = [round(float(uv[0, 0]), 2), round(float(uv[0, 1]), 2)]
+        pts = image_points(model, vertices, lambda p, c=cam: c.project(p)[0], view)
         ms.append(
             {
                 "view": view,

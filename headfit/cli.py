@@ -244,6 +244,92 @@ def cmd_import(args: argparse.Namespace) -> None:
     )
 
 
+def _fit_config(args: argparse.Namespace):
+    from headfit.fit import FitConfig
+
+    return _options(FitConfig, args)
+
+
+def cmd_stage1(args: argparse.Namespace) -> None:
+    from headfit.fit import stage1
+
+    _set_threads(args.threads)
+    stage1(
+        args.mesh,
+        args.sfm,
+        args.landmarks,
+        args.out_dir,
+        _fit_config(args),
+        args.video,
+        args.threads,
+    )
+
+
+def cmd_allpose(args: argparse.Namespace) -> None:
+    from headfit.fit import allpose
+
+    allpose(args.stage1, args.sfm, args.out, _fit_config(args))
+
+
+def cmd_stage2(args: argparse.Namespace) -> None:
+    from headfit.fit import reuse, stage2
+
+    _set_threads(args.threads)
+    if args.reference:
+        reuse(
+            args.reference,
+            args.mesh,
+            args.sfm,
+            args.landmarks,
+            args.out_dir,
+            _fit_config(args),
+            args.video,
+            args.threads,
+        )
+    else:
+        stage2(
+            args.stage1,
+            args.allpose,
+            args.silhouettes,
+            args.mesh,
+            args.sfm,
+            args.out_dir,
+            _fit_config(args),
+            args.video,
+            args.threads,
+        )
+
+
+def cmd_overlays(args: argparse.Namespace) -> None:
+    from headfit.overlays import run
+
+    _set_threads(args.threads)
+    run(args.mesh_sfm, args.sfm, args.frames, args.poses, args.out_dir, args.max_side, args.threads)
+
+
+def cmd_evaluate(args: argparse.Namespace) -> None:
+    from headfit.evaluate import evaluate
+
+    evaluate(
+        args.fit_dir,
+        args.mesh,
+        args.sfm,
+        args.landmarks,
+        args.frames_meta,
+        args.out,
+        annotations=args.annotations or None,
+        ground_truth=args.ground_truth or None,
+        model_spec=args.model,
+        video=args.video,
+    )
+
+
+def cmd_tables(args: argparse.Namespace) -> None:
+    from headfit.tables import run
+
+    run(args.samples, args.results, args.out_dir, print_tables=args.print)
+
+
 def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("-v", "--verbose", action="count", default=0, help="debug logging")
     p.add_argument("--log", type=Path, default=None, help="also log to this file")
@@ -392,6 +478,71 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dense-out", type=Path, default=None, help="the dense/ folder (if a mesh)")
     p.add_argument("--ground-truth", default="")
     p.set_defaults(func=cmd_import)
+
+    from headfit.fit import FitConfig
+
+    def fit_parser(name: str, help_: str) -> argparse.ArgumentParser:
+        q = sub.add_parser(name, help=help_)
+        _add_common(q)
+        q.add_argument("--sfm", type=Path, required=True, help="the sfm/ folder")
+        q.add_argument("--video", default="", help="name used in messages (subject/video)")
+        q.add_argument("--threads", type=int, default=1)
+        _add_options(q, FitConfig)
+        return q
+
+    p = fit_parser("stage1", "fit on the frontal landmarks: fit/stage1.json, S_front.ply")
+    p.add_argument("--mesh", type=Path, required=True, help="mesh/G.ply")
+    p.add_argument("--landmarks", type=Path, required=True, help="landmarks.json")
+    p.add_argument("--out-dir", type=Path, required=True, help="the fit/ folder")
+    p.set_defaults(func=cmd_stage1)
+
+    p = fit_parser("allpose", "frames every 15 degrees around the head: fit/allpose.json")
+    p.add_argument("--stage1", type=Path, required=True, help="fit/stage1.json")
+    p.add_argument("--out", type=Path, required=True, help="fit/allpose.json")
+    p.set_defaults(func=cmd_allpose)
+
+    p = fit_parser("stage2", "all-pose fit with scalp features: S_final, poses.json")
+    p.add_argument("--mesh", type=Path, required=True, help="mesh/G.ply")
+    p.add_argument("--out-dir", type=Path, required=True, help="the fit/ folder")
+    p.add_argument("--stage1", type=Path, default=None, help="fit/stage1.json")
+    p.add_argument("--allpose", type=Path, default=None, help="fit/allpose.json")
+    p.add_argument("--silhouettes", type=Path, default=None, help="the silhouettes/ folder")
+    p.add_argument("--reference", default="", help="a fitted head (fit/ or stage2.json) to reuse")
+    p.add_argument("--landmarks", type=Path, default=None, help="landmarks.json (--reference)")
+    p.set_defaults(func=cmd_stage2)
+
+    p = sub.add_parser("overlays", help="the fitted mesh drawn over the sampled frames")
+    _add_common(p)
+    p.add_argument("--mesh-sfm", type=Path, required=True, help="fit/S_final_sfm.ply")
+    p.add_argument("--sfm", type=Path, required=True)
+    p.add_argument("--frames", type=Path, required=True)
+    p.add_argument("--poses", type=Path, required=True, help="fit/poses.json")
+    p.add_argument("--out-dir", type=Path, required=True, help="the overlays/ folder")
+    p.add_argument("--max-side", type=int, default=960)
+    p.add_argument("--threads", type=int, default=1)
+    p.set_defaults(func=cmd_overlays)
+
+    p = sub.add_parser("evaluate", help="the paper's metrics for one video: eval/metrics.json")
+    _add_common(p)
+    p.add_argument("--fit-dir", type=Path, required=True)
+    p.add_argument("--mesh", type=Path, required=True, help="mesh/G.ply")
+    p.add_argument("--sfm", type=Path, required=True)
+    p.add_argument("--landmarks", type=Path, required=True)
+    p.add_argument("--frames-meta", type=Path, required=True, help="frames.json")
+    p.add_argument("--out", type=Path, required=True, help="eval/metrics.json")
+    p.add_argument("--annotations", default="", help="anthropometric annotation JSON")
+    p.add_argument("--ground-truth", default="", help="synthetic truth folder")
+    p.add_argument("--model", default="open")
+    p.add_argument("--video", default="")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("tables", help="the cohort's tables from every eval/metrics.json")
+    _add_common(p)
+    p.add_argument("--samples", type=Path, required=True, help="the sample sheet")
+    p.add_argument("--results", type=Path, required=True, help="the results/ folder")
+    p.add_argument("--out-dir", type=Path, required=True, help="results/tables")
+    p.add_argument("--print", action="store_true", help="print the Markdown tables")
+    p.set_defaults(func=cmd_tables)
 
     return parser
 

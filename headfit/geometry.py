@@ -54,7 +54,8 @@ def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = True) -> Simila
     U, D, Vt = np.linalg.svd(cov)
     # Rank check: collinear (or coincident) points leave the rotation about their line free.
     sv_src = np.linalg.svd(xs, compute_uv=False)
-    if var_s <= 0 or sv_src[1] <= 1e-9 * max(sv_src[0], 1e-300):
+    sv_dst = np.linalg.svd(xd, compute_uv=False)
+    if var_s <= 0 or any(sv[1] <= 1e-9 * max(sv[0], 1e-300) for sv in (sv_src, sv_dst)):
         raise HeadfitError("similarity: the points are collinear or coincident")
     S = np.eye(3)
     if np.linalg.det(U) * np.linalg.det(Vt) < 0:

@@ -7,7 +7,8 @@ Columns (tab-separated, header required):
 - `path`: a video file (mp4/mov/avi/...) or a folder of images.
 - optional: `annotations` (anthropometric measurements, JSON), `lidar` (a RealSense
   `.bag`/`.db3`), `ground_truth` (a synthetic truth folder), `reference` (a fitted
-  head to reuse), `reconstruction` (`compute`, `colmap:PATH` or `meshroom:PATH`),
+  head to reuse: a `fit/` folder or its `stage2.json`, or `sample:SUBJECT/VIDEO`
+  for another row of the sheet), `reconstruction` (`compute`, `colmap:PATH` or `meshroom:PATH`),
   `synth` (a `headfit synth` spec such as `seed=1;session=2`: the workflow renders
   the video itself, so `path` and the truth files need not exist yet).
 
@@ -28,6 +29,8 @@ REQUIRED = ("subject", "video", "path")
 OPTIONAL = ("annotations", "lidar", "ground_truth", "reference", "reconstruction", "synth")
 ID_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 RECONSTRUCTION_KINDS = ("colmap", "meshroom")
+# `reference` naming another sample of the sheet (its fitted head is reused).
+REFERENCE_SAMPLE = "sample:"
 # Columns whose files the workflow writes itself for a `synth` row.
 SYNTH_PRODUCED = ("path", "annotations", "lidar", "ground_truth")
 
@@ -68,6 +71,8 @@ def _check_row(row: pd.Series, line: int, sheet: Path, base: Path) -> None:
         value = row.get(col, "")
         if not value or (synth and col in SYNTH_PRODUCED):
             continue
+        if col == "reference" and value.startswith(REFERENCE_SAMPLE):
+            continue  # another row of the sheet: checked once all rows are read
         if not (base / value).exists():
             raise ConfigError(f"{where}: {col} {value!r} does not exist")
     recon = row.get("reconstruction", "")
@@ -127,6 +132,19 @@ def load_samples(sheet: Path | str, base: Path | str | None = None) -> pd.DataFr
                 f"(first on line {seen[key]})"
             )
         seen[key] = line
+    for (subject, video), line in seen.items():
+        ref = df.loc[(df["subject"] == subject) & (df["video"] == video), "reference"].iloc[0]
+        if not ref.startswith(REFERENCE_SAMPLE):
+            continue
+        target = tuple(ref[len(REFERENCE_SAMPLE) :].split("/"))
+        where = f"{sheet}, line {line}"
+        if len(target) != 2 or target not in seen:
+            raise ConfigError(f"{where}: reference {ref!r} names no sample of the sheet")
+        if target == (subject, video):
+            raise ConfigError(f"{where}: reference {ref!r} names the sample itself")
+        t_ref = df.loc[(df["subject"] == target[0]) & (df["video"] == target[1]), "reference"]
+        if t_ref.iloc[0]:
+            raise ConfigError(f"{where}: reference {ref!r} is itself fitted from a reference")
     return df.set_index(["subject", "video"], drop=False)
 
 

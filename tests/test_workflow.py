@@ -7,6 +7,7 @@ import subprocess
 from pathlib import Path
 
 import cv2
+import numpy as np
 import yaml
 from conftest import BIN, ROOT, run_snakemake
 from media import decode_index, write_video
@@ -122,6 +123,21 @@ def test_synth_rows_run_through_every_stage(workdir: Path):
     meta = json.loads((workdir / "results/syn1/s1/frames.json").read_text())
     assert meta["total_frames"] == 32 and meta["n_frames"] == 30
     assert (meta["frames"][0]["width"], meta["frames"][0]["height"]) == (800, 450)
+    # the fit: a pose for every registered frame, overlays of the sampled ones
+    poses = json.loads((out / "fit/poses.json").read_text())["frames"]
+    assert len(poses) == sfm["registered"]
+    sampled = [n for n, p in poses.items() if p["sampled"]]
+    assert len(list((out / "overlays").glob("*.jpg"))) == len(sampled) >= 3
+    stage2 = json.loads((out / "fit/stage2.json").read_text())
+    assert np.isfinite(stage2["alpha_final"]).all() and stage2["n_scalp_features"] > 0
+    # evaluation against the truth, and the cohort's tables
+    metrics = json.loads((out / "eval/metrics.json").read_text())
+    final = metrics["meshes"]["S_final"]
+    assert final["truth"]["scalp_surface_mm"] < 6.0
+    assert final["truth"]["landmarks_withheld_rms_px"]["no_jawline"] < 10.0
+    table = (workdir / "results/tables/table3_chamfer_G.csv").read_text().splitlines()
+    assert table[0] == ",S_mean,S_front,S_final" and len(table) == 3
+    assert "Failed videos (0 of 1)" in (workdir / "results/tables/tables.md").read_text()
 
 
 def test_synth_row_with_a_wrong_path_is_rejected(workdir: Path):

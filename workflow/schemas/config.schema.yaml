@@ -313,6 +313,88 @@ properties:
         default: 2000
         description: a G with fewer faces fails the video
         minimum: 0
+  fit:
+    type: object
+    default: {}
+    additionalProperties: false
+    description: the two-stage fit (paper section 3.3); stage 1, all-pose sampling, stage 2
+    properties:
+      model:
+        type: string
+        default: open
+        description: '`open` (the shipped model) or a model NPZ'
+      iterations:
+        type: integer
+        minimum: 1
+        default: 9
+        description: align-and-fit iterations per stage
+      lam:
+        type: number
+        minimum: 0
+        default: 100.0
+        description: weight of the shape prior (lambda), residuals in model mm
+      n_components:
+        type: integer
+        minimum: 0
+        default: 0
+        description: 'shape components fitted (0: all)'
+      jawline:
+        type: string
+        enum: [none, frontal, contour]
+        default: frontal
+        description: 'detected jaw points 0-16: none, only near-frontal frames, or contour correspondences'
+      jaw_max_yaw_deg:
+        type: number
+        minimum: 0
+        default: 15.0
+      azimuth_step_deg:
+        type: number
+        exclusiveMinimum: 0
+        default: 15.0
+        description: all-pose sampling step around the head
+      max_elevation_deg:
+        type: number
+        minimum: 0
+        default: 30.0
+      scalp_points:
+        type: integer
+        minimum: 3
+        default: 13
+        description: 'scalp features per frame (odd; 3 = the paper: left, top, right)'
+      scalp_weight:
+        type: number
+        minimum: 0
+        default: 1.0
+      scalp_residual:
+        type: string
+        enum: [normal, point]
+        default: normal
+        description: 'normal: a feature constrains only across the contour; point: in 2D'
+      scalp_max_offset:
+        type: number
+        exclusiveMinimum: 0
+        default: 0.15
+        description: ignore a scalp feature further than this times the head width from the model
+      stage2_start:
+        type: string
+        enum: [front, mean]
+        default: front
+      pose_scale:
+        type: boolean
+        default: true
+        description: T_opt refines the scale as well (the paper's T_opt is rigid)
+      min_fit_frames:
+        type: integer
+        minimum: 2
+        default: 2
+      outlier_factor:
+        type: number
+        exclusiveMinimum: 0
+        default: 3.0
+      overlay_max_side:
+        type: integer
+        minimum: 64
+        default: 960
 required:
   - samples
 additionalProperties: true

@@ -1,0 +1,282 @@
+"""`headfit evaluate`: the paper's metrics for one video, for S_mean, S_front and S_final.
+
+- Chamfer of the upper scalp (`scalp_top`) to G, as in the paper: each fitted
+  scalp vertex to its closest G vertex, mean, in mm after scaling SfM space so that
+  S_final's head breadth is 160 mm (the paper's normalisation); and the
+  point-to-surface version (closest point on G's triangles).
+- Anthropometric ratios in the annotated portrait and lateral frames: the fitted
+  mesh's points as a clinician marks them (`annotations.image_points`) in the
+  frame's image, against the clinician's points; percent error.
+- Withheld-landmark RMS (px): the fitted landmarks projected into the withheld
+  frontal frames against the detected ones: all 68, without the jawline, jawline.
+- With a synthetic ground truth: the fitted meshes mapped into the truth frame by
+  the similarity that aligns the SfM cameras to the true cameras; scalp distance to
+  the true surface and per-vertex error (true mm), ratio errors against the true
+  ratios, and landmark RMS against the true projections.
+
+Every function over arrays states its frame; the metric functions are plain
+enough to check by hand (tests: concentric spheres, boxes).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from headfit import atomic
+from headfit.annotations import image_points, ratios, read_annotations
+from headfit.cameras import View, load_views
+from headfit.errors import InputError
+from headfit.fit import sim_from_record
+from headfit.geometry import Similarity
+from headfit.log import get_logger
+from headfit.measures import head_measures
+from headfit.meshio import read_mesh
+from headfit.model import JAWLINE, NON_JAWLINE, MorphableModel, load_model
+
+log = get_logger()
+SCHEMA_VERSION = 1
+HEAD_WIDTH_MM = 160.0
+MESHES = ("S_mean", "S_front", "S_final")
+
+
+# -- metric functions ----------------------------------------------------------------------
+def chamfer_to_vertices(points: np.ndarray, target: np.ndarray) -> float:
+    """Mean distance from each point (N, 3) to its closest target vertex (M, 3)."""
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(target).query(points)
+    return float(d.mean())
+
+
+def point_to_surface(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(N,) distance from each point to the closest point of a triangle mesh."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(np.asarray(vertices, np.float32)),
+        o3d.core.Tensor(np.asarray(faces, np.uint32)),
+    )
+    return scene.compute_distance(o3d.core.Tensor(np.asarray(points, np.float32))).numpy()
+
+
+def percent_error(value: float, reference: float) -> float:
+    return float(100.0 * abs(value - reference) / abs(reference))
+
+
+def rms(errors: np.ndarray) -> float | None:
+    e = errors[np.isfinite(errors)]
+    return float(np.sqrt((e**2).mean())) if len(e) else None
+
+
+def projected_ratios(
+    model: MorphableModel,
+    vertices: np.ndarray,
+    T: Similarity,
+    views: dict[str, dict[str, Any]],
+) -> dict[str, float]:
+    """The annotation ratios measured on a fitted mesh (model space, mm) projected into
+    the annotated frames. `views`: view name -> {"view": View, ...}."""
+    ms = []
+    for kind, rec in views.items():
+        view: View = rec["view"]
+        px = image_points(model, vertices, lambda p, v=view: v.project(T.apply(p)), kind)
+        ms.append({"view": kind, "points": px})
+    return ratios(ms)
+
+
+def landmark_rms(
+    model: MorphableModel,
+    vertices: np.ndarray,
+    T: Similarity,
+    frames: list[tuple[View, np.ndarray]],
+) -> dict[str, float | None]:
+    """RMS (px) of projected model landmarks against 2D landmarks (68, 2) per frame."""
+    lm = model.landmarks(vertices)
+    err = []
+    for view, pts in frames:
+        px = view.project(T.apply(lm))
+        err.append(np.linalg.norm(px - pts, axis=1))
+    if not err:
+        return {"all": None, "no_jawline": None, "jawline": None}
+    E = np.array(err)  # (frames, 68)
+    valid = model.landmark_valid
+    inner = NON_JAWLINE[valid[NON_JAWLINE]]
+    jaw = JAWLINE[valid[JAWLINE]]
+    return {
+        "all": rms(E[:, valid].ravel()),
+        "no_jawline": rms(E[:, inner].ravel()),
+        "jawline": rms(E[:, jaw].ravel()),
+    }
+
+
+def truth_ratios(
+    model: MorphableModel, true_vertices: np.ndarray, truth: dict, measurements: list[dict]
+) -> dict[str, float]:
+    """The ratios measured the same way on the true head (truth frame, mm) with the true
+    cameras of the annotated frames: the reference the fitted ratios are held to."""
+    K = np.asarray(truth["intrinsics"]["K"], dtype=float)
+    by_index = {int(f["index"]): np.asarray(f["cam_from_world"]) for f in truth["frames"]}
+    ms = []
+    for m in measurements:
+        cw = by_index[int(m["source_index"])]
+
+        def project(p: np.ndarray, cw: np.ndarray = cw) -> np.ndarray:
+            pc = p @ cw[:3, :3].T + cw[:3, 3]
+            uv = pc @ K.T
+            return uv[:, :2] / uv[:, 2:3]
+
+        ms.append(
+            {"view": m["view"], "points": image_points(model, true_vertices, project, m["view"])}
+        )
+    return ratios(ms)
+
+
+# -- one video ----------------------------------------------------------------------------------
+def _fitted(model: MorphableModel, stage1: dict, stage2: dict) -> dict[str, tuple]:
+    """name -> (vertices in model space (mm), model-to-SfM similarity)."""
+    return {
+        "S_mean": (model.mean.copy(), sim_from_record(stage1["T_mean"])),
+        "S_front": (model.shape(np.asarray(stage1["alpha_front"])), sim_from_record(stage1["T"])),
+        "S_final": (model.shape(np.asarray(stage2["alpha_final"])), sim_from_record(stage2["T"])),
+    }
+
+
+def _frames_by_source(frames_meta: dict) -> dict[int, str]:
+    return {int(f["source_index"]): f["file"] for f in frames_meta["frames"]}
+
+
+def evaluate(
+    fit_dir: Path | str,
+    g_path: Path | str,
+    sfm_dir: Path | str,
+    landmarks_path: Path | str,
+    frames_meta_path: Path | str,
+    out_path: Path | str,
+    annotations: Path | str | None = None,
+    ground_truth: Path | str | None = None,
+    model_spec: str = "open",
+    video: str = "",
+) -> dict[str, Any]:
+    """Write `eval/metrics.json` for one video (see the module docstring)."""
+    from headfit.recon_truth import reconstruction_poses, truth_dir, truth_similarity
+    from headfit.sfm import load_model as load_sfm
+
+    t0 = time.perf_counter()
+    fit_dir = Path(fit_dir)
+    model = load_model(model_spec)
+    stage1 = (
+        atomic.read_json(fit_dir / "stage1.json") if (fit_dir / "stage1.json").is_file() else None
+    )
+    stage2 = atomic.read_json(fit_dir / "stage2.json")
+    views = load_views(sfm_dir)
+    meta = atomic.read_json(frames_meta_path)
+    lm = atomic.read_json(landmarks_path)
+    gv, gf = read_mesh(g_path)
+    if stage1 is None:  # a reused reference head: only S_final exists
+        fitted = {
+            "S_final": (
+                model.shape(np.asarray(stage2["alpha_final"])),
+                sim_from_record(stage2["T"]),
+            )
+        }
+    else:
+        fitted = _fitted(model, stage1, stage2)
+    scalp = model.regions["scalp_top"]
+    # One normalisation per video: S_final's breadth scaled to 160 mm.
+    v_final, T_final = fitted["S_final"]
+    norm = HEAD_WIDTH_MM / (T_final.s * head_measures(model, v_final)["breadth_mm"])
+    by_source = _frames_by_source(meta)
+    by_name = {r["file"]: r for r in lm["frames"]}
+    withheld = [
+        (views[n], np.asarray(by_name[n]["face"]["points"], float))
+        for n in lm.get("withheld", [])
+        if n in views and by_name.get(n, {}).get("face")
+    ]
+    ann_views: dict[str, dict[str, Any]] = {}
+    ann_ratios: dict[str, float] = {}
+    if annotations:
+        ann = read_annotations(annotations)
+        for m in ann["measurements"]:
+            name = by_source.get(int(m["source_index"]))
+            if name is None or name not in views:
+                log.warning(
+                    "%s: annotated frame %s is not registered", annotations, m["source_index"]
+                )
+                continue
+            ann_views[m["view"]] = {"view": views[name], "file": name}
+        ann_ratios = ratios([m for m in ann["measurements"] if m["view"] in ann_views])
+    truth = None
+    if ground_truth:
+        tdir = truth_dir(ground_truth)
+        truth = atomic.read_json(tdir / "truth.json")
+        sim = truth_similarity(reconstruction_poses(load_sfm(sfm_dir)), meta, tdir)
+        tv, tf = read_mesh(tdir / "mesh.ply")
+        true_lm = {int(i): rec for i, rec in enumerate(truth["landmarks"])}
+        name_to_source = {f["file"]: int(f["source_index"]) for f in meta["frames"]}
+        true_ratios = truth_ratios(model, tv, truth, ann["measurements"]) if ann_views else {}
+    out: dict[str, Any] = {}
+    for name, (verts, T) in fitted.items():
+        sfm_v = T.apply(verts)
+        rec: dict[str, Any] = {
+            "chamfer_G_mm": chamfer_to_vertices(sfm_v[scalp], gv) * norm,
+            "chamfer_G_surface_mm": float(point_to_surface(sfm_v[scalp], gv, gf).mean()) * norm,
+            "landmarks_withheld_rms_px": landmark_rms(model, verts, T, withheld),
+        }
+        if ann_views:
+            r = projected_ratios(model, verts, T, ann_views)
+            rec["ratios"] = r
+            rec["ratio_error_pct"] = {k: percent_error(r[k], ann_ratios[k]) for k in r}
+        if truth is not None:
+            true_v = sim.apply(sfm_v)
+            d_surf = point_to_surface(true_v[scalp], tv, tf)
+            tr: dict[str, Any] = {
+                "scalp_surface_mm": float(d_surf.mean()),
+                "scalp_chamfer_vertices_mm": chamfer_to_vertices(true_v[scalp], tv),
+            }
+            if len(tv) == model.n_vertices:
+                tr["scalp_vertex_error_mm"] = float(
+                    np.linalg.norm(true_v[scalp] - tv[scalp], axis=1).mean()
+                )
+                tr["head_vertex_error_mm"] = float(np.linalg.norm(true_v - tv, axis=1).mean())
+            if ann_views:
+                tr["ratio_error_pct"] = {
+                    k: percent_error(v, true_ratios[k]) for k, v in rec["ratios"].items()
+                }
+            true_frames = []
+            for view, _ in withheld:
+                t_rec = true_lm.get(name_to_source.get(view.name, -1))
+                if t_rec is not None:
+                    true_frames.append((view, np.asarray(t_rec["points"], float)))
+            tr["landmarks_withheld_rms_px"] = landmark_rms(model, verts, T, true_frames)
+            rec["truth"] = tr
+        out[name] = rec
+    record = {
+        "schema_version": SCHEMA_VERSION,
+        "video": video,
+        "status": "ok",
+        "model": model.name,
+        "model_spec": str(model_spec),
+        "normalisation": {"head_width_mm": HEAD_WIDTH_MM, "sfm_to_mm": norm},
+        "n_withheld": len(withheld),
+        "annotations": str(annotations) if annotations else None,
+        "annotation_ratios": ann_ratios or None,
+        "ground_truth": str(ground_truth) if ground_truth else None,
+        "meshes": out,
+        "seconds": round(time.perf_counter() - t0, 3),
+    }
+    if truth is not None:
+        record["truth_ratios"] = true_ratios or None
+    atomic.write_json(out_path, record)
+    return record
+
+
+def load_metrics(path: Path | str) -> dict[str, Any]:
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "metrics.json not found")
+    return atomic.read_json(path)

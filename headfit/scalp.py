@@ -1,0 +1,100 @@
+"""Adaptive scalp features (paper, stage 2): extreme points of the upper head.
+
+In one frame, the model's scalp features are the vertices of the projected
+`scalp_top` region that lie furthest left, up and right in the head's own image
+axes (up = the projected model +y axis, so a tilted camera does not change which
+points are chosen). The image's features are the points of the edge of G's
+silhouette that lie furthest in the same directions, among the edge pixels at or
+above the lowest projected `scalp_top` vertex (the upper head: above the ears,
+clear of the shoulders).
+
+`n_points` = 3 is the paper (left, top, right); an odd n > 3 adds directions
+evenly spaced between them, a denser use of the same contour.
+
+All points are frame pixels (top-left pixel centre at (0.5, 0.5)).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+BORDER_PX = 3  # silhouette edge this close to the frame's border is the frame, not G
+
+
+@dataclass
+class ScalpFeatures:
+    vertex: np.ndarray  # (M,) model vertex index of each feature
+    model_px: np.ndarray  # (M, 2) where the model vertex projects
+    image_px: np.ndarray  # (M, 2) the matching silhouette point
+    direction: np.ndarray  # (M, 2) unit image direction of each feature
+
+
+def directions(up: np.ndarray, n_points: int) -> np.ndarray:
+    """(n, 2) unit image directions from the head's left through up to its right."""
+    up = up / np.linalg.norm(up)
+    right = np.array([-up[1], up[0]])  # image axes: y down, so this is up turned clockwise
+    ang = np.linspace(-np.pi / 2, np.pi / 2, n_points)
+    return np.cos(ang)[:, None] * up + np.sin(ang)[:, None] * right
+
+
+def silhouette_edge(mask: np.ndarray) -> np.ndarray:
+    """(E, 2) pixel centres of the mask's boundary pixels, away from the frame border."""
+    m = (mask > 0).astype(np.uint8)
+    edge = m & ~cv2.erode(m, np.ones((3, 3), np.uint8))
+    h, w = m.shape
+    edge[:BORDER_PX], edge[h - BORDER_PX :] = 0, 0
+    edge[:, :BORDER_PX], edge[:, w - BORDER_PX :] = 0, 0
+    v, u = np.nonzero(edge)
+    return np.stack([u + 0.5, v + 0.5], axis=1).astype(np.float64)
+
+
+def features(
+    scalp_px: np.ndarray,
+    scalp_vertices: np.ndarray,
+    up: np.ndarray,
+    mask: np.ndarray,
+    n_points: int = 3,
+    max_offset_px: float = np.inf,
+) -> ScalpFeatures:
+    """Matched scalp features of one frame.
+
+    `scalp_px` (S, 2): projections of the `scalp_top` vertices `scalp_vertices` (S,);
+    `up` (2,): the head's up direction in the image; `mask`: G's silhouette. A
+    direction whose silhouette extreme lies on the frame border, or further than
+    `max_offset_px` from the model's, is left out.
+    """
+    edge = silhouette_edge(mask)
+    dirs = directions(up, n_points)
+    up_u = up / np.linalg.norm(up)
+    keep = np.isfinite(scalp_px).all(axis=1)
+    scalp_px, scalp_vertices = scalp_px[keep], scalp_vertices[keep]
+    empty = ScalpFeatures(np.zeros(0, int), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)))
+    if len(edge) == 0 or len(scalp_px) == 0:
+        return empty
+    level = float((scalp_px @ up_u).min())
+    band = edge[edge @ up_u >= level]
+    if len(band) == 0:
+        return empty
+    h, w = mask.shape
+    out_v, out_m, out_i, out_d = [], [], [], []
+    for d in dirs:
+        j = int(np.argmax(scalp_px @ d))
+        proj = band @ d
+        best = proj.max()
+        # Sub-pixel: the mean of the edge pixels within half a pixel of the extreme.
+        q = band[proj >= best - 0.5].mean(axis=0)
+        inside = BORDER_PX + 1 <= q[0] <= w - BORDER_PX - 1 and BORDER_PX + 1 <= q[1] <= h - (
+            BORDER_PX + 1
+        )
+        if not inside or np.linalg.norm(q - scalp_px[j]) > max_offset_px:
+            continue
+        out_v.append(int(scalp_vertices[j]))
+        out_m.append(scalp_px[j])
+        out_i.append(q)
+        out_d.append(d)
+    if not out_v:
+        return empty
+    return ScalpFeatures(np.array(out_v), np.array(out_m), np.array(out_i), np.array(out_d))

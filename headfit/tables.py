@@ -1,0 +1,308 @@
+"""`headfit tables`: the paper's tables over a cohort, from every `eval/metrics.json`.
+
+Written to `results/tables/` as CSV, Markdown and LaTeX (booktabs), each cell the
+mean plus-minus standard deviation over the videos that have the metric, with
+columns S_mean, S_front and S_final as in the paper:
+
+- `table1_ratios`: anthropometric ratio errors (%) against the annotations;
+- `table2_landmarks`: landmark RMS (px) on the withheld frontal frames;
+- `table3_chamfer_G`: scalp Chamfer distance to G (mm, head width 160 mm), and the
+  same per video (`table3_chamfer_G_per_video`);
+- `table4_chamfer_lidar`: written only when some video has a LiDAR metric;
+- `truth`: with synthetic ground truth, the errors in true mm and against the true
+  ratios and landmarks;
+- `reproducibility`: for subjects with two or more fitted videos, the mean vertex
+  displacement between their S_final meshes after a similarity alignment, as a
+  percentage of the head width (whole head, face, scalp);
+- `failures`: every sample of the sheet without a metrics.json, with the error
+  line of its logs. A failed video is listed, never silently dropped.
+
+`summary.json` records every number with the metrics files it came from.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from headfit import atomic
+from headfit.errors import HeadfitError
+from headfit.geometry import umeyama
+from headfit.log import get_logger
+
+log = get_logger()
+MESHES = ("S_mean", "S_front", "S_final")
+
+
+def _get(rec: dict[str, Any], path: tuple[str, ...]) -> float | None:
+    for key in path:
+        if not isinstance(rec, dict) or key not in rec:
+            return None
+        rec = rec[key]
+    return float(rec) if isinstance(rec, (int, float)) else None
+
+
+def _cell(values: list[float]) -> dict[str, Any]:
+    v = np.array(values, dtype=float)
+    if not len(v):
+        return {"mean": None, "std": None, "n": 0}
+    return {
+        "mean": float(v.mean()),
+        "std": float(v.std(ddof=1)) if len(v) > 1 else 0.0,
+        "n": len(v),
+    }
+
+
+def summary_table(
+    metrics: dict[str, dict[str, Any]], rows: list[tuple[str, tuple[str, ...]]]
+) -> dict[str, dict[str, dict[str, Any]]]:
+    """row label -> mesh -> {mean, std, n} over the videos, for metric paths under
+    `meshes/<mesh>/`."""
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for label, path in rows:
+        out[label] = {}
+        for mesh in MESHES:
+            vals = [
+                v
+                for m in metrics.values()
+                if (v := _get(m.get("meshes", {}).get(mesh, {}), path)) is not None
+            ]
+            out[label][mesh] = _cell(vals)
+    return out
+
+
+def _fmt(c: dict[str, Any], latex: bool = False, digits: int = 2) -> str:
+    if c["mean"] is None:
+        return "-"
+    if c["n"] == 1:
+        return f"{c['mean']:.{digits}f}"
+    pm = r" $\pm$ " if latex else " ± "
+    return f"{c['mean']:.{digits}f}{pm}{c['std']:.{digits}f}"
+
+
+def write_table(
+    out_dir: Path, stem: str, header: list[str], rows: list[list[str]], caption: str
+) -> str:
+    """CSV, Markdown and LaTeX (booktabs) files of one table; returns the Markdown."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    w.writerows(rows)
+    atomic_text(out_dir / f"{stem}.csv", buf.getvalue())
+    md = [f"**{caption}**", "", "| " + " | ".join(header) + " |"]
+    md.append("|" + "|".join(["---"] * len(header)) + "|")
+    md += ["| " + " | ".join(r) + " |" for r in rows]
+    markdown = "\n".join(md) + "\n"
+    atomic_text(out_dir / f"{stem}.md", markdown)
+
+    def tex(s: str) -> str:
+        return s.replace("±", r"$\pm$").replace("_", r"\_").replace("%", r"\%")
+
+    lines = [
+        r"\begin{table}[t]",
+        r"\centering",
+        r"\caption{" + tex(caption) + "}",
+        r"\begin{tabular}{l" + "c" * (len(header) - 1) + "}",
+        r"\toprule",
+        " & ".join(tex(h) for h in header) + r" \\",
+        r"\midrule",
+    ]
+    lines += [" & ".join(tex(c) for c in r) + r" \\" for r in rows]
+    lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
+    atomic_text(out_dir / f"{stem}.tex", "\n".join(lines) + "\n")
+    return markdown
+
+
+def atomic_text(path: Path, text: str) -> None:
+    with atomic.atomic_file(path, path.suffix) as tmp:
+        tmp.write_text(text)
+
+
+def reproducibility(model, finals: dict[str, np.ndarray]) -> dict[str, float]:
+    """Mean vertex displacement (% of head width) between two or more fitted meshes
+    of one subject (model space, same topology), each pair after a similarity
+    alignment: whole head, face and scalp."""
+    from headfit.measures import head_measures
+
+    names = sorted(finals)
+    out: dict[str, list[float]] = {"head": [], "face": [], "scalp": []}
+    for i in range(len(names)):
+        for j in range(i + 1, len(names)):
+            a, b = finals[names[i]], finals[names[j]]
+            sim = umeyama(b, a)
+            d = np.linalg.norm(sim.apply(b) - a, axis=1)
+            width = head_measures(model, a)["breadth_mm"]
+            out["head"].append(100.0 * d.mean() / width)
+            out["face"].append(100.0 * d[model.regions["face"]].mean() / width)
+            out["scalp"].append(100.0 * d[model.regions["scalp_top"]].mean() / width)
+    return {k: float(np.mean(v)) for k, v in out.items() if v}
+
+
+def failure_reason(video_dir: Path) -> str:
+    """The first error line of the video's logs (newest log first), or a note."""
+    logs = sorted((video_dir / "logs").glob("*.log"), key=lambda p: p.stat().st_mtime, reverse=True)
+    for p in logs:
+        for line in p.read_text(errors="replace").splitlines():
+            if "error:" in line.lower() or "Error" in line:
+                return f"{p.stem}: {line.strip()[:300]}"
+    return "not finished (no metrics.json and no error in its logs)"
+
+
+def run(
+    samples_sheet: Path | str, results: Path | str, out_dir: Path | str, print_tables: bool = False
+) -> dict[str, Any]:
+    from headfit.meshio import read_mesh
+    from headfit.model import load_model
+    from headfit.samples import load_samples
+
+    results, out_dir = Path(results), Path(out_dir)
+    df = load_samples(samples_sheet)
+    metrics: dict[str, dict[str, Any]] = {}
+    failures = []
+    for s, v in zip(df["subject"], df["video"], strict=True):
+        path = results / s / v / "eval" / "metrics.json"
+        if path.is_file():
+            metrics[f"{s}/{v}"] = atomic.read_json(path)
+        else:
+            failures.append([f"{s}/{v}", failure_reason(results / s / v)])
+    if not metrics and not failures:
+        raise HeadfitError(f"{samples_sheet}: no samples")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    header = ["", *MESHES]
+    md: list[str] = []
+    record: dict[str, Any] = {"videos": sorted(metrics), "failures": failures, "tables": {}}
+
+    def emit(stem: str, caption: str, rows: list[tuple[str, tuple[str, ...]]], digits: int = 2):
+        t = summary_table(metrics, rows)
+        if all(c["n"] == 0 for r in t.values() for c in r.values()):
+            return
+        body = [[label] + [_fmt(t[label][m], digits=digits) for m in MESHES] for label in t]
+        md.append(write_table(out_dir, stem, header, body, caption))
+        record["tables"][stem] = t
+
+    emit(
+        "table1_ratios",
+        "Table 1: anthropometric ratio errors (%) against the annotations",
+        [
+            ("portrait height/width", ("ratio_error_pct", "portrait_height_width")),
+            ("lateral height/length", ("ratio_error_pct", "lateral_height_length")),
+        ],
+    )
+    emit(
+        "table2_landmarks",
+        "Table 2: landmark RMS (px) on the withheld frontal frames",
+        [
+            ("all 68", ("landmarks_withheld_rms_px", "all")),
+            ("without jawline", ("landmarks_withheld_rms_px", "no_jawline")),
+            ("jawline", ("landmarks_withheld_rms_px", "jawline")),
+        ],
+    )
+    emit(
+        "table3_chamfer_G",
+        "Table 3: scalp Chamfer distance to G (mm, head width 160 mm)",
+        [
+            ("vertex to vertex (paper)", ("chamfer_G_mm",)),
+            ("point to surface", ("chamfer_G_surface_mm",)),
+        ],
+    )
+    per_video = [
+        [name]
+        + [
+            f"{x:.2f}"
+            if (x := _get(m["meshes"].get(mesh, {}), ("chamfer_G_mm",))) is not None
+            else "-"
+            for mesh in MESHES
+        ]
+        for name, m in sorted(metrics.items())
+    ]
+    if per_video:
+        md.append(
+            write_table(
+                out_dir,
+                "table3_chamfer_G_per_video",
+                ["video", *MESHES],
+                per_video,
+                "Table 3 per video: scalp Chamfer distance to G (mm, head width 160 mm)",
+            )
+        )
+    emit(
+        "table4_chamfer_lidar",
+        "Table 4: scalp Chamfer distance to the LiDAR surface (mm, head width 160 mm)",
+        [
+            ("vertex to vertex", ("lidar", "chamfer_mm")),
+            ("point to surface", ("lidar", "surface_mm")),
+        ],
+    )
+    emit(
+        "truth",
+        "Against the synthetic ground truth (true mm, true ratios, true landmarks)",
+        [
+            ("scalp to true surface (mm)", ("truth", "scalp_surface_mm")),
+            ("scalp vertex error (mm)", ("truth", "scalp_vertex_error_mm")),
+            ("head vertex error (mm)", ("truth", "head_vertex_error_mm")),
+            (
+                "portrait height/width error (%)",
+                ("truth", "ratio_error_pct", "portrait_height_width"),
+            ),
+            (
+                "lateral height/length error (%)",
+                ("truth", "ratio_error_pct", "lateral_height_length"),
+            ),
+            ("withheld landmarks, all 68 (px)", ("truth", "landmarks_withheld_rms_px", "all")),
+            (
+                "withheld landmarks, no jawline (px)",
+                ("truth", "landmarks_withheld_rms_px", "no_jawline"),
+            ),
+        ],
+    )
+    # Reproducibility: subjects with two or more fitted videos.
+    by_subject: dict[str, dict[str, Path]] = {}
+    for name in metrics:
+        s, v = name.split("/")
+        ply = results / s / v / "fit" / "S_final.ply"
+        if ply.is_file():
+            by_subject.setdefault(s, {})[v] = ply
+    repro_rows, repro = [], {}
+    model = None
+    for s, vids in sorted(by_subject.items()):
+        if len(vids) < 2:
+            continue
+        model = model or load_model(next(iter(metrics.values())).get("model_spec", "open"))
+        r = reproducibility(model, {v: read_mesh(p)[0] for v, p in vids.items()})
+        repro[s] = r
+        repro_rows.append([s, str(len(vids))] + [f"{r[k]:.2f}" for k in ("head", "face", "scalp")])
+    if repro_rows:
+        means = {
+            k: float(np.mean([r[k] for r in repro.values()])) for k in ("head", "face", "scalp")
+        }
+        repro_rows.append(["mean", ""] + [f"{means[k]:.2f}" for k in ("head", "face", "scalp")])
+        md.append(
+            write_table(
+                out_dir,
+                "reproducibility",
+                ["subject", "videos", "head (%)", "face (%)", "scalp (%)"],
+                repro_rows,
+                "Reproducibility: mean vertex displacement between a subject's S_final "
+                "meshes (% of head width)",
+            )
+        )
+        record["reproducibility"] = {"subjects": repro, "mean": means}
+    md.append(
+        write_table(
+            out_dir,
+            "failures",
+            ["video", "reason"],
+            failures or [["(none)", ""]],
+            f"Failed videos ({len(failures)} of {len(df)})",
+        )
+    )
+    atomic.write_json(out_dir / "summary.json", record)
+    atomic_text(out_dir / "tables.md", "\n".join(md))
+    if print_tables:
+        print("\n".join(md))
+    log.info("tables: %d videos, %d failed -> %s", len(metrics), len(failures), out_dir)
+    return record

@@ -1,0 +1,132 @@
+"""Metric functions on cases computable by hand, and the cohort tables."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from headfit import evaluate, tables
+from headfit.annotations import ratios
+from headfit.model import load_model
+
+
+def _sphere(radius: float, subdivisions: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
+    return np.asarray(m.vertices), np.asarray(m.faces)
+
+
+def test_chamfer_between_concentric_spheres_is_the_gap():
+    v_in, _ = _sphere(90.0)
+    v_out, f_out = _sphere(100.0)
+    # point to surface: exactly the gap, up to the facets' sag (under 0.2 mm here)
+    d = evaluate.point_to_surface(v_in, v_out, f_out)
+    assert d.mean() == pytest.approx(10.0, abs=0.2)
+    # vertex to vertex (the paper's): the same meshes' vertices sit on the same rays
+    assert evaluate.chamfer_to_vertices(v_in, v_out) == pytest.approx(10.0, abs=1e-6)
+    assert evaluate.chamfer_to_vertices(v_out, v_out) == 0.0
+
+
+def test_ratios_of_a_box_measured_by_hand():
+    # a 160 wide, 220 high face-on box; a 200 long side view
+    portrait = {
+        "view": "portrait",
+        "points": {"vertex": [100, 10], "menton": [100, 230], "left": [20, 80], "right": [180, 80]},
+    }
+    lateral = {
+        "view": "lateral",
+        "points": {
+            "vertex": [100, 10],
+            "menton": [100, 230],
+            "glabella": [200, 90],
+            "opisthocranion": [0, 90],
+        },
+    }
+    r = ratios([portrait, lateral])
+    assert r["portrait_height_width"] == pytest.approx(220 / 160)
+    assert r["lateral_height_length"] == pytest.approx(220 / 200)
+    assert evaluate.percent_error(1.1, 1.0) == pytest.approx(10.0)
+
+
+def test_image_points_of_the_model_seen_face_on_and_from_the_side():
+    """The clinician's points on the mean head in an orthographic view: their
+    distances are the head's breadth, height and length in mm."""
+    from headfit.annotations import image_points
+    from headfit.measures import head_measures
+
+    model = load_model("open")
+    hm = head_measures(model)
+    front = image_points(model, model.mean, lambda p: np.stack([p[:, 0], -p[:, 1]], 1), "portrait")
+    side = image_points(model, model.mean, lambda p: np.stack([p[:, 2], -p[:, 1]], 1), "lateral")
+    r = ratios([{"view": "portrait", "points": front}, {"view": "lateral", "points": side}])
+    width = front["right"][0] - front["left"][0]
+    assert width == pytest.approx(hm["breadth_mm"], rel=0.03)
+    # lateral: |vertex - menton| in the side view (it has a forward part) over length
+    vm = np.array(hm["vertex"]) - np.array(hm["menton"])
+    assert r["lateral_height_length"] == pytest.approx(
+        np.hypot(vm[1], vm[2]) / hm["length_mm"], rel=0.03
+    )
+
+
+def test_reproducibility_of_a_known_displacement():
+    model = load_model("open")
+    a = model.mean
+    # the same head moved rigidly and scaled: a similarity removes it all
+    R = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    b = 1.3 * a @ R.T + [5.0, 0.0, 2.0]
+    r = tables.reproducibility(model, {"v1": a, "v2": b})
+    assert r["head"] == pytest.approx(0.0, abs=1e-9)
+    # a 1.6 mm shift of the scalp only: 1% of a 160 mm head on the scalp
+    c = a.copy()
+    scalp = model.regions["scalp_top"]
+    c[scalp] += np.array([0.0, 1.6, 0.0]) * (160.0 / 160.0)
+    r = tables.reproducibility(model, {"v1": a, "v2": c})
+    width = __import__("headfit.measures", fromlist=["x"]).head_measures(model, a)["breadth_mm"]
+    # the similarity spreads a little of the shift over the head; the scalp keeps most
+    assert r["scalp"] == pytest.approx(100 * 1.6 / width, rel=0.25)
+    assert r["face"] < r["scalp"] / 3
+
+
+def _metrics(chamfer: tuple[float, float, float]) -> dict:
+    return {
+        "schema_version": 1,
+        "model_spec": "open",
+        "meshes": {
+            m: {
+                "chamfer_G_mm": c,
+                "chamfer_G_surface_mm": c - 0.1,
+                "landmarks_withheld_rms_px": {"all": 5.0, "no_jawline": 4.0, "jawline": 7.0},
+            }
+            for m, c in zip(("S_mean", "S_front", "S_final"), chamfer, strict=True)
+        },
+    }
+
+
+def test_tables_trace_to_metrics_and_list_failed_videos(tmp_path: Path):
+    sheet = tmp_path / "samples.tsv"
+    (tmp_path / "a.mp4").write_bytes(b"")
+    rows = ["subject\tvideo\tpath"] + [f"s{i}\tv1\t{tmp_path / 'a.mp4'}" for i in range(3)]
+    sheet.write_text("\n".join(rows) + "\n")
+    res = tmp_path / "results"
+    for i, ch in enumerate([(4.0, 3.0, 2.0), (6.0, 5.0, 3.0)]):
+        d = res / f"s{i}" / "v1" / "eval"
+        d.mkdir(parents=True)
+        (d / "metrics.json").write_text(json.dumps(_metrics(ch)))
+    logs = res / "s2" / "v1" / "logs"
+    logs.mkdir(parents=True)
+    (logs / "sfm.log").write_text("INFO x\nheadfit sfm: error: SfM registered 12 of 250 frames\n")
+    rec = tables.run(sheet, res, res / "tables")
+    t3 = rec["tables"]["table3_chamfer_G"]["vertex to vertex (paper)"]
+    assert t3["S_final"]["mean"] == pytest.approx(2.5) and t3["S_final"]["n"] == 2
+    assert t3["S_mean"]["std"] == pytest.approx(np.std([4.0, 6.0], ddof=1))
+    csv = (res / "tables" / "table3_chamfer_G.csv").read_text().splitlines()
+    assert csv[1] == "vertex to vertex (paper),5.00 ± 1.41,4.00 ± 1.41,2.50 ± 0.71"
+    tex = (res / "tables" / "table3_chamfer_G.tex").read_text()
+    assert r"\toprule" in tex and r"2.50 $\pm$ 0.71" in tex
+    fails = (res / "tables" / "failures.csv").read_text()
+    assert "s2/v1" in fails and "registered 12 of 250 frames" in fails
+    assert "Failed videos (1 of 3)" in (res / "tables" / "tables.md").read_text()
+    assert not (res / "tables" / "table4_chamfer_lidar.csv").exists()  # no LiDAR metrics

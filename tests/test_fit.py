@@ -1,0 +1,243 @@
+"""The fitting core: pose, linear shape fit, scalp features, sampling, degenerate input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pycolmap
+import pytest
+import yaml
+
+from headfit import fit, scalp
+from headfit.cameras import View
+from headfit.errors import HeadfitError
+from headfit.fit_solve import Observations, keypoints, reprojection_px, solve_pose, solve_shape
+from headfit.geometry import Similarity, rotation_angle_deg
+from headfit.model import load_model
+from headfit.render import look_at
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model("open")
+
+
+def _views(n: int = 8, radius: float = 6.0, span_deg: float = 120.0) -> list[View]:
+    """Pinhole cameras on an arc around the origin of SfM space, looking at it."""
+    cam = pycolmap.Camera.create_from_model_name(1, "PINHOLE", 1000.0, 960, 540)
+    views = []
+    for i, az in enumerate(np.radians(np.linspace(-span_deg / 2, span_deg / 2, n))):
+        eye = radius * np.array([np.sin(az), 0.15 * np.cos(3 * az), np.cos(az)])
+        R, t = look_at(eye, np.zeros(3))
+        views.append(View(f"{i:04d}.jpg", cam, R, t))
+    return views
+
+
+def _true_T() -> Similarity:
+    """Model (mm) to SfM space: 1 unit = 100 mm, a small rotation and offset."""
+    R = cv2.Rodrigues(np.array([0.1, -0.2, 0.05]))[0]
+    return Similarity(0.01, R, np.array([0.1, -0.05, 0.2]))
+
+
+def _observe(model, views, T, vertices, vids, rng=None, noise_px=0.0) -> Observations:
+    parts = []
+    for i, v in enumerate(views):
+        X = vertices[vids]
+        P = v.to_camera(T.apply(X))
+        xy = P[:, :2] / P[:, 2:3]
+        if rng is not None:
+            xy = xy + rng.normal(scale=noise_px / v.focal, size=xy.shape)
+        vv = np.repeat(vids[:, None], 3, axis=1)
+        bary = np.tile([1.0, 0.0, 0.0], (len(vids), 1))
+        parts.append(fit._obs(v, i, vv, bary, xy, 1.0, 0))
+    return Observations.concat(parts)
+
+
+def test_pose_solver_recovers_a_known_pose_from_noisy_projections(model):
+    rng = np.random.default_rng(1)
+    views = _views()
+    T = _true_T()
+    vids = model.faces[model.landmark_faces[17:], 0]
+    obs = _observe(model, views, T, model.mean, vids, rng, noise_px=1.0)
+    # Start 6 degrees and 2 cm off.
+    dR = cv2.Rodrigues(np.array([0.06, 0.07, -0.05]))[0]
+    T0 = Similarity(T.s, dR @ T.R, T.t + [0.02, -0.01, 0.015])
+    X = keypoints(model.mean, obs)
+    assert np.sqrt(np.mean(reprojection_px(T0, X, obs) ** 2)) > 10
+    got, inlier = solve_pose(T0, X, obs)
+    assert rotation_angle_deg(got.R @ T.R.T) < 0.2
+    assert np.linalg.norm(got.t - T.t) < 3e-3  # 0.3 mm (1 unit = 100 mm)
+    assert np.sqrt(np.mean(reprojection_px(got, X, obs)[inlier] ** 2)) < 1.5
+
+
+def test_pose_solver_drops_gross_outliers(model):
+    rng = np.random.default_rng(2)
+    views = _views()
+    T = _true_T()
+    vids = model.faces[model.landmark_faces[17:], 0]
+    obs = _observe(model, views, T, model.mean, vids, rng, noise_px=0.5)
+    bad = rng.choice(len(obs), 20, replace=False)
+    obs.xy[bad] += 0.05  # 50 px off
+    got, inlier = solve_pose(T, keypoints(model.mean, obs), obs)
+    assert not inlier[bad].any() and inlier.sum() >= len(obs) - 25
+    assert rotation_angle_deg(got.R @ T.R.T) < 0.1
+
+
+def test_linear_fit_recovers_a_known_alpha_as_lambda_goes_to_zero(model):
+    views = _views(n=6)
+    T = _true_T()
+    alpha_true = model.sample_alpha(seed=3, sd=1.0)
+    truth = model.shape(alpha_true)
+    vids = np.arange(0, model.n_vertices, 3)
+    obs = _observe(model, views, T, truth, vids)
+    alpha = np.zeros(model.n_components)
+    for _ in range(30):  # depths come from the current shape: iterate to the fixed point
+        alpha, rms = solve_shape(model, T, alpha, obs, lam=1e-8, k=model.n_components)
+    err = np.abs(alpha - alpha_true) / np.sqrt(model.eigenvalues)
+    assert err.max() < 0.01  # within 1% of a standard deviation, every component
+    assert rms < 0.05
+    # The prior pulls towards the mean: a huge lambda gives nearly alpha = 0.
+    strong, _ = solve_shape(
+        model, T, np.zeros(model.n_components), obs, lam=1e9, k=model.n_components
+    )
+    assert np.abs(strong / np.sqrt(model.eigenvalues)).max() < 0.01
+
+
+def test_scalp_features_on_a_known_silhouette():
+    # cv2's disk about pixel (300, 220) is centred at (300.5, 220.5) in pixel-centre
+    # coordinates (the top-left pixel's centre is (0.5, 0.5)).
+    h, w, c, r = 400, 600, np.array([300.5, 220.5]), 100.0
+    mask = np.zeros((h, w), np.uint8)
+    cv2.circle(mask, (300, 220), 100, 255, -1)
+    # The model's scalp: a smaller arc above the centre, 10 px inside the mask's edge.
+    ang = np.radians(np.linspace(0, 180, 181))
+    model_px = c + (r - 10) * np.stack([np.cos(ang), -np.sin(ang)], axis=1)
+    sf = scalp.features(model_px, np.arange(181), np.array([0.0, -1.0]), mask, n_points=3)
+    assert len(sf.vertex) == 3
+    # left, top, right of the upper half of the disk: each at the radius along its
+    # direction (within a pixel), and the model's own extreme vertices
+    np.testing.assert_allclose(sf.direction, [[-1, 0], [0, -1], [1, 0]], atol=1e-12)
+    np.testing.assert_allclose(((sf.image_px - c) * sf.direction).sum(1), r, atol=1.0)
+    np.testing.assert_allclose(sf.image_px[1], c + [0, -r], atol=1.0)
+    np.testing.assert_array_equal(sf.vertex, [180, 90, 0])
+    # A tilted head: up along a diagonal picks the diagonal extremes.
+    up = np.array([1.0, -1.0]) / np.sqrt(2)
+    sf = scalp.features(model_px, np.arange(181), up, mask, n_points=5)
+    assert len(sf.vertex) == 5
+    np.testing.assert_allclose(sf.image_px[2], c + r * up, atol=1.0)
+    # A silhouette that reaches the frame's border there is the frame, not the head.
+    cut = mask.copy()
+    cut[150:215, :] = 255
+    sf = scalp.features(model_px, np.arange(181), np.array([0.0, -1.0]), cut, 3)
+    assert len(sf.vertex) == 1 and sf.vertex[0] == 90
+    # A feature far from the model's (a hole in G) is left out.
+    sf = scalp.features(model_px - [0, 40], np.arange(181), np.array([0.0, -1.0]), mask, 3, 25.0)
+    assert 90 not in sf.vertex
+
+
+def test_sampling_picks_one_frame_per_step_within_the_elevation_limit():
+    angles = {f"{i:04d}.jpg": (az, 10.0) for i, az in enumerate(np.arange(-180, 180, 5.0))}
+    angles["high.jpg"] = (0.0, 60.0)
+    s = fit.sample_frames(angles, 15.0, 30.0)
+    assert len(s) == 24
+    assert all(abs(x["azimuth_deg"] - x["target_deg"] + 180) % 360 - 180 <= 7.5 for x in s)
+    assert "high.jpg" not in {x["file"] for x in s}
+    assert fit.sample_frames({"a.jpg": (0.0, 45.0)}, 15.0, 30.0) == []
+
+
+def test_camera_angles_in_the_head_frame(model):
+    T = _true_T()
+    views = {v.name: v for v in _views(n=5, span_deg=180)}
+    ang = fit.camera_angles(T, views)
+    # The cameras sit at -90..90 degrees about SfM's y axis; in the head's frame the
+    # azimuths are shifted by T's rotation, but their spacing stays 45 degrees.
+    az = np.array([ang[n][0] for n in sorted(ang)])
+    np.testing.assert_allclose(np.diff(np.unwrap(np.radians(az))), np.radians(45), atol=0.05)
+
+
+def _tiny_inputs(tmp_path: Path, model, n_fit: int):
+    """A G (the true head in SfM space), an SfM model and landmarks.json."""
+    from headfit.meshio import write_ply
+
+    views = _views(n=6)
+    T = _true_T()
+    rec = pycolmap.Reconstruction()
+    cam = views[0].camera
+    rec.add_camera_with_trivial_rig(cam)
+    frames = []
+    lm = model.landmarks()
+    for i, v in enumerate(views):
+        im = pycolmap.Image(name=v.name, camera_id=cam.camera_id, image_id=i + 1)
+        rec.add_image_with_trivial_frame(im, pycolmap.Rigid3d(pycolmap.Rotation3d(v.R), v.t))
+        px = v.project(T.apply(lm))
+        frames.append({"file": v.name, "index": i, "face": {"points": px.tolist(), "yaw_deg": 0.0}})
+    (tmp_path / "sfm" / "model").mkdir(parents=True)
+    rec.write(str(tmp_path / "sfm" / "model"))
+    write_ply(tmp_path / "G.ply", T.apply(model.mean), model.faces)
+    names = [f["file"] for f in frames]
+    (tmp_path / "landmarks.json").write_text(
+        json.dumps(
+            {"frames": frames, "frontal": names, "fit": names[:n_fit], "withheld": names[n_fit:]}
+        )
+    )
+    return T
+
+
+def test_stage1_recovers_the_pose_of_a_known_head(tmp_path, model):
+    T = _tiny_inputs(tmp_path, model, n_fit=3)
+    cfg = fit.FitConfig(iterations=3, lam=1e4)
+    rec = fit.stage1(
+        tmp_path / "G.ply", tmp_path / "sfm", tmp_path / "landmarks.json", tmp_path / "fit", cfg
+    )
+    got = fit.sim_from_record(rec["T"])
+    assert rotation_angle_deg(got.R @ T.R.T) < 0.5
+    assert got.s == pytest.approx(T.s, rel=0.02)
+    assert rec["residuals"][-1]["landmarks_rms_px"] < 1.0
+    assert np.isfinite(rec["alpha_front"]).all()
+    for name in ("S_front.ply", "S_front_sfm.ply", "S_mean_sfm.ply", "stage1.json"):
+        assert (tmp_path / "fit" / name).is_file()
+
+
+def test_a_single_frontal_frame_is_a_clear_error(tmp_path, model):
+    _tiny_inputs(tmp_path, model, n_fit=1)
+    with pytest.raises(HeadfitError, match="1 registered fit frames.*min_fit_frames=2"):
+        fit.stage1(
+            tmp_path / "G.ply", tmp_path / "sfm", tmp_path / "landmarks.json", tmp_path / "fit"
+        )
+    assert not (tmp_path / "fit" / "stage1.json").exists()
+
+
+def test_collinear_landmarks_are_a_clear_error(model):
+    g = np.full((68, 3), np.nan)
+    g[17:] = np.outer(np.linspace(0, 1, 51), [1.0, 2.0, 3.0])
+
+    def build(alpha, T):
+        raise AssertionError("T_sim must fail before any observation is built")
+
+    with pytest.raises(HeadfitError, match="collinear"):
+        fit.align_and_fit(model, fit.FitConfig(), g, build, np.zeros(model.n_components))
+    few = np.full((68, 3), np.nan)
+    few[30:33] = np.eye(3)
+    with pytest.raises(HeadfitError, match="only 3 landmarks on G"):
+        fit.align_and_fit(model, fit.FitConfig(), few, build, np.zeros(model.n_components))
+
+
+def test_fit_config_rejects_bad_values():
+    with pytest.raises(HeadfitError, match="jawline"):
+        fit.FitConfig(jawline="maybe")
+    with pytest.raises(HeadfitError, match="odd"):
+        fit.FitConfig(scalp_points=4)
+
+
+def test_schema_defaults_equal_the_fit_defaults():
+    import dataclasses
+
+    schema = yaml.safe_load((ROOT / "workflow/schemas/config.schema.yaml").read_text())
+    props = schema["properties"]["fit"]["properties"]
+    want = {f.name: f.default for f in dataclasses.fields(fit.FitConfig)}
+    assert {k: v["default"] for k, v in props.items()} == want

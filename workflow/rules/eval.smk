@@ -1,0 +1,72 @@
+# Evaluation per video (headfit.evaluate) and the cohort's tables (headfit.tables).
+
+
+def annotations(wildcards):
+    return sample(wildcards)["annotations"] or ""
+
+
+rule evaluate:
+    """The paper's metrics for S_mean, S_front and S_final of one video."""
+    input:
+        stage2=f"{RESULTS}/{{subject}}/{{video}}/fit/stage2.json",
+        G=f"{RESULTS}/{{subject}}/{{video}}/mesh/G.ply",
+        sfm=f"{RESULTS}/{{subject}}/{{video}}/sfm/summary.json",
+        landmarks=f"{RESULTS}/{{subject}}/{{video}}/landmarks.json",
+        meta=f"{RESULTS}/{{subject}}/{{video}}/frames.json",
+        truth=truth_json,
+    output:
+        f"{RESULTS}/{{subject}}/{{video}}/eval/metrics.json",
+    log:
+        f"{RESULTS}/{{subject}}/{{video}}/logs/evaluate.log",
+    benchmark:
+        f"{RESULTS}/{{subject}}/{{video}}/benchmarks/evaluate.tsv"
+    conda:
+        "../envs/headfit.yaml"
+    threads: 1
+    resources:
+        mem_mb=1500,
+        runtime=10,
+    params:
+        fit_dir=lambda wildcards, input: os.path.dirname(input.stage2),
+        sfm_dir=lambda wildcards, input: os.path.dirname(input.sfm),
+        truth=ground_truth,
+        annotations=annotations,
+        model=config["fit"]["model"],
+    message:
+        "evaluate: {wildcards.subject}/{wildcards.video}"
+    shell:
+        "headfit evaluate --fit-dir {params.fit_dir:q} --mesh {input.G:q} --sfm {params.sfm_dir:q}"
+        " --landmarks {input.landmarks:q} --frames-meta {input.meta:q} --out {output:q}"
+        " --annotations={params.annotations:q} --ground-truth={params.truth:q}"
+        " --model {params.model:q} --video {wildcards.subject}/{wildcards.video} > {log:q} 2>&1"
+
+
+rule tables:
+    """The paper's tables over the cohort, from every metrics.json."""
+    input:
+        per_video("{results}/{subject}/{video}/eval/metrics.json"),
+    output:
+        directory(f"{RESULTS}/tables"),
+    log:
+        f"{RESULTS}/logs/tables.log",
+    conda:
+        "../envs/headfit.yaml"
+    threads: 1
+    params:
+        samples=config["samples"],
+        results=RESULTS,
+    message:
+        "tables"
+    shell:
+        "headfit tables --samples {params.samples:q} --results {params.results:q} --out-dir {output:q}"
+        " > {log:q} 2>&1"
+
+
+# With --keep-going, a failed video stops only its own chain; the tables are
+# then built from the videos that finished, the failed ones listed with the
+# error line of their log.
+onerror:
+    shell(
+        f"headfit tables --samples {config['samples']} --results {RESULTS}"
+        f" --out-dir {RESULTS}/tables > {RESULTS}/logs/tables.log 2>&1 || true"
+    )
