@@ -32,7 +32,11 @@ venv: $(STAMP)
 
 run: $(STAMP)
 	@bash scripts/system-deps.sh
-	$(BIN)/snakemake --profile profiles/default --cores $(CORES)
+	@# The tables are built even when a video fails (the workflow's onerror handler);
+	@# print them either way, then exit with the workflow's status.
+	$(BIN)/snakemake --profile profiles/default --cores $(CORES); status=$$?; \
+	  if [ -f results/tables/tables.md ]; then echo; cat results/tables/tables.md; fi; \
+	  exit $$status
 
 test: $(STAMP)
 	@bash scripts/system-deps.sh

@@ -241,3 +241,30 @@ def test_schema_defaults_equal_the_fit_defaults():
     props = schema["properties"]["fit"]["properties"]
     want = {f.name: f.default for f in dataclasses.fields(fit.FitConfig)}
     assert {k: v["default"] for k, v in props.items()} == want
+
+
+def test_a_reference_head_is_mapped_onto_a_new_video(tmp_path, model):
+    T = _tiny_inputs(tmp_path, model, n_fit=3)
+    ref = tmp_path / "ref"
+    ref.mkdir()
+    alpha = model.sample_alpha(seed=5, sd=0.5)
+    (ref / "stage2.json").write_text(
+        json.dumps({"alpha_final": alpha.tolist(), "model": model.name})
+    )
+    rec = fit.reuse(
+        ref, tmp_path / "G.ply", tmp_path / "sfm", tmp_path / "landmarks.json", tmp_path / "fit"
+    )
+    assert rec["alpha_final"] == alpha.tolist()  # the shape is the reference's
+    got = fit.sim_from_record(rec["T"])
+    assert rotation_angle_deg(got.R @ T.R.T) < 1.0
+    poses = json.loads((tmp_path / "fit" / "poses.json").read_text())["frames"]
+    assert len(poses) == 6
+    m2c = np.array(poses["0000.jpg"]["model_to_camera"])
+    assert m2c.shape == (4, 4) and np.isfinite(m2c).all()
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "stage2.json").write_text(json.dumps({"alpha_final": [0.0, 1.0], "model": model.name}))
+    with pytest.raises(HeadfitError, match="alpha has 2 entries"):
+        fit.reuse(
+            bad, tmp_path / "G.ply", tmp_path / "sfm", tmp_path / "landmarks.json", tmp_path / "f2"
+        )

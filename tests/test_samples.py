@@ -88,3 +88,24 @@ def test_cli_check_reports_the_line(videos: Path):
     proc = run_cli("samples", str(sheet), "--base", str(videos))
     assert proc.returncode == 2
     assert f"{sheet}, line 3: duplicate sample s1/v1" in proc.stderr
+
+
+def test_reference_to_another_sample_is_checked(videos: Path):
+    h = "subject\tvideo\tpath\treference"
+    ok = _sheet(videos, ["s1\tv1\ta.mp4\t", "s1\tv2\tb.mp4\tsample:s1/v1"], header=h)
+    assert load_samples(ok, base=videos).loc[("s1", "v2"), "reference"] == "sample:s1/v1"
+    cases = {
+        "sample:s9/v1": "names no sample of the sheet",
+        "sample:s1/v2": "names the sample itself",
+    }
+    for ref, why in cases.items():
+        sheet = _sheet(videos, ["s1\tv1\ta.mp4\t", f"s1\tv2\tb.mp4\t{ref}"], header=h)
+        with pytest.raises(ConfigError, match=rf"line 3: reference '{ref}' {why}"):
+            load_samples(sheet, base=videos)
+    chain = _sheet(
+        videos,
+        ["s1\tv1\ta.mp4\t", "s1\tv2\tb.mp4\tsample:s1/v1", "s1\tv3\tb.mp4\tsample:s1/v2"],
+        header=h,
+    )
+    with pytest.raises(ConfigError, match="line 4: .* is itself fitted from a reference"):
+        load_samples(chain, base=videos)

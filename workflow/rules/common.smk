@@ -94,3 +94,49 @@ def imports_mesh(wildcards):
 
     spec = reconstruction(wildcards)
     return spec != "compute" and has_mesh(spec)
+
+
+VIDEO_DIR = f"{RESULTS}/{{subject}}/{{video}}"
+
+
+def reference(wildcards):
+    """The sample's reference fitted head: a path, `sample:S/V`, or ""."""
+    return sample(wildcards)["reference"] or ""
+
+
+def reference_stage2(wildcards):
+    """stage2.json of the reference head (an input, so that sample is fitted first)."""
+    ref = reference(wildcards)
+    if not ref:
+        return []
+    if ref.startswith("sample:"):
+        s, v = ref[len("sample:") :].split("/")
+        return [f"{RESULTS}/{s}/{v}/fit/stage2.json"]
+    return [ref if ref.endswith(".json") else f"{ref}/stage2.json"]
+
+
+def stage2_inputs(wildcards):
+    """A reused head needs only the landmarks; a fitted one stage 1 and the sampling."""
+    base = {
+        "G": f"{RESULTS}/{wildcards.subject}/{wildcards.video}/mesh/G.ply",
+        "sfm": f"{RESULTS}/{wildcards.subject}/{wildcards.video}/sfm/summary.json",
+        "landmarks": f"{RESULTS}/{wildcards.subject}/{wildcards.video}/landmarks.json",
+    }
+    if reference(wildcards):
+        base["reference"] = reference_stage2(wildcards)
+    else:
+        d = f"{RESULTS}/{wildcards.subject}/{wildcards.video}"
+        base["stage1"] = f"{d}/fit/stage1.json"
+        base["allpose"] = f"{d}/fit/allpose.json"
+        base["silhouettes"] = f"{d}/silhouettes"
+    return base
+
+
+def stage2_sources(wildcards, input):
+    if reference(wildcards):
+        return f"--reference {input.reference[0]} --landmarks {input.landmarks}"
+    return f"--stage1 {input.stage1} --allpose {input.allpose} --silhouettes {input.silhouettes}"
+
+
+def annotations(wildcards):
+    return sample(wildcards)["annotations"] or ""

@@ -1,10 +1,6 @@
 # Evaluation per video (headfit.evaluate) and the cohort's tables (headfit.tables).
 
 
-def annotations(wildcards):
-    return sample(wildcards)["annotations"] or ""
-
-
 rule evaluate:
     """The paper's metrics for S_mean, S_front and S_final of one video."""
     input:
@@ -54,7 +50,7 @@ rule tables:
     threads: 1
     params:
         samples=config["samples"],
-        results=RESULTS,
+        results=lambda wildcards, output: os.path.dirname(output[0]),
     message:
         "tables"
     shell:
