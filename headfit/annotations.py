@@ -108,7 +108,7 @@ def image_points(model, vertices: np.ndarray, project, view: str) -> dict[str, l
     the clinic, the outline points are image extremes of the projected head (the
     cranium: ears and neck excluded), so they do not depend on how the head's own
     axes are tilted: `vertex` the top-most point, `left`/`right` the widest
-    points above the ears, `opisthocranion` the point farthest from the glabella;
+    points (ears excluded), `opisthocranion` the point farthest from the glabella;
     `menton` (landmark 8) and `glabella` are anatomical points projected.
     """
     from headfit.measures import head_measures
@@ -121,11 +121,10 @@ def image_points(model, vertices: np.ndarray, project, view: str) -> dict[str, l
     menton = project(np.asarray(hm["menton"])[None])[0]
     out = {"vertex": px[px[:, 1].argmin()], "menton": menton}
     if view == "portrait":
-        # Above the ears: cranium points higher in the image than the eyes' level.
-        eyes = project(model.landmarks(vertices)[[36, 45]]).mean(axis=0)
-        upper = px[px[:, 1] <= eyes[1]]
-        out["left"] = upper[upper[:, 0].argmin()]
-        out["right"] = upper[upper[:, 0].argmax()]
+        # The cranium without ears: its widest points are the eurion, above the ears
+        # (the cheeks and jaw are narrower).
+        out["left"] = px[px[:, 0].argmin()]
+        out["right"] = px[px[:, 0].argmax()]
     else:
         glabella = project(np.asarray(hm["glabella"])[None])[0]
         out["glabella"] = glabella

@@ -58,12 +58,16 @@ def _observe(model, views, T, vertices, vids, rng=None, noise_px=0.0) -> Observa
     return Observations.concat(parts)
 
 
-def test_pose_solver_recovers_a_known_pose_from_noisy_projections(model):
-    rng = np.random.default_rng(1)
-    views = _views()
+def _landmark_views(model, seed: int, noise_px: float) -> tuple[Similarity, Observations]:
+    """The mean head's inner landmarks seen by `_views()` under `_true_T()`, with noise."""
     T = _true_T()
     vids = model.faces[model.landmark_faces[17:], 0]
-    obs = _observe(model, views, T, model.mean, vids, rng, noise_px=1.0)
+    rng = np.random.default_rng(seed)
+    return T, _observe(model, _views(), T, model.mean, vids, rng, noise_px=noise_px)
+
+
+def test_pose_solver_recovers_a_known_pose_from_noisy_projections(model):
+    T, obs = _landmark_views(model, seed=1, noise_px=1.0)
     # Start 6 degrees and 2 cm off.
     dR = cv2.Rodrigues(np.array([0.06, 0.07, -0.05]))[0]
     T0 = Similarity(T.s, dR @ T.R, T.t + [0.02, -0.01, 0.015])
@@ -76,11 +80,8 @@ def test_pose_solver_recovers_a_known_pose_from_noisy_projections(model):
 
 
 def test_pose_solver_drops_gross_outliers(model):
+    T, obs = _landmark_views(model, seed=2, noise_px=0.5)
     rng = np.random.default_rng(2)
-    views = _views()
-    T = _true_T()
-    vids = model.faces[model.landmark_faces[17:], 0]
-    obs = _observe(model, views, T, model.mean, vids, rng, noise_px=0.5)
     bad = rng.choice(len(obs), 20, replace=False)
     obs.xy[bad] += 0.05  # 50 px off
     got, inlier = solve_pose(T, keypoints(model.mean, obs), obs)

@@ -133,7 +133,8 @@ def test_synth_rows_run_through_every_stage(workdir: Path):
     # evaluation against the truth, and the cohort's tables
     metrics = json.loads((out / "eval/metrics.json").read_text())
     final = metrics["meshes"]["S_final"]
-    assert final["truth"]["scalp_surface_mm"] < 6.0
+    # a small, partial capture: the chain is tested here, the accuracy in bench_fit
+    assert 0 < final["truth"]["scalp_surface_mm"] < 10.0
     assert final["truth"]["landmarks_withheld_rms_px"]["no_jawline"] < 10.0
     table = (workdir / "results/tables/table3_chamfer_G.csv").read_text().splitlines()
     assert table[0] == ",S_mean,S_front,S_final" and len(table) == 3
