@@ -11,7 +11,7 @@ export OPENBLAS_NUM_THREADS ?= 1
 export MKL_NUM_THREADS ?= 1
 export PATH := $(abspath $(BIN)):$(PATH)
 
-.PHONY: all venv sysdeps run test test-slow lint bench clean
+.PHONY: all venv sysdeps run report test test-slow lint bench clean
 
 all: run
 
@@ -35,8 +35,13 @@ run: $(STAMP)
 	@# The tables are built even when a video fails (the workflow's onerror handler);
 	@# print them either way, then exit with the workflow's status.
 	$(BIN)/snakemake --profile profiles/default --cores $(CORES); status=$$?; \
+	  if [ $$status -eq 0 ]; then $(BIN)/snakemake --report results/report.html >/dev/null 2>&1 \
+	    && echo "report: results/report.html"; fi; \
 	  if [ -f results/tables/tables.md ]; then echo; cat results/tables/tables.md; fi; \
 	  exit $$status
+
+report: $(STAMP)
+	$(BIN)/snakemake --report results/report.html
 
 test: $(STAMP)
 	@bash scripts/system-deps.sh

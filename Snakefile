@@ -8,6 +8,9 @@ min_version("9.0")
 configfile: "config/config.yaml"
 
 
+report: "workflow/report/workflow.rst"
+
+
 include: "workflow/rules/common.smk"
 include: "workflow/rules/synth.smk"
 include: "workflow/rules/frames.smk"
@@ -22,4 +25,5 @@ rule all:
     default_target: True
     input:
         per_video("{results}/{subject}/{video}/overlays"),
+        per_video("{results}/{subject}/{video}/plots"),
         f"{RESULTS}/tables",

@@ -46,3 +46,6 @@ dense:
 mesh:
   max_edge_factor: 4.0
   smooth_iterations: 5
+
+fit:
+  overlay_max_side: 480  # small strips keep the demo's report light

@@ -324,6 +324,12 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     )
 
 
+def cmd_plots(args: argparse.Namespace) -> None:
+    from headfit.plots import run
+
+    run(args.fit_dir, args.metrics, args.out_dir, title=args.title)
+
+
 def cmd_tables(args: argparse.Namespace) -> None:
     from headfit.tables import run
 
@@ -535,6 +541,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default="open")
     p.add_argument("--video", default="")
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("plots", help="the report's plots of one video (residuals, Chamfer)")
+    _add_common(p)
+    p.add_argument("--fit-dir", type=Path, required=True)
+    p.add_argument("--metrics", type=Path, required=True, help="eval/metrics.json")
+    p.add_argument("--out-dir", type=Path, required=True, help="the plots/ folder")
+    p.add_argument("--title", default="")
+    p.set_defaults(func=cmd_plots)
 
     p = sub.add_parser("tables", help="the cohort's tables from every eval/metrics.json")
     _add_common(p)

@@ -139,6 +139,10 @@ def test_synth_rows_run_through_every_stage(workdir: Path):
     table = (workdir / "results/tables/table3_chamfer_G.csv").read_text().splitlines()
     assert table[0] == ",S_mean,S_front,S_final" and len(table) == 3
     assert "Failed videos (0 of 1)" in (workdir / "results/tables/tables.md").read_text()
+    assert {p.name for p in (out / "plots").iterdir()} == {"chamfer.png", "residuals.png"}
+    rep = run_snakemake(workdir, "--report", "results/report.html")
+    assert rep.returncode == 0, rep.stdout + rep.stderr
+    assert (workdir / "results/report.html").stat().st_size > 100_000
 
 
 def test_synth_row_with_a_wrong_path_is_rejected(workdir: Path):

@@ -37,12 +37,47 @@ rule evaluate:
         " --model {params.model:q} --video {wildcards.subject}/{wildcards.video} > {log:q} 2>&1"
 
 
+rule plots:
+    """The report's plots of one video: residuals per iteration, Chamfer distances."""
+    input:
+        metrics=f"{RESULTS}/{{subject}}/{{video}}/eval/metrics.json",
+        stage2=f"{RESULTS}/{{subject}}/{{video}}/fit/stage2.json",
+    output:
+        report(
+            directory(f"{RESULTS}/{{subject}}/{{video}}/plots"),
+            patterns=["{plot}.png"],
+            caption="../report/plots.rst",
+            category="Fit",
+            subcategory="{subject}/{video}",
+        ),
+    log:
+        f"{RESULTS}/{{subject}}/{{video}}/logs/plots.log",
+    conda:
+        "../envs/headfit.yaml"
+    threads: 1
+    resources:
+        mem_mb=1000,
+        runtime=5,
+    params:
+        fit_dir=lambda wildcards, input: os.path.dirname(input.stage2),
+    message:
+        "plots: {wildcards.subject}/{wildcards.video}"
+    shell:
+        "headfit plots --fit-dir {params.fit_dir:q} --metrics {input.metrics:q} --out-dir {output:q}"
+        " --title {wildcards.subject}/{wildcards.video} > {log:q} 2>&1"
+
+
 rule tables:
     """The paper's tables over the cohort, from every metrics.json."""
     input:
         per_video("{results}/{subject}/{video}/eval/metrics.json"),
     output:
-        directory(f"{RESULTS}/tables"),
+        report(
+            directory(f"{RESULTS}/tables"),
+            patterns=["{table}.csv"],
+            caption="../report/tables.rst",
+            category="Tables",
+        ),
     log:
         f"{RESULTS}/logs/tables.log",
     conda:

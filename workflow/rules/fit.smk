@@ -100,7 +100,13 @@ rule overlays:
         sfm=f"{VIDEO_DIR}/sfm/summary.json",
         frames=f"{VIDEO_DIR}/frames",
     output:
-        directory(f"{VIDEO_DIR}/overlays"),
+        report(
+            directory(f"{VIDEO_DIR}/overlays"),
+            patterns=["{frame}.jpg"],
+            caption="../report/overlays.rst",
+            category="Overlays",
+            subcategory="{subject}/{video}",
+        ),
     log:
         f"{VIDEO_DIR}/logs/overlays.log",
     benchmark:
