@@ -353,47 +353,27 @@ def fuse_tsdf(
     cfg: DenseConfig,
 ):
     """TSDF-fuse the filtered depth maps: (vertices, faces) in SfM space."""
-    import open3d as o3d
-    import open3d.core as o3c
+    from headfit.tsdf import fuse
 
-    voxel = cfg.voxel_rel * roi.camera_distance
-    vbg = o3d.t.geometry.VoxelBlockGrid(
-        attr_names=("tsdf", "weight", "color"),
-        attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
-        attr_channels=((1), (1), (3)),
-        voxel_size=voxel,
-        block_resolution=8,
-        block_count=50000,
-        device=o3c.Device("CPU:0"),
+    def frames():
+        for r in sorted(depths):
+            v = views[r]
+            # Open3D's pinhole model puts pixel centres at integer coordinates.
+            K = v.K.copy()
+            K[0, 2] -= 0.5
+            K[1, 2] -= 0.5
+            extr = np.vstack([np.c_[v.R, v.t], [0, 0, 0, 1]])
+            yield depths[r], images[r] / 255.0, K, extr
+
+    return fuse(
+        frames(),
+        voxel=cfg.voxel_rel * roi.camera_distance,
+        trunc_voxels=cfg.trunc_voxels,
+        depth_max=roi.camera_distance + 1.2 * roi.radius,
+        min_weight=cfg.min_weight,
     )
-    depth_max = roi.camera_distance + 1.2 * roi.radius
-    for r in sorted(depths):
-        if int((depths[r] > 0).sum()) < 100:
-            continue  # Open3D aborts on a map that touches no block
-        v = views[r]
-        depth = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(depths[r])))
-        grey = np.ascontiguousarray(images[r] / 255.0, dtype=np.float32)
-        colour = o3d.t.geometry.Image(o3c.Tensor(np.repeat(grey[..., None], 3, axis=2)))
-        # Open3D's pinhole model puts pixel centres at integer coordinates.
-        K = v.K.copy()
-        K[0, 2] -= 0.5
-        K[1, 2] -= 0.5
-        intr = o3c.Tensor(K, o3c.float64)
-        extr = o3c.Tensor(np.vstack([np.c_[v.R, v.t], [0, 0, 0, 1]]), o3c.float64)
-        blocks = vbg.compute_unique_block_coordinates(
-            depth,
-            intr,
-            extr,
-            depth_scale=1.0,
-            depth_max=depth_max,
-            trunc_voxel_multiplier=cfg.trunc_voxels,
-        )
-        vbg.integrate(blocks, depth, colour, intr, extr, 1.0, depth_max, cfg.trunc_voxels)
-    mesh = vbg.extract_triangle_mesh(weight_threshold=cfg.min_weight).to_legacy()
-    return np.asarray(mesh.vertices), np.asarray(mesh.triangles)
 
 
-# -- stage ------------------------------------------------------------------------------
 def _depth_file(out_dir: Path, name: str) -> Path:
     return out_dir / "depth" / (Path(name).stem + ".npz")
 

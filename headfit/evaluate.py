@@ -9,6 +9,9 @@
   frame's image, against the clinician's points; percent error.
 - Withheld-landmark RMS (px): the fitted landmarks projected into the withheld
   frontal frames against the detected ones: all 68, without the jawline, jawline.
+- With a LiDAR recording (`headfit.lidar`): each fitted mesh registered to G_lidar
+  (landmarks, then ICP with scale) and its scalp's Chamfer distance to G_lidar,
+  normalised the same way (Table 4).
 - With a synthetic ground truth: the fitted meshes mapped into the truth frame by
   the similarity that aligns the SfM cameras to the true cameras; scalp distance to
   the true surface and per-vertex error (true mm), ratio errors against the true
@@ -161,8 +164,10 @@ def evaluate(
     ground_truth: Path | str | None = None,
     model_spec: str = "open",
     video: str = "",
+    lidar: Path | str | None = None,
 ) -> dict[str, Any]:
-    """Write `eval/metrics.json` for one video (see the module docstring)."""
+    """Write `eval/metrics.json` for one video (see the module docstring); with a LiDAR
+    recording also `eval/G_lidar.ply` (metres, the recording's first camera)."""
     from headfit.recon_truth import reconstruction_poses, truth_dir, truth_similarity
     from headfit.sfm import load_model as load_sfm
 
@@ -219,6 +224,14 @@ def evaluate(
         true_lm = {int(i): rec for i, rec in enumerate(truth["landmarks"])}
         name_to_source = {f["file"]: int(f["source_index"]) for f in meta["frames"]}
         true_ratios = truth_ratios(model, tv, truth, ann["measurements"]) if ann_views else {}
+    surface = lidar_lm = None
+    if lidar:
+        from headfit.lidar import lidar_landmarks, lidar_surface
+        from headfit.meshio import write_ply
+
+        surface = lidar_surface(lidar)
+        lidar_lm = lidar_landmarks(surface)
+        write_ply(Path(out_path).parent / "G_lidar.ply", surface.vertices, surface.faces)
     out: dict[str, Any] = {}
     for name, (verts, T) in fitted.items():
         sfm_v = T.apply(verts)
@@ -254,6 +267,12 @@ def evaluate(
                     true_frames.append((view, np.asarray(t_rec["points"], float)))
             tr["landmarks_withheld_rms_px"] = landmark_rms(model, verts, T, true_frames)
             rec["truth"] = tr
+        if surface is not None:
+            from headfit.lidar import lidar_metrics, register
+
+            rec["lidar"] = lidar_metrics(
+                model, verts, register(model, verts, surface, lidar_lm), surface
+            )
         out[name] = rec
     record = {
         "schema_version": SCHEMA_VERSION,
@@ -266,6 +285,7 @@ def evaluate(
         "annotations": str(annotations) if annotations else None,
         "annotation_ratios": ann_ratios or None,
         "ground_truth": str(ground_truth) if ground_truth else None,
+        "lidar": str(lidar) if lidar else None,
         "meshes": out,
         "seconds": round(time.perf_counter() - t0, 3),
     }

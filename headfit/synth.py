@@ -849,8 +849,8 @@ def lidar_capture(
     centre: np.ndarray,
     path: Path,
 ) -> list[dict[str, Any]]:
-    """Write a RealSense-style depth + colour recording of the subject: a frontal arc
-    (yaw -70..70 degrees) at 0.5 m, depth with L515-like noise (Gaussian, 0.5 mm plus
+    """Write a RealSense-style depth + colour recording of the subject: a full circle
+    at 0.5 m, 15 degrees above the head's centre, depth with L515-like noise (Gaussian, 0.5 mm plus
     0.1% of the range; dropouts at grazing angles and at random). Returns the
     recording's camera poses (world mm)."""
     from headfit.realsense import write_recording
@@ -861,8 +861,10 @@ def lidar_capture(
     K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1.0]])
     renderer = Renderer(world, subject, w, h, K, light, ambient)
     depths, colours, poses = [], [], []
-    for i, yaw in enumerate(np.linspace(-70, 70, cfg.lidar_frames)):
-        a, e = np.radians(yaw), np.radians(5.0)
+    # A full circle 15 degrees above the head's centre, as a ground-truth scan would
+    # be: it sees the back and the top of the scalp too.
+    for i, yaw in enumerate(np.linspace(-180, 180, cfg.lidar_frames, endpoint=False)):
+        a, e = np.radians(yaw), np.radians(15.0)
         eye = centre + 500.0 * np.array([np.sin(a) * np.cos(e), np.sin(e), np.cos(a) * np.cos(e)])
         R, t = look_at(eye, centre)
         cam = Camera(K, R, t, w, h)

@@ -130,3 +130,50 @@ def test_tables_trace_to_metrics_and_list_failed_videos(tmp_path: Path):
     assert "s2/v1" in fails and "registered 12 of 250 frames" in fails
     assert "Failed videos (1 of 3)" in (res / "tables" / "tables.md").read_text()
     assert not (res / "tables" / "table4_chamfer_lidar.csv").exists()  # no LiDAR metrics
+
+
+@pytest.fixture(scope="module")
+def lidar_scan(tmp_path_factory):
+    """A synthetic LiDAR circle around a head (20 depth frames at 640x480) and G_lidar."""
+    from headfit import lidar, synth
+
+    out = tmp_path_factory.mktemp("lidar") / "s"
+    cfg = synth.SynthConfig(
+        seed=2, n_frames=2, width=160, height=90, lidar=True, lidar_frames=20, workers=2
+    )
+    synth.run(cfg, out)
+    return out, lidar.lidar_surface(out / "truth" / "lidar.db3")
+
+
+def test_lidar_surface_matches_the_true_head(lidar_scan):
+    from headfit.meshio import read_mesh
+
+    out, surf = lidar_scan
+    truth = json.loads((out / "truth" / "truth.json").read_text())
+    tv, tf = read_mesh(out / "truth" / "mesh.ply")
+    cw0 = np.array(truth["lidar"]["frames"][0]["cam_from_world"])  # world mm -> camera 0
+    g_world = (surf.vertices * 1000.0 - cw0[:3, 3]) @ cw0[:3, :3]
+    d = evaluate.point_to_surface(g_world, tv, tf)
+    head = d < 20.0  # G_lidar holds the neck and shoulders too
+    assert np.median(d) < 1.5 and d[head].mean() < 2.0
+    assert head.mean() > 0.5
+    # the chained ICP poses against the true relative poses
+    cwn = np.array(truth["lidar"]["frames"][-1]["cam_from_world"])
+    rel = cwn @ np.linalg.inv(cw0)
+    assert np.linalg.norm(rel[:3, 3] - surf.cam_from_world[-1][:3, 3] * 1000.0) < 15.0
+
+
+def test_lidar_chamfer_ranks_the_true_head_above_the_mean(lidar_scan):
+    from headfit import lidar
+    from headfit.meshio import read_mesh
+
+    out, surf = lidar_scan
+    model = load_model("open")
+    tv, _ = read_mesh(out / "truth" / "mesh.ply")
+    lm = lidar.lidar_landmarks(surf)
+    T_true = lidar.register(model, tv, surf, lm)
+    true = lidar.lidar_metrics(model, tv, T_true, surf)
+    assert T_true.s == pytest.approx(0.001, rel=0.02)  # mm to metres, found by the ICP
+    assert true["chamfer_mm"] < 1.5 and true["surface_mm"] < 1.0
+    mean = lidar.lidar_metrics(model, model.mean, lidar.register(model, model.mean, surf, lm), surf)
+    assert mean["chamfer_mm"] > true["chamfer_mm"] + 0.5

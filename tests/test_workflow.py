@@ -95,8 +95,9 @@ def test_run_writes_frames_and_isolates_a_bad_video(workdir: Path):
 
 def test_synth_rows_run_through_every_stage(workdir: Path):
     rows = [
-        "subject\tvideo\tpath\tground_truth\tsynth",
-        "syn1\ts1\tresults/synth/syn1/s1/video.mp4\tresults/synth/syn1/s1/truth\tseed=4;session=1",
+        "subject\tvideo\tpath\tground_truth\tlidar\tsynth",
+        "syn1\ts1\tresults/synth/syn1/s1/video.mp4\tresults/synth/syn1/s1/truth"
+        "\tresults/synth/syn1/s1/truth/lidar.db3\tseed=4;session=1",
     ]
     (workdir / "config" / "samples.tsv").write_text("\n".join(rows) + "\n")
     cfg = yaml.safe_load((workdir / "config" / "config.yaml").read_text())
@@ -139,7 +140,11 @@ def test_synth_rows_run_through_every_stage(workdir: Path):
     table = (workdir / "results/tables/table3_chamfer_G.csv").read_text().splitlines()
     assert table[0] == ",S_mean,S_front,S_final" and len(table) == 3
     assert "Failed videos (0 of 1)" in (workdir / "results/tables/tables.md").read_text()
-    assert {p.name for p in (out / "plots").iterdir()} == {"chamfer.png", "residuals.png"}
+    # the LiDAR recording, rendered by the synth rule, into a Table 4 row
+    assert all(m["lidar"]["chamfer_mm"] > 0 for m in metrics["meshes"].values())
+    t4 = (workdir / "results/tables/table4_chamfer_lidar.csv").read_text().splitlines()
+    assert t4[1].startswith("vertex to vertex,") and "-" not in t4[1].split(",")[1:]
+    assert {p.name for p in (out / "plots").glob("*.png")} == {"chamfer.png", "residuals.png"}
     rep = run_snakemake(workdir, "--report", "results/report.html")
     assert rep.returncode == 0, rep.stdout + rep.stderr
     assert (workdir / "results/report.html").stat().st_size > 100_000

@@ -47,13 +47,22 @@ def synth_spec(wildcards):
 
 # A synth row's video is rendered by the `synth` rule, so its path must be where
 # that rule writes.
-for _s, _v, _path, _spec in zip(
-    samples["subject"], samples["video"], samples["path"], samples["synth"]
+for _s, _v, _path, _lidar, _spec in zip(
+    samples["subject"],
+    samples["video"],
+    samples["path"],
+    samples["lidar"],
+    samples["synth"],
 ):
     _want = f"{RESULTS}/synth/{_s}/{_v}/video.mp4"
     if _spec and _path != _want:
         raise ConfigError(
             f"{config['samples']}: sample {_s}/{_v} is synthetic; its path must be {_want}"
+        )
+    _want = f"{RESULTS}/synth/{_s}/{_v}/truth/lidar.db3"
+    if _spec and _lidar and _lidar != _want:
+        raise ConfigError(
+            f"{config['samples']}: sample {_s}/{_v} is synthetic; its lidar must be {_want}"
         )
 
 
@@ -140,3 +149,20 @@ def stage2_sources(wildcards, input):
 
 def annotations(wildcards):
     return sample(wildcards)["annotations"] or ""
+
+
+def lidar(wildcards):
+    """The sample's LiDAR recording, or "" without one."""
+    return sample(wildcards)["lidar"] or ""
+
+
+def lidar_input(wildcards):
+    """The recording as an input. A synth row's is written by the synth rule beside
+    truth.json (an input already), so it is not listed: it is no declared output."""
+    path = lidar(wildcards)
+    return [path] if path and not sample(wildcards)["synth"] else []
+
+
+def synth_lidar_flag(wildcards):
+    """`--lidar` when a synth row names a recording for the synth rule to write."""
+    return "--lidar" if lidar(wildcards) else ""

@@ -10,6 +10,7 @@ rule evaluate:
         landmarks=f"{RESULTS}/{{subject}}/{{video}}/landmarks.json",
         meta=f"{RESULTS}/{{subject}}/{{video}}/frames.json",
         truth=truth_json,
+        lidar=lidar_input,
     output:
         f"{RESULTS}/{{subject}}/{{video}}/eval/metrics.json",
     log:
@@ -27,6 +28,7 @@ rule evaluate:
         sfm_dir=lambda wildcards, input: os.path.dirname(input.sfm),
         truth=ground_truth,
         annotations=annotations,
+        lidar=lidar,
         model=config["fit"]["model"],
     message:
         "evaluate: {wildcards.subject}/{wildcards.video}"
@@ -34,6 +36,7 @@ rule evaluate:
         "headfit evaluate --fit-dir {params.fit_dir:q} --mesh {input.G:q} --sfm {params.sfm_dir:q}"
         " --landmarks {input.landmarks:q} --frames-meta {input.meta:q} --out {output:q}"
         " --annotations={params.annotations:q} --ground-truth={params.truth:q}"
+        " --lidar={params.lidar:q}"
         " --model {params.model:q} --video {wildcards.subject}/{wildcards.video} > {log:q} 2>&1"
 
 
@@ -98,6 +101,7 @@ rule tables:
 # error line of their log.
 onerror:
     shell(
-        f"headfit tables --samples {config['samples']} --results {RESULTS}"
-        f" --out-dir {RESULTS}/tables > {RESULTS}/logs/tables.log 2>&1 || true"
+        f"mkdir -p {RESULTS}/logs; headfit tables --samples {config['samples']}"
+        f" --results {RESULTS} --out-dir {RESULTS}/tables > {RESULTS}/logs/tables.log 2>&1"
+        " || true"
     )

@@ -25,11 +25,13 @@ rule synth:
         span=config["synth"]["azimuth_span"],
         out_of_span=config["synth"]["out_of_span_mm"],
         hair=config["synth"]["hair"],
+        lidar=synth_lidar_flag,
     message:
         "synth: {wildcards.subject}/{wildcards.video}"
     shell:
         "headfit synth --seed {params.spec[seed]} --session {params.spec[session]}"
         " --out {params.out_dir:q} --frames {params.n_frames} --width {params.width}"
         " --height {params.height} --fps {params.fps} --azimuth-span {params.span}"
-        " --out-of-span {params.out_of_span} --hair {params.hair} --workers {threads}"
+        " --out-of-span {params.out_of_span} --hair {params.hair} {params.lidar}"
+        " --workers {threads}"
         " > {log:q} 2>&1"
