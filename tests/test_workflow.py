@@ -156,3 +156,15 @@ def test_synth_row_with_a_wrong_path_is_rejected(workdir: Path):
     proc = run_snakemake(workdir, "-n")
     assert proc.returncode != 0
     assert "its path must be results/synth/syn1/s1/video.mp4" in proc.stdout + proc.stderr
+
+
+def test_a_failed_video_is_listed_in_the_tables(workdir: Path):
+    (workdir / "bad.mp4").write_bytes(b"not a video at all" * 100)
+    rows = ["subject\tvideo\tpath", "bad1\tv1\tbad.mp4"]
+    (workdir / "config" / "samples.tsv").write_text("\n".join(rows) + "\n")
+    proc = run_snakemake(workdir)
+    assert proc.returncode != 0
+    # the workflow's error handler still builds the tables, naming the failure
+    fails = (workdir / "results/tables/failures.csv").read_text()
+    assert "bad1/v1" in fails and "frames: headfit frames: error:" in fails
+    assert "Failed videos (1 of 1)" in (workdir / "results/tables/tables.md").read_text()
