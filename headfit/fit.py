@@ -60,7 +60,7 @@ class FitConfig:
     max_elevation_deg: float = 30.0
     scalp_points: int = 13  # 3: the paper's left, top, right; odd n > 3: denser contour
     scalp_weight: float = 1.0  # weight of a scalp feature against a landmark
-    scalp_residual: str = "normal"  # normal: offset across the contour only; point: 2D
+    scalp_residual: str = "point"  # point: 2D offset; normal: across the contour only
     scalp_max_offset: float = 0.15  # ignore features further apart than this x head width
     stage2_start: str = "front"  # front (alpha_front) or mean (the paper's figure 5)
     # T_opt refines the scale too: Umeyama's scale from landmarks cast onto a jagged

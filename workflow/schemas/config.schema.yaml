@@ -368,8 +368,8 @@ properties:
       scalp_residual:
         type: string
         enum: [normal, point]
-        default: normal
-        description: 'normal: a feature constrains only across the contour; point: in 2D'
+        default: point
+        description: 'point: a feature constrains in 2D; normal: only across the contour'
       scalp_max_offset:
         type: number
         exclusiveMinimum: 0
