@@ -40,7 +40,7 @@ sfm:
 dense:
   backend: auto
   work_max_side: 480
-  n_refs: 30
+  n_refs: 80  # a depth map per frame: with 30 the seed-1 head's G covered 63% of it (87% with 80)
   min_weight: 1.0  # the demo's 30 sparse maps leave the TSDF thin: keep 1-view surfaces
 
 mesh:

@@ -62,6 +62,10 @@ class FitConfig:
     scalp_weight: float = 1.0  # weight of a scalp feature against a landmark
     scalp_residual: str = "point"  # point: 2D offset; normal: across the contour only
     scalp_max_offset: float = 0.15  # ignore features further apart than this x head width
+    # A frame's scalp features are used only where G's silhouette (grown by 10% of the
+    # head's width) holds this share of the projected upper head (else G has a hole
+    # there, or is a fragment).
+    scalp_min_coverage: float = 0.6
     stage2_start: str = "front"  # front (alpha_front) or mean (the paper's figure 5)
     # T_opt refines the scale too: Umeyama's scale from landmarks cast onto a jagged
     # G is biased, and the cameras see the true size (the paper's T_opt is rigid).
@@ -528,6 +532,23 @@ def stage2_observations(
         fixed.append(_obs(v, i, vids[front], bary[front], xy, 1.0, 0))
     base = Observations.concat(fixed)
     scalp = np.nonzero(model.regions["scalp_top"])[0]
+    # Scalp features come only from views where G's silhouette holds S_front's upper
+    # head (G has no hole there and is not a fragment). Decided once, on stage 1's
+    # fit: a model shrinking into a fragment would otherwise come to pass the test.
+    eligible = []
+    for v, mask in zip(views, masks, strict=True):
+        px = v.project(T_front.apply(S_front[scalp]))
+        px = px[np.isfinite(px).all(axis=1)]
+        width = float(np.ptp(px[:, 0])) if len(px) else 0.0
+        eligible.append(
+            len(px) >= 3 and silhouette_covers(mask, px, int(0.1 * width)) >= cfg.scalp_min_coverage
+        )
+    if not any(eligible):
+        log.warning("stage 2: G's silhouette holds the upper head in none of the sampled frames")
+    elif not all(eligible):
+        log.info(
+            "stage 2: scalp features from %d of %d sampled frames", sum(eligible), len(eligible)
+        )
 
     def build(alpha: np.ndarray, T: Similarity) -> Observations:
         verts = model.shape(alpha)
@@ -545,6 +566,8 @@ def stage2_observations(
             # The head's projected size: offsets beyond a share of it are G's
             # holes or background, not the scalp.
             width = float(np.ptp(px[ok] @ np.array([up[1], -up[0]]) / np.linalg.norm(up)))
+            if not eligible[i]:
+                continue
             sf = scalp_features(px, scalp, up, mask, cfg.scalp_points, cfg.scalp_max_offset * width)
             if len(sf.vertex) and cfg.scalp_residual == "normal":
                 # An extreme point is only defined across the contour: keep the
@@ -558,6 +581,17 @@ def stage2_observations(
         return Observations.concat(parts)
 
     return build
+
+
+def silhouette_covers(mask: np.ndarray, px: np.ndarray, margin: int = 5) -> float:
+    """Share of the projected points (N, 2) inside the silhouette grown by `margin` px."""
+    grown = cv2.dilate((mask > 0).astype(np.uint8), np.ones((2 * margin + 1,) * 2, np.uint8))
+    u = np.clip(px[:, 0].astype(int), 0, mask.shape[1] - 1)
+    v = np.clip(px[:, 1].astype(int), 0, mask.shape[0] - 1)
+    inside = (
+        (px[:, 0] >= 0) & (px[:, 0] < mask.shape[1]) & (px[:, 1] >= 0) & (px[:, 1] < mask.shape[0])
+    )
+    return float((inside & (grown[v, u] > 0)).mean())
 
 
 def poses_record(

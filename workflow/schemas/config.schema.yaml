@@ -375,6 +375,12 @@ properties:
         exclusiveMinimum: 0
         default: 0.15
         description: ignore a scalp feature further than this times the head width from the model
+      scalp_min_coverage:
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.6
+        description: use a frame's scalp features only where G's silhouette (grown by 10% of the head width) holds this share of the projected upper head
       stage2_start:
         type: string
         enum: [front, mean]
