@@ -366,6 +366,22 @@ def _load_inputs(g_path: Path, sfm_dir: Path, landmarks_path: Path, cfg: FitConf
     return model, views, lm, scene
 
 
+def _frames_on_g(
+    lm: dict[str, Any], views: dict[str, View], scene, key: str, cfg: FitConfig, name: str
+) -> tuple[list[FrameLandmarks], np.ndarray, np.ndarray]:
+    """The registered frames of `landmarks.json`'s list `key` (fit or frontal) with
+    their landmarks, checked against `min_fit_frames`, and the landmarks cast on G."""
+    frames = _fit_frames(lm, views, lm[key])
+    if len(frames) < cfg.min_fit_frames:
+        raise HeadfitError(
+            f"{name}: {len(frames)} registered {key} frames with landmarks "
+            f"({len(lm[key])} in landmarks.json), "
+            f"fewer than fit.min_fit_frames={cfg.min_fit_frames}"
+        )
+    g_lm, hits = landmarks_on_g(scene, [f.view for f in frames], [f.points_px for f in frames])
+    return frames, g_lm, hits
+
+
 # -- stage 1 -----------------------------------------------------------------------------
 def stage1(
     g_path: Path | str,
@@ -385,14 +401,7 @@ def stage1(
         Path(g_path), Path(sfm_dir), Path(landmarks_path), cfg, threads
     )
     name = video or str(landmarks_path)
-    frames = _fit_frames(lm, views, lm["fit"])
-    if len(frames) < cfg.min_fit_frames:
-        raise HeadfitError(
-            f"{name}: {len(frames)} registered fit frames with landmarks "
-            f"({len(lm['fit'])} in landmarks.json), "
-            f"fewer than fit.min_fit_frames={cfg.min_fit_frames}"
-        )
-    g_lm, hits = landmarks_on_g(scene, [f.view for f in frames], [f.points_px for f in frames])
+    frames, g_lm, hits = _frames_on_g(lm, views, scene, "fit", cfg, name)
     build = stage1_observations(model, cfg, frames)
     res = align_and_fit(model, cfg, g_lm, build, np.zeros(model.n_components))
     S_front = model.shape(res["alpha"])
@@ -734,13 +743,7 @@ def reuse(
         raise InputError(
             reference, f"alpha has {alpha.shape[0]} entries, the model {model.n_components}"
         )
-    frames = _fit_frames(lm, views, lm["frontal"])
-    if len(frames) < cfg.min_fit_frames:
-        raise HeadfitError(
-            f"{video or landmarks_path}: {len(frames)} registered frontal frames, "
-            f"fewer than fit.min_fit_frames={cfg.min_fit_frames}"
-        )
-    g_lm, _ = landmarks_on_g(scene, [f.view for f in frames], [f.points_px for f in frames])
+    frames, g_lm, _ = _frames_on_g(lm, views, scene, "frontal", cfg, video or str(landmarks_path))
     res = align_and_fit(
         model, cfg, g_lm, stage1_observations(model, cfg, frames), alpha, fit_shape=False
     )
