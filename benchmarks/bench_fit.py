@@ -20,11 +20,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import BIN, parser, run_timed, write  # noqa: E402
-
-
-def headfit(*args: str) -> list[str]:
-    return [str(BIN / "headfit"), *args]
+from common import frames_cmd, headfit, parser, run_timed, write  # noqa: E402
 
 
 def reconstruct(cache: Path, seed: int) -> tuple[Path, Path]:
@@ -36,15 +32,7 @@ def reconstruct(cache: Path, seed: int) -> tuple[Path, Path]:
     steps = [
         (
             "frames.json",
-            headfit(
-                "frames",
-                "--input",
-                str(video / "video.mp4"),
-                "--out-dir",
-                str(work),
-                "--n-frames",
-                "250",
-            ),
+            frames_cmd(video / "video.mp4", work, 250),
         ),
         (
             "sfm/summary.json",

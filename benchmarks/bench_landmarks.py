@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import BIN, parser, run_timed, write  # noqa: E402
+from common import BIN, frames_cmd, parser, run_timed, write  # noqa: E402
 
 from headfit.model import JAWLINE, NON_JAWLINE  # noqa: E402
 
@@ -24,18 +24,7 @@ def main() -> None:
     if not (video / "video.mp4").exists():
         run_timed([str(BIN / "headfit"), "synth", "--seed", "1", "--out", str(video)])
     work = args.cache / "landmarks_seed1"
-    run_timed(
-        [
-            str(BIN / "headfit"),
-            "frames",
-            "--input",
-            str(video / "video.mp4"),
-            "--out-dir",
-            str(work),
-            "--n-frames",
-            "250",
-        ]
-    )
+    run_timed(frames_cmd(video / "video.mp4", work, 250))
     cache = work / "landmarks_cache.jsonl"
     cache.unlink(missing_ok=True)  # time a cold run
     figures = run_timed(

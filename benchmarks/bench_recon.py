@@ -14,13 +14,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import BIN, parser, run_timed, write  # noqa: E402
+from common import frames_cmd, headfit, parser, run_timed, write  # noqa: E402
 
 BUDDHA = Path(__file__).resolve().parents[2] / "shared" / "data" / "buddha"
-
-
-def headfit(*args: str) -> list[str]:
-    return [str(BIN / "headfit"), *args]
 
 
 def synthetic(cache: Path) -> dict:
@@ -29,17 +25,7 @@ def synthetic(cache: Path) -> dict:
         run_timed(headfit("synth", "--seed", "1", "--out", str(video)))
     work = cache / "recon_seed1_run"
     shutil.rmtree(work, ignore_errors=True)
-    run_timed(
-        headfit(
-            "frames",
-            "--input",
-            str(video / "video.mp4"),
-            "--out-dir",
-            str(work),
-            "--n-frames",
-            "250",
-        )
-    )
+    run_timed(frames_cmd(video / "video.mp4", work, 250))
     steps = {}
     steps["sfm"] = run_timed(
         headfit(

@@ -71,3 +71,15 @@ def write(out_dir: Path, stage: str, record: dict[str, Any]) -> Path:
     print(f"{stage}: {json.dumps({k: v for k, v in record.items() if k != 'machine'})}")
     print(f"{stage}: {verdict} -> {path}")
     return path
+
+
+def headfit(*args: str) -> list[str]:
+    """The installed `headfit` command with its arguments."""
+    return [str(BIN / "headfit"), *args]
+
+
+def frames_cmd(source: Path, work: Path, n_frames: int) -> list[str]:
+    """`headfit frames` sampling `n_frames` from a video or image folder into `work`."""
+    return headfit(
+        "frames", "--input", str(source), "--out-dir", str(work), "--n-frames", str(n_frames)
+    )
