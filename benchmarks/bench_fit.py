@@ -23,12 +23,27 @@ sys.path.insert(0, str(Path(__file__).parent))
 from common import frames_cmd, headfit, parser, run_timed, write  # noqa: E402
 
 
-def reconstruct(cache: Path, seed: int) -> tuple[Path, Path]:
-    """The cached inputs of the fit for one subject: (work folder, synth folder)."""
-    video = cache / f"recon_seed{seed}"
-    work = cache / f"recon_seed{seed}_run"
+def reconstruct(
+    cache: Path, seed: int, session: int = 1, synth_args: tuple[str, ...] = ()
+) -> tuple[Path, Path]:
+    """The cached inputs of the fit for one capture: (work folder, synth folder).
+    Session 1 without extra synth flags keeps the historical cache names."""
+    tag = f"recon_seed{seed}" + (f"_s{session}" if session != 1 or synth_args else "")
+    video = cache / tag
+    work = cache / f"{tag}_run"
     if not (video / "truth" / "truth.json").exists():
-        run_timed(headfit("synth", "--seed", str(seed), "--out", str(video)))
+        run_timed(
+            headfit(
+                "synth",
+                "--seed",
+                str(seed),
+                "--session",
+                str(session),
+                "--out",
+                str(video),
+                *synth_args,
+            )
+        )
     steps = [
         (
             "frames.json",

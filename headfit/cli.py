@@ -157,6 +157,7 @@ def cmd_synth(args: argparse.Namespace) -> None:
         exposure_drift=args.exposure_drift,
         workers=args.workers,
         lidar=args.lidar,
+        lesion_mm=args.lesion,
     )
     run(cfg, args.out)
 
@@ -434,6 +435,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--exposure-drift", type=float, default=0.0)
     p.add_argument("--workers", type=int, default=2, help="rendering processes")
     p.add_argument("--lidar", action="store_true", help="also write truth/lidar.db3")
+    p.add_argument("--lesion", type=float, default=0.0, help="radius (mm) of a crown lesion")
     p.set_defaults(func=cmd_synth)
 
     from headfit.dense import DenseConfig

@@ -49,6 +49,8 @@ class MorphableModel:
     licence: str = ""
     provenance: dict[str, Any] = field(default_factory=dict)
     uv: np.ndarray | None = None  # (V, 2) texture coordinates in [0, 1], if any
+    # (F, 3, 2) texture coordinates per face corner (a UV layout with seams), if any
+    uv_corner: np.ndarray | None = None
     # Landmarks a model does not define (FLAME's static embedding has no jawline).
     landmark_valid: np.ndarray | None = None  # (68,) bool; None: all valid
 
@@ -185,6 +187,8 @@ class MorphableModel:
             arrays[f"region_{name}"] = mask.astype(np.uint8)
         if self.uv is not None:
             arrays["uv"] = np.asarray(self.uv, dtype=np.float32)
+        if self.uv_corner is not None:
+            arrays["uv_corner"] = np.asarray(self.uv_corner, dtype=np.float32)
         meta = {"name": self.name, "licence": self.licence, "provenance": self.provenance}
         arrays["meta_json"] = np.frombuffer(
             json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8
@@ -226,6 +230,7 @@ class MorphableModel:
                 licence=meta.get("licence", ""),
                 provenance=meta.get("provenance", {}),
                 uv=data["uv"] if "uv" in keys else None,
+                uv_corner=data["uv_corner"] if "uv_corner" in keys else None,
                 landmark_valid=data["landmark_valid"] if "landmark_valid" in keys else None,
             )
         except InputError as exc:

@@ -184,6 +184,7 @@ class HeadSurface:
     fill_rims: list[np.ndarray]  # per added vertex: rim vertices (local ids) it averages
     faces: np.ndarray  # (F, 3) local indices (base vertices first, then fill vertices)
     uv: np.ndarray  # (V, 2) texture coordinates (fill vertices: rim mean)
+    uv_corner: np.ndarray  # (F, 3, 2) texture coordinates per face corner (seams kept)
 
     @property
     def n_vertices(self) -> int:
@@ -309,7 +310,12 @@ def extract_head(
         new_faces.append(np.stack([nxt, loop, np.full_like(loop, c)], axis=1))
     faces = np.concatenate(new_faces)
     fill_uv = np.array([vert_uv[r].mean(axis=0) for r in fill_rims]).reshape(-1, 2)
-    surface = HeadSurface(ids, fill_rims, faces, np.concatenate([vert_uv, fill_uv]))
+    all_uv = np.concatenate([vert_uv, fill_uv])
+    # Corner UVs: MakeHuman's own for its faces (a seam vertex has one UV per side),
+    # the vertex UVs for the fans that close the eyes and mouth.
+    uv_corner = all_uv[faces]
+    uv_corner[: len(tri_uv)] = vt[tri_uv]
+    surface = HeadSurface(ids, fill_rims, faces, all_uv, uv_corner)
     log.info(
         "head surface: %d vertices (%d holes closed), %d triangles",
         surface.n_vertices,
@@ -791,6 +797,7 @@ def build_open_model(
         licence="CC0-1.0",
         provenance=provenance,
         uv=surface.uv,
+        uv_corner=surface.uv_corner,
     )
     measures = head_measures(model)
     provenance["mean_measures_mm"] = {

@@ -70,6 +70,7 @@ class SynthConfig:
     workers: int = 2  # rendering processes
     lidar: bool = False  # also write truth/lidar.db3, a RealSense-style recording
     lidar_frames: int = 30
+    lesion_mm: float = 0.0  # radius of a painted lesion on the crown (0: none)
 
     def __post_init__(self) -> None:
         if self.n_frames < 2 or self.width < 64 or self.height < 64:
@@ -78,6 +79,8 @@ class SynthConfig:
             raise ConfigError(f"synth: hair must be 'bald' or 'short', got {self.hair!r}")
         if not 0 < self.azimuth_span_deg <= 360:
             raise ConfigError("synth: azimuth_span_deg must be in (0, 360]")
+        if not 0 <= self.lesion_mm <= 40:
+            raise ConfigError(f"synth: lesion_mm must be in [0, 40], got {self.lesion_mm}")
 
 
 # -- textures ---------------------------------------------------------------------------
@@ -189,6 +192,22 @@ class Subject:
     mask_mm_per_px: float
     face_front_z: float  # features are painted only where z exceeds this (mm)
     hair_mask: np.ndarray  # (V,) float weight of hair per vertex
+    lesion_centre: np.ndarray | None = None  # (3,) model mm, on the head surface
+    lesion_mm: float = 0.0  # radius
+
+
+# A lesion darkens and reddens the skin (albedo factor per channel).
+LESION_RGB = np.array([0.62, 0.42, 0.40], np.float32)
+
+
+def lesion_site(model: MorphableModel, vertices: np.ndarray) -> np.ndarray:
+    """The crown: the scalp_top vertex furthest up and back (where hair loss
+    starts), model mm."""
+    top = np.nonzero(model.regions["scalp_top"])[0]
+    centre = vertices[~model.regions["neck"]].mean(0)
+    d = vertices[top] - centre
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return vertices[top[np.argmax(d @ np.array([0.0, 0.8, -0.6]))]].copy()
 
 
 def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -305,6 +324,8 @@ def make_subject(cfg: SynthConfig, model: MorphableModel) -> Subject:
         mm_per_px,
         face_front_z,
         hair_w,
+        lesion_site(model, vertices) if cfg.lesion_mm > 0 else None,
+        cfg.lesion_mm,
     )
 
 
@@ -329,6 +350,11 @@ def skin_colour(
     for k, (rgb, a) in paint.items():
         sel = feat == k
         col[sel] = (1 - a) * col[sel] + a * np.array(rgb, np.float32)
+    if subject.lesion_centre is not None:
+        d = np.linalg.norm(p_model - subject.lesion_centre, axis=1)
+        w = np.clip((subject.lesion_mm - d) / 1.5 + 0.5, 0, 1)  # 1.5 mm soft edge
+        sel = w > 0
+        col[sel] *= 1 - w[sel, None] * (1 - LESION_RGB)
     if subject.hair is not None:
         sel = hair_w > 0
         hc = subject.hair.colour(p_model[sel], n[sel])
@@ -779,6 +805,12 @@ def run(cfg: SynthConfig, out_dir: Path | str) -> Path:
             "landmarks": landmark_truth(subject, cams, world.scene),
             "measures": {k: v for k, v in measures.items()},
         }
+        if subject.lesion_centre is not None:
+            truth["lesion"] = {
+                "centre_mm": subject.lesion_centre.tolist(),
+                "radius_mm": cfg.lesion_mm,
+                "albedo_factor": LESION_RGB.tolist(),
+            }
         if cfg.lidar:
             truth["lidar"] = {
                 "file": "lidar.db3",

@@ -1,0 +1,638 @@
+"""`headfit texture`: the video's colour on S_final's fixed topology.
+
+Every registered frame of `poses.json` is projected onto S_final (model space, mm)
+with its pose and its COLMAP camera (lens distortion included). A texel takes a
+frame's colour where the frame sees it: facing the camera by more than `min_cos`
+and not hidden, judged against a depth map of S_final cast through the frame at
+`depth_scale` resolution. Each observation is weighted by cos^2 of the viewing
+angle, (d_ref / d)^2 for distance and the frame's sharpness (variance of the
+Laplacian relative to the video's median), and divided by the frame's exposure gain.
+
+Exposure gains (one per frame and channel) are solved first on a subsample of the
+texels, on half-size frames: alternately the texels' weighted mean over frames and
+each frame's median ratio to it, normalised to a median gain of 1. This removes
+auto-exposure and white-balance drift.
+
+De-lighting (`delight: lambert`): the head stays still under the room's light, so
+its shading is a fixed function of the surface normal in model space. We fit
+albedo_c * (b + max(0, n . l)) / (1 + b) robustly to the blended subsample (one
+light direction l, an ambient share b, a colour per channel) and divide it out.
+The fit assumes albedo does not vary with the normal at low frequency; a head whose
+hair covers only the top breaks that, which is why it can be switched off
+(`delight: none`) and why `texture_raw.png` (before de-lighting) is written too.
+The absolute scale of albedo x illumination is not observable without a colour
+chart: albedo is reported relative to a surface lit head-on by the fitted light.
+
+Outputs (`texture/`): texture.png (albedo, padded across seams), texture_raw.png,
+coverage.png (texels seen), head.obj + head.mtl (S_final with its UVs, model mm),
+head_colours.ply (per-vertex albedo), scalp_map.png / scalp_coverage.png /
+scalp_map.npz (see `scalpmap`), summary.json.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from headfit import atomic
+from headfit.errors import ConfigError, HeadfitError, InputError
+from headfit.log import get_logger
+from headfit.meshio import read_mesh, write_ply
+from headfit.model import MorphableModel, load_model
+from headfit.uv import TexelGrid, pad, surface_points, texel_grid, uv_layout
+
+log = get_logger()
+SCHEMA_VERSION = 1
+
+
+@dataclass(frozen=True)
+class TextureConfig:
+    model: str = "open"
+    size: int = 2048  # texture side, texels
+    frame_step: int = 2  # every other registered frame (1: all of them)
+    depth_scale: float = 0.125  # visibility depth map, relative to the frame
+    min_cos: float = 0.01  # grazing views count (weight cos^2) where nothing better sees
+    exposure: bool = True  # per-frame, per-channel gains
+    delight: str = "lambert"  # or "none"
+    gain_texel_step: int = 48  # subsample for the gains and the light fit
+    scalp_map_size: int = 512
+    scalp_map_max_deg: float = 90.0  # angular radius of the scalp map
+    threads: int = 2
+
+    def __post_init__(self) -> None:
+        if not 64 <= self.size <= 8192:
+            raise ConfigError(f"texture: size must be in [64, 8192], got {self.size}")
+        if self.frame_step < 1:
+            raise ConfigError("texture: frame_step must be at least 1")
+        if not 0.05 <= self.depth_scale <= 1:
+            raise ConfigError("texture: depth_scale must be in [0.05, 1]")
+        if not 0 <= self.min_cos < 1:
+            raise ConfigError("texture: min_cos must be in [0, 1)")
+        if self.delight not in ("lambert", "none"):
+            raise ConfigError(f"texture: delight must be 'lambert' or 'none', got {self.delight!r}")
+        if not 10 <= self.scalp_map_max_deg <= 120:
+            raise ConfigError("texture: scalp_map_max_deg must be in [10, 120]")
+
+
+@dataclass
+class FramePose:
+    name: str
+    A: np.ndarray  # (3, 3) model mm -> camera (SfM units): scale x rotation
+    b: np.ndarray  # (3,) camera-frame translation, SfM units
+    camera: Any  # pycolmap.Camera
+
+    @property
+    def centre(self) -> np.ndarray:
+        """Camera centre in model space, mm."""
+        return -np.linalg.solve(self.A, self.b)
+
+
+def _camera(spec: dict):
+    import pycolmap
+
+    return pycolmap.Camera(
+        model=spec["model"],
+        width=int(spec["width"]),
+        height=int(spec["height"]),
+        params=[float(x) for x in spec["params"]],
+    )
+
+
+def load_poses(poses_json: Path | str) -> list[FramePose]:
+    """Every frame of `poses.json` with its model-to-camera transform and camera."""
+    data = atomic.read_json(poses_json)
+    frames = data.get("frames")
+    if not frames:
+        raise InputError(poses_json, "no frame poses")
+    cams: dict[str, Any] = {}
+    out = []
+    for name in sorted(frames):
+        rec = frames[name]
+        try:
+            M = np.asarray(rec["model_to_camera"], np.float64)
+            key = repr(rec["camera"])
+            if key not in cams:
+                cams[key] = _camera(rec["camera"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(poses_json, f"frame {name}: bad pose or camera ({exc})") from exc
+        out.append(FramePose(name, M[:3, :3], M[:3, 3], cams[key]))
+    return out
+
+
+@dataclass
+class Surface:
+    """Points on S_final (model mm, float32) with unit normals and n . p, grouped
+    by the face they lie on (`face` sorted), so a frame can skip whole faces."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    n_dot_p: np.ndarray
+    face: np.ndarray  # (N,) face of each point, ascending
+    vertices: np.ndarray  # (V, 3) S_final
+    vertex_normals: np.ndarray  # (V, 3)
+    faces: np.ndarray  # (F, 3)
+
+    @classmethod
+    def of(
+        cls, points: np.ndarray, normals: np.ndarray, face: np.ndarray, vertices, faces
+    ) -> Surface:
+        from headfit.uv import vertex_normals
+
+        if np.any(np.diff(face) < 0):
+            raise ValueError("Surface points must be sorted by face")
+        p = np.ascontiguousarray(points, np.float32)
+        n = np.ascontiguousarray(normals, np.float32)
+        vn = vertex_normals(vertices, faces)
+        return cls(p, n, np.einsum("ij,ij->i", n, p), face, vertices, vn, faces)
+
+    def subset(self, idx: np.ndarray) -> Surface:
+        return Surface(
+            self.points[idx],
+            self.normals[idx],
+            self.n_dot_p[idx],
+            self.face[idx],
+            self.vertices,
+            self.vertex_normals,
+            self.faces,
+        )
+
+    def candidates(self, centre: np.ndarray, min_cos: float) -> np.ndarray:
+        """Indices of the points on faces that may face `centre` (model mm) by more
+        than `min_cos`: a point's normal interpolates its face's vertex normals, so
+        if no vertex faces the camera (with a margin) none of its points does."""
+        v = centre - self.vertices
+        vc = np.einsum("ij,ij->i", v, self.vertex_normals) / np.linalg.norm(v, axis=1)
+        ok_face = vc[self.faces].max(axis=1) > min_cos - 0.2
+        ok = ok_face[self.face]
+        return np.flatnonzero(ok)
+
+
+class Projector:
+    """Visibility and pixel positions of surface points (model mm) in one frame."""
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, cfg: TextureConfig):
+        import open3d as o3d
+
+        self.cfg = cfg
+        self.scene = o3d.t.geometry.RaycastingScene(nthreads=max(1, cfg.threads))
+        self.scene.add_triangles(
+            o3d.core.Tensor(vertices.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32))
+        )
+        self._dirs: dict[int, np.ndarray] = {}
+
+    def _grid_dirs(self, camera) -> tuple[np.ndarray, int, int]:
+        """Unit ray directions (h*w, 3) in the camera frame through the depth grid."""
+        ds = self.cfg.depth_scale
+        w = max(1, round(camera.width * ds))
+        h = max(1, round(camera.height * ds))
+        key = id(camera)
+        if key not in self._dirs:
+            uu, vv = np.meshgrid(
+                (np.arange(w) + 0.5) * camera.width / w, (np.arange(h) + 0.5) * camera.height / h
+            )
+            xy = np.asarray(camera.cam_from_img(np.c_[uu.ravel(), vv.ravel()]))
+            d = np.c_[xy, np.ones(len(xy))]
+            self._dirs[key] = d / np.linalg.norm(d, axis=1, keepdims=True)
+        return self._dirs[key], h, w
+
+    def depth(self, fp: FramePose) -> np.ndarray:
+        """Distance (model mm) from the camera centre to S_final along each grid ray."""
+        import open3d as o3d
+
+        d_cam, h, w = self._grid_dirs(fp.camera)
+        d = np.linalg.solve(fp.A, d_cam.T).T
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        rays = np.empty((len(d), 6), np.float32)
+        rays[:, :3] = fp.centre
+        rays[:, 3:] = d
+        t = self.scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+        return t.reshape(h, w)
+
+    def observe(
+        self, fp: FramePose, surf: Surface, D: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(indices of visible points, their pixels (M, 2) COLMAP convention,
+        cos of the viewing angle, distance in mm). `D`: this frame's depth map."""
+        cfg = self.cfg
+        c = fp.centre
+        cand = surf.candidates(c, cfg.min_cos)
+        c32 = c.astype(np.float32)
+        pts = surf.points[cand]
+        xc = pts @ fp.A.T.astype(np.float32) + fp.b.astype(np.float32)
+        # x_cam = s R (p - c): the distance in mm is |x_cam| / s
+        s_scale = float(np.cbrt(abs(np.linalg.det(fp.A))))
+        dist = np.sqrt(np.einsum("ij,ij->i", xc, xc)) / s_scale
+        cos = (surf.normals[cand] @ c32 - surf.n_dot_p[cand]) / np.maximum(dist, 1e-6)
+        keep = np.flatnonzero((cos > cfg.min_cos) & (xc[:, 2] > 0))
+        if not len(keep):
+            return keep, np.zeros((0, 2)), cos[keep], dist[keep]
+        px = np.asarray(fp.camera.img_from_cam(xc[keep].astype(np.float64)))
+        W, H = fp.camera.width, fp.camera.height
+        if D is None:
+            D = self.depth(fp)
+        h, w = D.shape
+        iu = (px[:, 0] * (w / W)).astype(np.int64)
+        iv = (px[:, 1] * (h / H)).astype(np.int64)
+        inside = (px[:, 0] >= 1) & (px[:, 0] < W - 1) & (px[:, 1] >= 1) & (px[:, 1] < H - 1)
+        hit = D[np.clip(iv, 0, h - 1), np.clip(iu, 0, w - 1)]
+        d, cs = dist[keep], cos[keep]
+        # Tolerance: 1 mm plus the depth change across one depth-grid pixel on a
+        # surface this slanted (capped: far behind is hidden however slanted).
+        mm_per_px = d * (W / w / fp.camera.mean_focal_length())  # footprint is angular
+        tan = np.sqrt(np.maximum(1 - cs * cs, 0)) / np.maximum(cs, 1e-3)
+        tol = np.minimum(1.0 + 1.5 * mm_per_px * tan, 15.0)
+        vis = np.flatnonzero(inside & (~np.isfinite(hit) | (d <= hit + tol)))
+        return cand[keep[vis]], px[vis], cs[vis], d[vis]
+
+
+def sample(image: np.ndarray, px: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """Bilinear RGB (M, 3) float in [0, 1] at COLMAP pixels of a BGR image that is
+    `scale` times the camera's size."""
+    out = remap_points(image, px * scale - 0.5, cv2.INTER_LINEAR)
+    return out[:, ::-1].astype(np.float32) / 255.0
+
+
+def remap_points(image: np.ndarray, xy: np.ndarray, interpolation: int) -> np.ndarray:
+    """`image` sampled at (M, 2) float positions (x, y; pixel centres at integers),
+    (M, C). cv2.remap takes maps under 32767 on a side: rows of 4096 points."""
+    n = len(xy)
+    cols = 4096
+    rows = max(1, -(-n // cols))
+    m = np.zeros((rows * cols, 2), np.float32)
+    m[:n] = xy
+    m = m.reshape(rows, cols, 2)
+    out = cv2.remap(image, m[..., 0], m[..., 1], interpolation, borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(rows * cols, -1)[:n]
+
+
+def sharpness(image: np.ndarray, px: np.ndarray, scale: float) -> float:
+    """Variance of the Laplacian inside the bounding box of the visible head."""
+    if len(px) < 10:
+        return 0.0
+    lo = np.floor(px.min(0) * scale).astype(int)
+    hi = np.ceil(px.max(0) * scale).astype(int)
+    crop = image[max(lo[1], 0) : hi[1], max(lo[0], 0) : hi[0]]
+    if crop.size == 0:
+        return 0.0
+    g = cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY)
+    return float(cv2.Laplacian(g, cv2.CV_32F).var())
+
+
+def _read(path: Path, reduced: bool) -> np.ndarray:
+    img = cv2.imread(str(path), cv2.IMREAD_REDUCED_COLOR_2 if reduced else cv2.IMREAD_COLOR)
+    if img is None:
+        raise InputError(path, "frame missing or unreadable")
+    return img
+
+
+def solve_gains(
+    idx: np.ndarray, frame: np.ndarray, rgb: np.ndarray, w: np.ndarray, n_points: int, n_frames: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame, per-channel gains (n_frames, 3) and the gain-corrected weighted
+    mean colour of each point (n_points, 3), by alternation: the points' mean over
+    frames, then each frame's weighted mean log ratio to it (ratios beyond 25%
+    left out: occlusion errors, specular spots), normalised to a median gain of 1."""
+    log_g = np.zeros((n_frames, 3))
+    lrgb = np.log(np.maximum(rgb, 1e-3))
+    for _ in range(6):
+        T = _blend(idx, rgb / np.exp(log_g[frame]), w, n_points)
+        ok = T[idx].min(axis=1) > 0.02
+        r = lrgb - np.log(np.maximum(T[idx], 1e-3))
+        new = np.zeros((n_frames, 3))
+        for c in range(3):
+            good = ok & (np.abs(r[:, c] - log_g[frame, c]) < 0.25)
+            ww = w * good
+            sw = np.bincount(frame, weights=ww, minlength=n_frames)
+            sr = np.bincount(frame, weights=ww * r[:, c], minlength=n_frames)
+            cnt = np.bincount(frame[good], minlength=n_frames)
+            # too few shared texels: keep gain 1
+            new[:, c] = np.where(cnt >= 50, sr / np.maximum(sw, 1e-12), 0.0)
+        log_g = new - np.median(new, axis=0)
+    gains = np.exp(log_g)
+    return gains, _blend(idx, rgb / gains[frame], w, n_points)
+
+
+def _blend(idx: np.ndarray, rgb: np.ndarray, w: np.ndarray, n: int) -> np.ndarray:
+    W = np.bincount(idx, weights=w, minlength=n)
+    out = np.zeros((n, 3))
+    for c in range(3):
+        out[:, c] = np.bincount(idx, weights=w * rgb[:, c], minlength=n)
+    return out / np.maximum(W, 1e-12)[:, None]
+
+
+def light_direction(az: float, el: float) -> np.ndarray:
+    return np.array([np.cos(el) * np.sin(az), np.sin(el), np.cos(el) * np.cos(az)])
+
+
+def shading(normals: np.ndarray, light: dict[str, Any]) -> np.ndarray:
+    """(N,) relative irradiance, 1 for a surface facing the key light: an ambient
+    share b plus a key light l, both fixed in model space (the head stays still in
+    the room). Floored: a surface in deep shadow would turn noise into albedo."""
+    b = light["ambient_share"]
+    key = np.clip(normals @ np.asarray(light["direction"]), 0, None)
+    return np.maximum((b + key) / (1 + b), 0.05)
+
+
+def fit_light(colour: np.ndarray, normals: np.ndarray) -> dict[str, Any]:
+    """Robust fit of colour = albedo * shading(n) over points (blended colour
+    (N, 3) in [0, 1], model-space unit normals) with one albedo for all: the
+    head's albedo is assumed not to vary with the normal, so what does is light."""
+    from scipy.optimize import least_squares
+
+    if len(colour) > 6000:  # plenty for 6 parameters; keeps the fit to a second
+        pick = np.linspace(0, len(colour) - 1, 6000).astype(int)
+        colour, normals = colour[pick], normals[pick]
+
+    def light_of(x: np.ndarray) -> dict[str, Any]:
+        return {"ambient_share": float(np.exp(x[3])), "direction": light_direction(x[4], x[5])}
+
+    def resid(x: np.ndarray) -> np.ndarray:
+        return (colour - x[:3][None, :] * shading(normals, light_of(x))[:, None]).ravel()
+
+    base = np.median(colour, axis=0)
+    best = None
+    # a handful of starts: the clamped cosine has local minima
+    for az in np.radians([-120, 0, 120]):
+        for el in np.radians([0, 50]):
+            x0 = np.r_[base * 1.3, np.log(1.0), az, el]
+            r = least_squares(resid, x0, loss="soft_l1", f_scale=0.03, max_nfev=200)
+            if best is None or r.cost < best.cost:
+                best = r
+    light = light_of(best.x)
+    light["direction"] = np.round(light["direction"], 5).tolist()
+    light["albedo_mean"] = [round(float(v), 5) for v in best.x[:3]]
+    light["cost"] = float(best.cost)
+    return light
+
+
+@dataclass
+class _BlendJob:
+    proj: Projector
+    frames_dir: Path
+    fps: list[FramePose]
+    surf: Surface
+    depths: list[np.ndarray]
+    gains: np.ndarray | None = None
+    sharp_w: np.ndarray | None = None
+    d_ref: float = 1.0
+
+
+_BLEND_JOB: _BlendJob | None = None  # set for the forked workers of one run()
+
+
+def _map(fn, strides: list[list[int]]) -> list:
+    """fn over the frame strides, in forked workers when there are several (numpy
+    holds the GIL too often here for threads to help); results in stride order."""
+    if len(strides) == 1:
+        return [fn(strides[0])]
+    import multiprocessing as mp
+
+    pool = mp.get_context("fork").Pool(len(strides))
+    try:
+        out = pool.map(fn, strides)
+    except BaseException:
+        pool.terminate()
+        raise
+    pool.close()  # let the workers exit: terminate() SIGTERMs them mid-teardown
+    pool.join()
+    return out
+
+
+def _observe_sub(ids: list[int]) -> list[tuple]:
+    """Pass 1 over frames `ids` on half-size frames: (frame, point indices, colours,
+    cos, distance, sharpness) per frame that sees any point."""
+    cv2.setNumThreads(1)
+    job = _BLEND_JOB
+    assert job is not None
+    out = []
+    for i in ids:
+        fp = job.fps[i]
+        vis, px, cos, dist = job.proj.observe(fp, job.surf, job.depths[i])
+        if not len(vis):
+            continue
+        img = _read(job.frames_dir / fp.name, reduced=True)
+        scale = img.shape[1] / fp.camera.width
+        out.append((i, vis, sample(img, px, scale), cos, dist, sharpness(img, px, scale)))
+    return out
+
+
+def _accumulate(ids: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted colour sums (3, N) and weights (N,) over frames `ids`, and the
+    number of views of each point (N,)."""
+    cv2.setNumThreads(1)
+    job = _BLEND_JOB
+    assert job is not None
+    n = len(job.surf.points)
+    acc = np.zeros((3, n))
+    W = np.zeros(n)
+    views = np.zeros(n, np.int32)
+    for i in ids:
+        fp = job.fps[i]
+        vis, px, cos, dist = job.proj.observe(fp, job.surf, job.depths[i])
+        if not len(vis):
+            continue
+        img = _read(job.frames_dir / fp.name, reduced=False)
+        rgb = sample(img, px) / job.gains[i]
+        w = cos**2 * (job.d_ref / dist) ** 2 * job.sharp_w[i]
+        W += np.bincount(vis, weights=w, minlength=n)
+        for c in range(3):
+            acc[c] += np.bincount(vis, weights=w * rgb[:, c], minlength=n)
+        views += np.bincount(vis, minlength=n).astype(np.int32)
+    return acc, W, views
+
+
+def to_u8(img: np.ndarray) -> np.ndarray:
+    return np.clip(np.round(img * 255.0), 0, 255).astype(np.uint8)
+
+
+def write_png(path: Path, rgb: np.ndarray) -> None:
+    if not cv2.imwrite(str(path), rgb[..., ::-1] if rgb.ndim == 3 else rgb):
+        raise HeadfitError(f"could not write {path}")
+
+
+def write_obj(
+    obj: Path, vertices: np.ndarray, faces: np.ndarray, uv_corner: np.ndarray, texture: str
+) -> None:
+    """OBJ + MTL of a mesh with corner UVs (vertex positions in the caller's frame)."""
+    uv, inv = np.unique(np.round(uv_corner.reshape(-1, 2), 6), axis=0, return_inverse=True)
+    vt = inv.reshape(-1, 3) + 1
+    fv = faces + 1
+    mtl = obj.with_suffix(".mtl")
+    lines = [f"mtllib {mtl.name}", "o head"]
+    lines += [f"v {x:.5f} {y:.5f} {z:.5f}" for x, y, z in vertices]
+    lines += [f"vt {u:.6f} {v:.6f}" for u, v in uv]
+    lines += ["usemtl head"]
+    lines += [f"f {a}/{d} {b}/{e} {c}/{f}" for (a, b, c), (d, e, f) in zip(fv, vt, strict=True)]
+    obj.write_text("\n".join(lines) + "\n")
+    mtl.write_text(f"newmtl head\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\nmap_Kd {texture}\n")
+
+
+def vertex_colours(
+    grid: TexelGrid, uv_corner: np.ndarray, faces: np.ndarray, image: np.ndarray, n_vertices: int
+) -> np.ndarray:
+    """(V, 3) colour per vertex: the padded texture at each of its corners, averaged."""
+    S = grid.size
+    uv = uv_corner.reshape(-1, 2)
+    c = np.clip(uv[:, 0] * S - 0.5, 0, S - 1)
+    r = np.clip((1 - uv[:, 1]) * S - 0.5, 0, S - 1)
+    col = remap_points(image.astype(np.float32), np.c_[c, r], cv2.INTER_LINEAR)
+    out = np.zeros((n_vertices, 3))
+    cnt = np.bincount(faces.ravel(), minlength=n_vertices)
+    for k in range(3):
+        out[:, k] = np.bincount(faces.ravel(), weights=col[:, k], minlength=n_vertices)
+    return out / np.maximum(cnt, 1)[:, None]
+
+
+def run(
+    mesh: Path | str,
+    poses_json: Path | str,
+    frames_dir: Path | str,
+    out_dir: Path | str,
+    cfg: TextureConfig = TextureConfig(),
+    model: MorphableModel | None = None,
+) -> dict[str, Any]:
+    """Texture S_final (`mesh`: model space, mm) from the video's frames."""
+    from headfit import scalpmap
+
+    t0 = time.perf_counter()
+    frames_dir = Path(frames_dir)
+    if model is None:
+        model = load_model(cfg.model)
+    model_path = None if cfg.model == "open" else cfg.model
+    verts, faces = read_mesh(mesh)
+    if len(verts) != model.n_vertices or not np.array_equal(faces, model.faces):
+        raise InputError(mesh, f"not a mesh of model {model.name!r}'s topology")
+    uv_corner = uv_layout(model, model_path)
+    grid = texel_grid(uv_corner, cfg.size)
+    tex_idx = grid.index
+    points, normals = surface_points(grid, verts, faces)
+    # texels sorted by face (stable: raster order within a face)
+    order = np.argsort(grid.face.ravel()[tex_idx], kind="stable")
+    tex_idx, points, normals = tex_idx[order], points[order], normals[order]
+    surf = Surface.of(points, normals, grid.face.ravel()[tex_idx], verts, faces)
+    fps = load_poses(poses_json)[:: cfg.frame_step]
+    proj = Projector(verts, faces, cfg)
+    t_setup = time.perf_counter() - t0
+
+    # Pass 1: gains, sharpness and the light, on a subsample and half-size frames.
+    sub = np.arange(0, len(points), cfg.gain_texel_step)
+    depths = [proj.depth(fp) for fp in fps]  # kept for pass 2
+    T = max(1, min(cfg.threads, len(fps)))
+    strides = [list(range(k, len(fps), T)) for k in range(T)]
+    global _BLEND_JOB
+    _BLEND_JOB = _BlendJob(proj, frames_dir, fps, surf.subset(sub), depths)
+    try:
+        obs = _map(_observe_sub, strides)
+    finally:
+        _BLEND_JOB = None
+    obs = sorted((o for part in obs for o in part), key=lambda o: o[0])
+    if not obs:
+        raise InputError(poses_json, "no frame sees S_final")
+    sharp = np.zeros(len(fps))
+    for i, _, _, _, _, sh in obs:
+        sharp[i] = sh
+    obs_i = [o[1] for o in obs]
+    obs_f = [np.full(len(o[1]), o[0]) for o in obs]
+    obs_rgb = [o[2] for o in obs]
+    obs_w = [o[3] ** 2 / o[4] ** 2 for o in obs]
+    d_ref = float(np.median([np.median(o[4]) for o in obs]))
+    sharp_w = np.clip(sharp / max(np.median(sharp[sharp > 0]), 1e-9), 0.2, 2.0)
+    idx = np.concatenate(obs_i)
+    fr = np.concatenate(obs_f)
+    rgb = np.concatenate(obs_rgb)
+    w = np.concatenate(obs_w) * d_ref**2 * sharp_w[fr]
+    if cfg.exposure:
+        gains, sub_colour = solve_gains(idx, fr, rgb, w, len(sub), len(fps))
+    else:
+        gains = np.ones((len(fps), 3))
+        sub_colour = _blend(idx, rgb, w, len(sub))
+    seen_sub = np.bincount(idx, minlength=len(sub)) > 0
+    light = None
+    if cfg.delight == "lambert":
+        light = fit_light(sub_colour[seen_sub], surf.normals[sub][seen_sub])
+    t_pass1 = time.perf_counter() - t0 - t_setup
+
+    # Pass 2: every texel, full-size frames; frames split over threads by a fixed
+    # stride and summed in order, so the result does not depend on scheduling.
+    _BLEND_JOB = _BlendJob(proj, frames_dir, fps, surf, depths, gains, sharp_w, d_ref)
+    try:
+        parts = _map(_accumulate, strides)
+    finally:
+        _BLEND_JOB = None
+    acc = sum(p[0] for p in parts).T
+    W = sum(p[1] for p in parts)
+    views = sum(p[2] for p in parts)
+    seen = W > 0
+    raw = np.zeros_like(acc)
+    raw[seen] = acc[seen] / W[seen, None]
+    albedo = raw.copy()
+    if light is not None:
+        albedo[seen] = raw[seen] / shading(surf.normals[seen], light)[:, None]
+    t_pass2 = time.perf_counter() - t0 - t_setup - t_pass1
+
+    S = cfg.size
+    cov = np.zeros(S * S, bool)
+    cov[tex_idx[seen]] = True
+    cov = cov.reshape(S, S)
+
+    def image(values: np.ndarray) -> np.ndarray:
+        img = np.zeros((S * S, 3), np.float32)
+        img[tex_idx[seen]] = values[seen]
+        return pad(img.reshape(S, S, 3), cov)
+
+    albedo_img = image(albedo)
+    raw_img = image(raw)
+    regions = {}
+    tex_faces = grid.face.ravel()[tex_idx]
+    for name, mask in model.regions.items():
+        in_region = mask[faces[tex_faces]].all(axis=1)
+        regions[name] = round(float(seen[in_region].mean()), 4) if in_region.any() else None
+    smap = scalpmap.scalp_map(
+        model, uv_corner, albedo_img, cov, cfg.scalp_map_size, cfg.scalp_map_max_deg
+    )
+    vcol = vertex_colours(grid, uv_corner, faces, albedo_img, len(verts))
+    summary = {
+        "schema_version": SCHEMA_VERSION,
+        "config": asdict(cfg),
+        "mesh": str(mesh),
+        "frame": "model space of S_final, mm; texture v up (OBJ)",
+        "frames_used": len(fps),
+        "texels": int(len(tex_idx)),
+        "coverage": round(float(seen.mean()), 4),
+        "coverage_by_region": regions,
+        "scalp_map_coverage": smap["coverage_fraction"],
+        "views_per_texel_median": float(np.median(views[seen])) if seen.any() else 0.0,
+        "gains": {
+            "min": np.round(gains.min(axis=0), 4).tolist(),
+            "max": np.round(gains.max(axis=0), 4).tolist(),
+        },
+        "sharpness_weight": {"min": float(sharp_w.min()), "max": float(sharp_w.max())},
+        "light": light,
+        "seconds": {
+            "setup": round(t_setup, 2),
+            "gains_and_light": round(t_pass1, 2),
+            "blend": round(t_pass2, 2),
+        },
+    }
+    with atomic.atomic_dir(out_dir) as tmp:
+        write_png(tmp / "texture.png", to_u8(albedo_img))
+        write_png(tmp / "texture_raw.png", to_u8(raw_img))
+        write_png(tmp / "coverage.png", cov.astype(np.uint8) * 255)
+        write_obj(tmp / "head.obj", verts, faces, uv_corner, "texture.png")
+        write_ply(tmp / "head_colours.ply", verts, faces, to_u8(vcol))
+        scalpmap.write(tmp, smap)
+        summary["seconds"]["total"] = round(time.perf_counter() - t0, 2)
+        atomic.write_json(tmp / "summary.json", summary)
+    log.info(
+        "texture: %d frames, coverage %.1f%% (scalp_top %s), %.1f s",
+        len(fps),
+        100 * summary["coverage"],
+        regions.get("scalp_top"),
+        summary["seconds"]["total"],
+    )
+    return summary
