@@ -308,6 +308,40 @@ def cmd_overlays(args: argparse.Namespace) -> None:
     run(args.mesh_sfm, args.sfm, args.frames, args.poses, args.out_dir, args.max_side, args.threads)
 
 
+def cmd_texture(args: argparse.Namespace) -> None:
+    from headfit.texture import TextureConfig, run
+
+    cfg = _options(TextureConfig, args)
+    _set_threads(cfg.threads)
+    run(args.mesh, args.poses, args.frames, args.out_dir, cfg)
+
+
+def cmd_texture_truth(args: argparse.Namespace) -> None:
+    from headfit import atomic
+    from headfit.texture_truth import evaluate
+
+    rec = evaluate(
+        args.texture_dir, args.mesh, args.poses, args.ground_truth, args.sfm, args.frames_meta
+    )
+    atomic.write_json(args.out, rec)
+
+
+def cmd_compare(args: argparse.Namespace) -> None:
+    from headfit.compare import CompareConfig, run
+
+    n = len(args.texture)
+    if len(args.mesh) != n or len(args.label) != n or (args.metrics and len(args.metrics) != n):
+        raise SystemExit("compare: give --texture, --mesh, --label (and --metrics) once per visit")
+    run(
+        args.texture,
+        args.mesh,
+        args.label,
+        args.out_dir,
+        args.metrics or None,
+        _options(CompareConfig, args),
+    )
+
+
 def cmd_evaluate(args: argparse.Namespace) -> None:
     from headfit.evaluate import evaluate
 
@@ -530,6 +564,51 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-side", type=int, default=960)
     p.add_argument("--threads", type=int, default=1)
     p.set_defaults(func=cmd_overlays)
+
+    from headfit.compare import CompareConfig
+    from headfit.texture import TextureConfig
+
+    p = sub.add_parser("texture", help="the video's colour on S_final: texture/ (OBJ, maps)")
+    _add_common(p)
+    p.add_argument("--mesh", type=Path, required=True, help="fit/S_final.ply (model space)")
+    p.add_argument("--poses", type=Path, required=True, help="fit/poses.json")
+    p.add_argument("--frames", type=Path, required=True)
+    p.add_argument("--out-dir", type=Path, required=True, help="the texture/ folder")
+    _add_options(p, TextureConfig)
+    p.set_defaults(func=cmd_texture)
+
+    p = sub.add_parser("texture-truth", help="a texture against a synthetic true albedo")
+    _add_common(p)
+    p.add_argument("--texture-dir", type=Path, required=True)
+    p.add_argument("--mesh", type=Path, required=True, help="fit/S_final.ply")
+    p.add_argument("--poses", type=Path, required=True, help="fit/poses.json")
+    p.add_argument("--sfm", type=Path, required=True)
+    p.add_argument("--frames-meta", type=Path, required=True, help="frames.json")
+    p.add_argument("--ground-truth", type=Path, required=True, help="synthetic truth folder")
+    p.add_argument("--out", type=Path, required=True, help="a JSON file")
+    p.set_defaults(func=cmd_texture_truth)
+
+    p = sub.add_parser("compare", help="scalp maps of a subject's visits: differences, changes")
+    _add_common(p)
+    p.add_argument(
+        "--texture",
+        type=Path,
+        action="append",
+        required=True,
+        help="a visit's texture/ folder (first: the reference), once per visit",
+    )
+    p.add_argument("--mesh", type=Path, action="append", required=True, help="its S_final.ply")
+    p.add_argument("--label", action="append", required=True, help="its name (the video)")
+    p.add_argument(
+        "--metrics",
+        type=Path,
+        action="append",
+        default=[],
+        help="its eval/metrics.json (registration residual)",
+    )
+    p.add_argument("--out-dir", type=Path, required=True)
+    _add_options(p, CompareConfig)
+    p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("evaluate", help="the paper's metrics for one video: eval/metrics.json")
     _add_common(p)

@@ -43,10 +43,24 @@ class CompareConfig:
     threshold_sigma: float = 5.0
     min_threshold: float = 12.0  # 8-bit levels of luminance
     min_area_mm2: float = 10.0
+    smooth_mm: float = 2.0  # compare at the scale registration supports (Gaussian sigma)
+    min_view_cos: float = 0.3  # changes only where both visits saw the skin this squarely
+    changes_in: str = "scalp_top"  # or "all": where changes are looked for
+    flatten_mm: float = 30.0  # remove colour-ratio trends wider than this (0: keep)
 
     def __post_init__(self) -> None:
-        if self.threshold_sigma <= 0 or self.min_threshold < 0 or self.min_area_mm2 < 0:
+        if (
+            self.threshold_sigma <= 0
+            or self.min_threshold < 0
+            or self.min_area_mm2 < 0
+            or self.smooth_mm < 0
+            or self.flatten_mm < 0
+        ):
             raise ConfigError("compare: thresholds must be positive")
+        if self.changes_in not in ("scalp_top", "all"):
+            raise ConfigError(
+                f"compare: changes_in must be scalp_top or all, not {self.changes_in!r}"
+            )
 
 
 def sectors(rho_deg: np.ndarray, max_deg: float) -> dict[str, np.ndarray]:
@@ -71,6 +85,17 @@ def pixel_area_mm2(points: np.ndarray) -> np.ndarray:
     dy = np.gradient(points, axis=0)
     a = np.linalg.norm(np.cross(dx, dy), axis=-1)
     return np.nan_to_num(a, nan=0.0)
+
+
+def smooth(image: np.ndarray, valid: np.ndarray, sigma_px: float) -> np.ndarray:
+    """Gaussian blur of `image` (S, S, C) over the `valid` pixels only
+    (normalised convolution: no colour bleeds in from unseen pixels)."""
+    if sigma_px <= 0:
+        return image
+    m = valid.astype(np.float64)
+    num = cv2.GaussianBlur(image * m[..., None], (0, 0), sigma_px)
+    den = cv2.GaussianBlur(m, (0, 0), sigma_px)
+    return num / np.maximum(den, 1e-6)[..., None]
 
 
 def _residual_mm(metrics: Path | str | None) -> float | None:
@@ -132,7 +157,10 @@ def run(
             raise InputError(mesh, f"not a mesh of model {model.name!r}'s topology")
         pts.append(scalpmap.points(grid, v, f))
     area = pixel_area_mm2(pts[0])
-    ref = maps[0]["image"].astype(np.float64) * 255.0
+    on_head = grid["face"] >= 0
+    px_mm = float(np.sqrt(np.median(area[on_head & (area > 0)])))
+    sigma_px = cfg.smooth_mm / px_mm
+    ref = smooth(maps[0]["image"].astype(np.float64) * 255.0, maps[0]["seen"], sigma_px)
     ref_l = ref @ LUMA
     gy, gx = np.gradient(ref_l)
     step_mm = np.sqrt(np.maximum(area, 1e-9))
@@ -140,17 +168,40 @@ def run(
     visits = []
     images = {}
     for k in range(1, len(maps)):
-        cur = maps[k]["image"].astype(np.float64) * 255.0
-        valid = maps[0]["seen"] & maps[k]["seen"] & region
+        cur = smooth(maps[k]["image"].astype(np.float64) * 255.0, maps[k]["seen"], sigma_px)
+        valid = maps[0]["seen"] & maps[k]["seen"] & on_head
         if valid.sum() < 100:
             raise InputError(texture_dirs[k], "too little scalp seen in both visits to compare")
         gain = np.median(ref[valid], axis=0) / np.maximum(np.median(cur[valid], axis=0), 1e-6)
-        diff = cur * gain - ref
+        cur = cur * gain
+        raw_diff = cur - ref
+        field = np.ones_like(cur)
+        keep = valid.copy()
+        for _ in range(3 if cfg.flatten_mm > 0 else 0):
+            # Each visit's de-lighting leaves its own broad residual (another room,
+            # another key light): a smooth colour-ratio field between the visits,
+            # fitted without the pixels that differ locally, is divided out.
+            ratio = np.where(keep[..., None], ref / np.maximum(cur, 1.0), 1.0)
+            field = smooth(ratio, keep, cfg.flatten_mm / px_mm)
+            d_l = (cur * field - ref) @ LUMA
+            mad = 1.4826 * np.median(np.abs(d_l[valid] - np.median(d_l[valid])))
+            keep = valid & (np.abs(d_l) <= max(cfg.threshold_sigma * mad, cfg.min_threshold))
+        cur = cur * field
+        diff = cur - ref
         diff_l = diff @ LUMA
         med = np.median(diff_l[valid])
         sigma = 1.4826 * np.median(np.abs(diff_l[valid] - med))
         thr = max(cfg.threshold_sigma * sigma, cfg.min_threshold)
-        changed = (np.abs(diff_l) > thr) & valid
+        # skin seen only at grazing angles in either visit (the top of the head in
+        # an orbit at head height) is compared but cannot raise a change
+        sure = (
+            valid
+            & (maps[0]["view_cos"] >= cfg.min_view_cos)
+            & (maps[k]["view_cos"] >= cfg.min_view_cos)
+        )
+        if cfg.changes_in == "scalp_top":
+            sure &= region
+        changed = (np.abs(diff_l) > thr) & sure
         changed = cv2.morphologyEx(
             changed.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)
         )
@@ -177,7 +228,7 @@ def run(
             )
         changes.sort(key=lambda c: -c["area_mm2"])
         by_sector = {}
-        for name, mask in parts.items():
+        for name, mask in {"all": on_head, "scalp_top": region, **parts}.items():
             m = valid & mask
             if m.sum() == 0:
                 continue
@@ -194,8 +245,13 @@ def run(
             "visit": labels[k],
             "reference": labels[0],
             "gain_rgb": np.round(gain, 4).tolist(),
-            "compared_fraction": round(float(valid.sum() / max(region.sum(), 1)), 4),
+            "compared_fraction": round(float(valid.sum() / max(on_head.sum(), 1)), 4),
+            "change_eligible_fraction": round(float(sure.sum() / max(on_head.sum(), 1)), 4),
+            "pixel_mm": round(px_mm, 4),
             "mean_abs_difference_rgb": np.round(np.abs(diff[valid]).mean(0), 3).tolist(),
+            "mean_abs_difference_unflattened_rgb": np.round(
+                np.abs(raw_diff[valid]).mean(0), 3
+            ).tolist(),
             "mean_difference_rgb": np.round(diff[valid].mean(0), 3).tolist(),
             "noise_sigma_luma": round(float(sigma), 3),
             "threshold_luma": round(float(thr), 3),
@@ -207,7 +263,7 @@ def run(
             else round(float(np.median(grad[valid]) * reg_mm), 3),
         }
         visits.append(rec)
-        images[labels[k]] = (cur * gain, diff_l, valid, changed)
+        images[labels[k]] = (cur, diff_l, valid, changed)
         log.info(
             "compare %s vs %s: mean |diff| %s, %d change(s)",
             labels[k],

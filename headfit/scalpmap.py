@@ -86,8 +86,10 @@ def scalp_map(
     covered: np.ndarray,
     size: int,
     max_deg: float,
+    view_cos: np.ndarray | None = None,
 ) -> dict[str, Any]:
-    """The map of a texture (S_t, S_t, 3) float in [0, 1] and its coverage mask."""
+    """The map of a texture (S_t, S_t, 3) float in [0, 1], its coverage mask and
+    (if given) the texels' mean viewing cosine (S_t, S_t): how squarely seen."""
     grid = map_grid(model, size, max_deg)
     m = lookup(grid, uv_corner, texture.shape[0])
     img = cv2.remap(texture.astype(np.float32), m[..., 0], m[..., 1], cv2.INTER_LINEAR)
@@ -99,11 +101,17 @@ def scalp_map(
     )
     region = grid["region"]
     frac = float(seen[region].mean()) if region.any() else 0.0
+    if view_cos is None:
+        cos = seen.astype(np.float32)
+    else:
+        cos = cv2.remap(view_cos.astype(np.float32), m[..., 0], m[..., 1], cv2.INTER_LINEAR)
+        cos[~seen] = 0
     return {
         "image": img,
         "seen": seen,
         "region": region,
         "on_head": on_head,
+        "view_cos": cos,
         "max_deg": float(max_deg),
         "coverage_fraction": round(frac, 4),
     }
@@ -124,6 +132,7 @@ def write(folder: Path, smap: dict[str, Any]) -> None:
         seen=smap["seen"],
         region=smap["region"],
         on_head=smap["on_head"],
+        view_cos=smap["view_cos"].astype(np.float16),
         max_deg=np.float32(smap["max_deg"]),
     )
 

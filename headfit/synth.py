@@ -201,13 +201,15 @@ LESION_RGB = np.array([0.62, 0.42, 0.40], np.float32)
 
 
 def lesion_site(model: MorphableModel, vertices: np.ndarray) -> np.ndarray:
-    """The crown: the scalp_top vertex furthest up and back (where hair loss
-    starts), model mm."""
+    """The back of the crown: the scalp_top vertex nearest the direction 35 degrees
+    above the horizontal, straight back from the head's centre, model mm. (Higher
+    up, a phone orbit at head height sees the skin only at grazing angles.)"""
     top = np.nonzero(model.regions["scalp_top"])[0]
     centre = vertices[~model.regions["neck"]].mean(0)
     d = vertices[top] - centre
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    return vertices[top[np.argmax(d @ np.array([0.0, 0.8, -0.6]))]].copy()
+    e = np.radians(35.0)
+    return vertices[top[np.argmax(d @ np.array([0.0, np.sin(e), -np.cos(e)]))]].copy()
 
 
 def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:

@@ -216,38 +216,42 @@ class Projector:
     def observe(
         self, fp: FramePose, surf: Surface, D: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(indices of visible points, their pixels (M, 2) COLMAP convention,
-        cos of the viewing angle, distance in mm). `D`: this frame's depth map."""
-        cfg = self.cfg
-        c = fp.centre
-        cand = surf.candidates(c, cfg.min_cos)
-        c32 = c.astype(np.float32)
-        pts = surf.points[cand]
-        xc = pts @ fp.A.T.astype(np.float32) + fp.b.astype(np.float32)
-        # x_cam = s R (p - c): the distance in mm is |x_cam| / s
-        s_scale = float(np.cbrt(abs(np.linalg.det(fp.A))))
-        dist = np.sqrt(np.einsum("ij,ij->i", xc, xc)) / s_scale
-        cos = (surf.normals[cand] @ c32 - surf.n_dot_p[cand]) / np.maximum(dist, 1e-6)
-        keep = np.flatnonzero((cos > cfg.min_cos) & (xc[:, 2] > 0))
-        if not len(keep):
-            return keep, np.zeros((0, 2)), cos[keep], dist[keep]
-        px = np.asarray(fp.camera.img_from_cam(xc[keep].astype(np.float64)))
-        W, H = fp.camera.width, fp.camera.height
-        if D is None:
-            D = self.depth(fp)
-        h, w = D.shape
-        iu = (px[:, 0] * (w / W)).astype(np.int64)
-        iv = (px[:, 1] * (h / H)).astype(np.int64)
-        inside = (px[:, 0] >= 1) & (px[:, 0] < W - 1) & (px[:, 1] >= 1) & (px[:, 1] < H - 1)
-        hit = D[np.clip(iv, 0, h - 1), np.clip(iu, 0, w - 1)]
-        d, cs = dist[keep], cos[keep]
-        # Tolerance: 1 mm plus the depth change across one depth-grid pixel on a
-        # surface this slanted (capped: far behind is hidden however slanted).
-        mm_per_px = d * (W / w / fp.camera.mean_focal_length())  # footprint is angular
-        tan = np.sqrt(np.maximum(1 - cs * cs, 0)) / np.maximum(cs, 1e-3)
-        tol = np.minimum(1.0 + 1.5 * mm_per_px * tan, 15.0)
-        vis = np.flatnonzero(inside & (~np.isfinite(hit) | (d <= hit + tol)))
-        return cand[keep[vis]], px[vis], cs[vis], d[vis]
+        """`observe` with this frame's depth map cast now unless given."""
+        return observe(fp, surf, self.depth(fp) if D is None else D, self.cfg)
+
+
+def observe(
+    fp: FramePose, surf: Surface, D: np.ndarray, cfg: TextureConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(indices of visible points, their pixels (M, 2) COLMAP convention, cos of
+    the viewing angle, distance in mm) in a frame, against its depth map `D`."""
+    c = fp.centre
+    cand = surf.candidates(c, cfg.min_cos)
+    c32 = c.astype(np.float32)
+    pts = surf.points[cand]
+    xc = pts @ fp.A.T.astype(np.float32) + fp.b.astype(np.float32)
+    # x_cam = s R (p - c): the distance in mm is |x_cam| / s
+    s_scale = float(np.cbrt(abs(np.linalg.det(fp.A))))
+    dist = np.sqrt(np.einsum("ij,ij->i", xc, xc)) / s_scale
+    cos = (surf.normals[cand] @ c32 - surf.n_dot_p[cand]) / np.maximum(dist, 1e-6)
+    keep = np.flatnonzero((cos > cfg.min_cos) & (xc[:, 2] > 0))
+    if not len(keep):
+        return keep, np.zeros((0, 2)), cos[keep], dist[keep]
+    px = np.asarray(fp.camera.img_from_cam(xc[keep].astype(np.float64)))
+    W, H = fp.camera.width, fp.camera.height
+    h, w = D.shape
+    iu = (px[:, 0] * (w / W)).astype(np.int64)
+    iv = (px[:, 1] * (h / H)).astype(np.int64)
+    inside = (px[:, 0] >= 1) & (px[:, 0] < W - 1) & (px[:, 1] >= 1) & (px[:, 1] < H - 1)
+    hit = D[np.clip(iv, 0, h - 1), np.clip(iu, 0, w - 1)]
+    d, cs = dist[keep], cos[keep]
+    # Tolerance: 1 mm plus the depth change across one depth-grid pixel on a
+    # surface this slanted (capped: far behind is hidden however slanted).
+    mm_per_px = d * (W / w / fp.camera.mean_focal_length())  # footprint is angular
+    tan = np.sqrt(np.maximum(1 - cs * cs, 0)) / np.maximum(cs, 1e-3)
+    tol = np.minimum(1.0 + 1.5 * mm_per_px * tan, 15.0)
+    vis = np.flatnonzero(inside & (~np.isfinite(hit) | (d <= hit + tol)))
+    return cand[keep[vis]], px[vis], cs[vis], d[vis]
 
 
 def sample(image: np.ndarray, px: np.ndarray, scale: float = 1.0) -> np.ndarray:
@@ -372,7 +376,7 @@ def fit_light(colour: np.ndarray, normals: np.ndarray) -> dict[str, Any]:
 
 @dataclass
 class _BlendJob:
-    proj: Projector
+    cfg: TextureConfig
     frames_dir: Path
     fps: list[FramePose]
     surf: Surface
@@ -385,14 +389,25 @@ class _BlendJob:
 _BLEND_JOB: _BlendJob | None = None  # set for the forked workers of one run()
 
 
+def _init_worker(job: _BlendJob) -> None:
+    global _BLEND_JOB
+    _BLEND_JOB = job
+    cv2.setNumThreads(1)
+
+
 def _map(fn, strides: list[list[int]]) -> list:
-    """fn over the frame strides, in forked workers when there are several (numpy
-    holds the GIL too often here for threads to help); results in stride order."""
+    """fn over the frame strides, in worker processes when there are several
+    (numpy holds the GIL too often here for threads to help); results in stride
+    order. Workers are started by a fork server, not forked from this process:
+    a child forked after OpenCV or Open3D started their thread pools here can
+    wait forever on a lock it inherited."""
     if len(strides) == 1:
         return [fn(strides[0])]
     import multiprocessing as mp
 
-    pool = mp.get_context("fork").Pool(len(strides))
+    pool = mp.get_context("forkserver").Pool(
+        len(strides), initializer=_init_worker, initargs=(_BLEND_JOB,)
+    )
     try:
         out = pool.map(fn, strides)
     except BaseException:
@@ -406,13 +421,12 @@ def _map(fn, strides: list[list[int]]) -> list:
 def _observe_sub(ids: list[int]) -> list[tuple]:
     """Pass 1 over frames `ids` on half-size frames: (frame, point indices, colours,
     cos, distance, sharpness) per frame that sees any point."""
-    cv2.setNumThreads(1)
     job = _BLEND_JOB
     assert job is not None
     out = []
     for i in ids:
         fp = job.fps[i]
-        vis, px, cos, dist = job.proj.observe(fp, job.surf, job.depths[i])
+        vis, px, cos, dist = observe(fp, job.surf, job.depths[i], job.cfg)
         if not len(vis):
             continue
         img = _read(job.frames_dir / fp.name, reduced=True)
@@ -424,16 +438,15 @@ def _observe_sub(ids: list[int]) -> list[tuple]:
 def _accumulate(ids: list[int]) -> tuple[np.ndarray, np.ndarray]:
     """Weighted colour sums (3, N) and weights (N,) over frames `ids`, and the
     number of views of each point (N,)."""
-    cv2.setNumThreads(1)
     job = _BLEND_JOB
     assert job is not None
     n = len(job.surf.points)
-    acc = np.zeros((3, n))
+    acc = np.zeros((4, n))  # colour, then cos (the weighted mean viewing cosine)
     W = np.zeros(n)
     views = np.zeros(n, np.int32)
     for i in ids:
         fp = job.fps[i]
-        vis, px, cos, dist = job.proj.observe(fp, job.surf, job.depths[i])
+        vis, px, cos, dist = observe(fp, job.surf, job.depths[i], job.cfg)
         if not len(vis):
             continue
         img = _read(job.frames_dir / fp.name, reduced=False)
@@ -442,6 +455,7 @@ def _accumulate(ids: list[int]) -> tuple[np.ndarray, np.ndarray]:
         W += np.bincount(vis, weights=w, minlength=n)
         for c in range(3):
             acc[c] += np.bincount(vis, weights=w * rgb[:, c], minlength=n)
+        acc[3] += np.bincount(vis, weights=w * cos, minlength=n)
         views += np.bincount(vis, minlength=n).astype(np.int32)
     return acc, W, views
 
@@ -525,7 +539,7 @@ def run(
     T = max(1, min(cfg.threads, len(fps)))
     strides = [list(range(k, len(fps), T)) for k in range(T)]
     global _BLEND_JOB
-    _BLEND_JOB = _BlendJob(proj, frames_dir, fps, surf.subset(sub), depths)
+    _BLEND_JOB = _BlendJob(cfg, frames_dir, fps, surf.subset(sub), depths)
     try:
         obs = _map(_observe_sub, strides)
     finally:
@@ -559,7 +573,7 @@ def run(
 
     # Pass 2: every texel, full-size frames; frames split over threads by a fixed
     # stride and summed in order, so the result does not depend on scheduling.
-    _BLEND_JOB = _BlendJob(proj, frames_dir, fps, surf, depths, gains, sharp_w, d_ref)
+    _BLEND_JOB = _BlendJob(cfg, frames_dir, fps, surf, depths, gains, sharp_w, d_ref)
     try:
         parts = _map(_accumulate, strides)
     finally:
@@ -568,8 +582,10 @@ def run(
     W = sum(p[1] for p in parts)
     views = sum(p[2] for p in parts)
     seen = W > 0
-    raw = np.zeros_like(acc)
-    raw[seen] = acc[seen] / W[seen, None]
+    raw = np.zeros((len(W), 3))
+    raw[seen] = acc[seen, :3] / W[seen, None]
+    view_cos = np.zeros(len(W))
+    view_cos[seen] = acc[seen, 3] / W[seen]
     albedo = raw.copy()
     if light is not None:
         albedo[seen] = raw[seen] / shading(surf.normals[seen], light)[:, None]
@@ -587,13 +603,14 @@ def run(
 
     albedo_img = image(albedo)
     raw_img = image(raw)
+    cos_img = image(np.repeat(view_cos[:, None], 3, axis=1))[..., 0]
     regions = {}
     tex_faces = grid.face.ravel()[tex_idx]
     for name, mask in model.regions.items():
         in_region = mask[faces[tex_faces]].all(axis=1)
         regions[name] = round(float(seen[in_region].mean()), 4) if in_region.any() else None
     smap = scalpmap.scalp_map(
-        model, uv_corner, albedo_img, cov, cfg.scalp_map_size, cfg.scalp_map_max_deg
+        model, uv_corner, albedo_img, cov, cfg.scalp_map_size, cfg.scalp_map_max_deg, cos_img
     )
     vcol = vertex_colours(grid, uv_corner, faces, albedo_img, len(verts))
     summary = {

@@ -133,12 +133,15 @@ def evaluate(
     texture_dir: Path | str,
     mesh: Path | str,
     poses_json: Path | str,
-    sfm_dir: Path | str,
-    frames_meta: Path | str,
     truth: Path | str,
+    sfm_dir: Path | str | None = None,
+    frames_meta: Path | str | None = None,
+    to_truth: Similarity | None = None,
     model: MorphableModel | None = None,
 ) -> dict[str, Any]:
-    """Texture errors against the true albedo (0-255 units, per channel)."""
+    """Texture errors against the true albedo (0-255 units, per channel). The fit's
+    model space goes to the truth by `to_truth`, else through SfM (`sfm_dir`,
+    `frames_meta`)."""
     texture_dir = Path(texture_dir)
     summary = atomic.read_json(texture_dir / "summary.json")
     cfg = summary["config"]
@@ -151,7 +154,12 @@ def evaluate(
     idx = grid.index
     cov = cv2.imread(str(texture_dir / "coverage.png"), cv2.IMREAD_GRAYSCALE)
     out: dict[str, Any] = {"coverage_by_region": summary["coverage_by_region"]}
-    sim = model_to_truth(poses_json, sfm_dir, frames_meta, truth)
+    if to_truth is not None:
+        sim = to_truth
+    elif sfm_dir is None or frames_meta is None:
+        raise InputError(truth, "need the SfM folder and frames.json to reach the truth frame")
+    else:
+        sim = model_to_truth(poses_json, sfm_dir, frames_meta, truth)
     covered = cov.ravel()[idx] > 0
     truth_rgb = true_albedo(truth, sim.apply(pts[covered])) * 255.0
     tex_faces = grid.face.ravel()[idx][covered]

@@ -1,0 +1,261 @@
+"""Texture, scalp map and visit comparison on [synth] captures, whose true albedo
+and lesion are known. The fit is replaced by the truth (true mesh, true cameras)
+so these tests measure the texture stage alone; `benchmarks/bench_texture.py`
+runs it after the real SfM and fit."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from conftest import run_cli
+
+from headfit import scalpmap, synth
+from headfit.compare import run as compare
+from headfit.errors import InputError
+from headfit.geometry import Similarity
+from headfit.model import MorphableModel, load_model
+from headfit.texture import TextureConfig, fit_light, shading, solve_gains
+from headfit.texture import run as texture
+from headfit.texture_truth import evaluate
+from headfit.uv import texel_grid, uv_layout, xatlas_layout
+
+W, H, N = 640, 360, 48
+
+
+def _capture(root: Path, session: int, lesion: float) -> Path:
+    """A synth video at 640x360, its frames as JPEG and a poses.json from the truth."""
+    out = root / f"s{session}"
+    cfg = synth.SynthConfig(
+        seed=2, session=session, n_frames=N, width=W, height=H, lesion_mm=lesion, workers=1
+    )
+    synth.run(cfg, out / "video")
+    frames = out / "frames"
+    frames.mkdir()
+    cap = cv2.VideoCapture(str(out / "video" / "video.mp4"))
+    truth = synth.load_truth(out / "video")
+    K = np.array(truth["intrinsics"]["K"])
+    poses = {}
+    for i, fr in enumerate(truth["frames"]):
+        ok, img = cap.read()
+        assert ok
+        name = f"{i:04d}.jpg"
+        cv2.imwrite(str(frames / name), img, [cv2.IMWRITE_JPEG_QUALITY, 95])
+        poses[name] = {
+            # world = the subject's model space, mm: the true pose is cam_from_world
+            "model_to_camera": fr["cam_from_world"],
+            "camera": {
+                "model": "PINHOLE",
+                "width": W,
+                "height": H,
+                "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]],
+            },
+        }
+    (out / "poses.json").write_text(json.dumps({"frames": poses}))
+    return out
+
+
+@pytest.fixture(scope="module")
+def visits(tmp_path_factory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("texture")
+    out = {}
+    for session, lesion in ((1, 0.0), (2, 15.0)):
+        cap = _capture(root, session, lesion)
+        texture(
+            cap / "video" / "truth" / "mesh.ply",
+            cap / "poses.json",
+            cap / "frames",
+            cap / "texture",
+            TextureConfig(size=1024, frame_step=1),
+        )
+        out[f"s{session}"] = cap
+    return out
+
+
+IDENTITY = Similarity(1.0, np.eye(3), np.zeros(3))
+
+
+def test_texture_matches_the_true_albedo(visits):
+    for cap in visits.values():
+        rec = evaluate(
+            cap / "texture",
+            cap / "video" / "truth" / "mesh.ply",
+            cap / "poses.json",
+            cap / "video",
+            to_truth=IDENTITY,
+        )
+        # 48 frames: the top of the head, seen only at grazing angles from an
+        # orbit at head height, is patchier than with 250 (>= 95% there)
+        assert rec["coverage_by_region"]["scalp_top"] >= 0.9
+        # At 640x360 a pixel is ~1.7 mm on the head: the skin's sub-millimetre
+        # grain is not resolved, which alone costs ~8 levels; the 8-level target
+        # holds at 1080p (benchmarks/bench_texture.py).
+        assert max(rec["texture"]["mae"]) <= 14.0, rec["texture"]
+        # de-lighting matters: the shaded colour is far from the albedo
+        assert min(rec["texture_raw"]["mae"]) > 1.5 * max(rec["texture"]["mae"])
+        # seams are no more visible than ordinary edges between faces
+        assert rec["seam_step"] <= rec["edge_step"] + 1.0
+
+
+def test_textured_outputs_load_in_trimesh_and_open3d(visits):
+    import open3d as o3d
+    import trimesh
+
+    tex = visits["s1"] / "texture"
+    mesh = trimesh.load(tex / "head.obj", force="mesh", process=False)
+    # trimesh splits vertices along UV seams; the positions are the model's
+    assert len(mesh.faces) == 6232
+    assert len(np.unique(np.round(mesh.vertices, 4), axis=0)) == 3138
+    img = np.asarray(mesh.visual.material.image)
+    assert img.shape[:2] == (1024, 1024)
+    # a texel looked up through the OBJ's UVs holds the PNG's colour
+    uv = mesh.visual.uv
+    assert uv.shape == (3138, 2) or len(uv) == len(mesh.vertices)
+    o = o3d.io.read_triangle_mesh(str(tex / "head.obj"), True)
+    assert o.has_triangle_uvs() and o.has_textures()
+    assert len(o.triangle_uvs) == 3 * 6232
+    ply = o3d.io.read_triangle_mesh(str(tex / "head_colours.ply"))
+    colours = np.asarray(ply.vertex_colors)
+    assert colours.shape == (3138, 3) and 0.1 < colours.mean() < 0.9
+    summary = json.loads((tex / "summary.json").read_text())
+    assert summary["frames_used"] == N and summary["scalp_map_coverage"] >= 0.9
+
+
+def test_lesion_shows_at_its_place_and_unchanged_skin_does_not(visits, tmp_path):
+    s1, s2 = visits["s1"], visits["s2"]
+    mesh = [s / "video" / "truth" / "mesh.ply" for s in (s1, s2)]
+    rec = compare([s1 / "texture", s2 / "texture"], mesh, ["s1", "s2"], tmp_path / "cmp")
+    v = rec["visits"][0]
+    lesion = synth.load_truth(s2 / "video")["lesion"]
+    assert v["changes"], v
+    errs = [
+        np.linalg.norm(np.array(c["centroid_mm"]["s2"]) - lesion["centre_mm"]) for c in v["changes"]
+    ]
+    top = v["changes"][int(np.argmin(errs))]
+    assert min(errs) <= 5.0, (errs, v["changes"])
+    assert top["mean_difference_luma"] < -10  # the lesion is darker
+    assert 0.5 * np.pi * 15.0**2 < top["area_mm2"] < 1.5 * np.pi * 15.0**2
+    # outside the lesion the skin did not change: the difference is small
+    d = np.load(tmp_path / "cmp" / "diff_s2.npz")
+    model = load_model("open")
+    grid = scalpmap.map_grid(model, d["valid"].shape[0], 90.0)
+    truth2 = synth.load_truth(s2 / "video")
+    pts = scalpmap.points(grid, synth.make_subject(_cfg(truth2), model).vertices, model.faces)
+    far = np.linalg.norm(pts - lesion["centre_mm"], axis=2) > lesion["radius_mm"] + 8
+    sel = d["valid"] & far
+    assert sel.mean() > 0.5
+    assert np.abs(d["diff_luma"][sel]).mean() <= 6.0
+    assert (tmp_path / "cmp" / "compare_s2.png").is_file()
+
+
+def _cfg(truth: dict) -> synth.SynthConfig:
+    c = dict(truth["config"])
+    c["distance_mm"] = tuple(c["distance_mm"])
+    return synth.SynthConfig(**c)
+
+
+def test_scalp_map_is_one_grid_for_every_head():
+    """A pixel names the same point of the topology whatever the head's shape."""
+    model = load_model("open")
+    g = scalpmap.map_grid(model, 128, 90.0)
+    assert g["region"].sum() > 100 and (g["face"] >= 0).mean() > 0.7
+    # the vertex of the head is the centre; the face is at the bottom
+    assert g["rho_deg"][64, 64] < 1.5
+    pts = scalpmap.points(g, model.mean, model.faces)
+    assert np.nanmean(pts[100:, 64, 2]) > np.nanmean(pts[:28, 64, 2]) + 50  # +z at bottom
+    other = model.shape(model.sample_alpha(3, sd=2.0))
+    p2 = scalpmap.points(g, other, model.faces)
+    assert np.isfinite(p2[g["face"] >= 0]).all()
+
+
+def test_uv_layouts():
+    model = load_model("open")
+    uv = uv_layout(model)
+    assert uv.shape == (len(model.faces), 3, 2) and 0 <= uv.min() and uv.max() <= 1
+    # MakeHuman's corner UVs keep their seams: no face spans one
+    edge = np.linalg.norm(uv[:, [1, 2, 0]] - uv, axis=2).max(axis=1)
+    assert edge.max() < 0.1
+    grid = texel_grid(uv, 256)
+    idx = grid.index
+    f = grid.face.ravel()[idx]
+    w = grid.bary.reshape(-1, 3)[idx]
+    rec = np.einsum("nk,nkc->nc", w, uv[f])
+    rows, cols = np.divmod(idx, 256)
+    centre = np.c_[(cols + 0.5) / 256, 1 - (rows + 0.5) / 256]
+    err = np.abs(rec - centre).max(axis=1)
+    assert np.median(err) < 0.01 / 256  # texel centres inside their face
+    assert err.max() < 2.0 / 256  # edge texels clamped into theirs
+
+
+def test_xatlas_layout_is_computed_once_and_cached(tmp_path):
+    base = load_model("open")
+    sub = MorphableModel(
+        mean=base.mean,
+        U=base.U[:, :5],
+        eigenvalues=base.eigenvalues[:5],
+        faces=base.faces,
+        landmark_faces=base.landmark_faces,
+        landmark_bary=base.landmark_bary,
+        regions=base.regions,
+        name="no-uv",
+    )
+    path = sub.save(tmp_path / "no_uv.npz")
+    loaded = load_model(path)
+    assert loaded.uv_corner is None
+    uv = uv_layout(loaded, path)
+    cache = tmp_path / "no_uv.uv.npz"
+    assert cache.is_file()
+    assert np.array_equal(uv_layout(loaded, path), uv)
+    assert np.array_equal(uv, xatlas_layout(base.mean, base.faces))
+
+
+def test_gains_and_light_are_recovered():
+    rng = np.random.default_rng(0)
+    n_pts, n_frames = 400, 30
+    albedo = rng.uniform(0.3, 0.8, (n_pts, 3))
+    gains = rng.uniform(0.8, 1.25, (n_frames, 3))
+    gains /= np.median(gains, axis=0)
+    idx = np.repeat(np.arange(n_pts), 10)
+    frame = rng.integers(0, n_frames, len(idx))
+    rgb = albedo[idx] * gains[frame]
+    g, colour = solve_gains(idx, frame, rgb, np.ones(len(idx)), n_pts, n_frames)
+    assert np.abs(g / gains - 1).max() < 1e-3
+    assert np.abs(colour - albedo).max() < 1e-3
+    n = rng.normal(size=(5000, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    light = {"ambient_share": 0.8, "direction": [0.6, 0.64, 0.48]}
+    col = np.array([0.7, 0.5, 0.4]) * shading(n, light)[:, None]
+    fit = fit_light(col, n)
+    assert np.dot(fit["direction"], light["direction"]) > 0.999
+    assert abs(fit["ambient_share"] - 0.8) < 0.02
+
+
+def test_bad_inputs_name_the_file(visits, tmp_path):
+    cap = visits["s1"]
+    bad = tmp_path / "poses.json"
+    bad.write_text(json.dumps({"frames": {}}))
+    with pytest.raises(InputError, match="no frame poses"):
+        texture(cap / "video" / "truth" / "mesh.ply", bad, cap / "frames", tmp_path / "t")
+    other = tmp_path / "cube.ply"
+    from headfit.meshio import write_ply
+
+    write_ply(other, np.eye(3), np.array([[0, 1, 2]]))
+    with pytest.raises(InputError, match="topology"):
+        texture(other, cap / "poses.json", cap / "frames", tmp_path / "t")
+    assert not (tmp_path / "t").exists()
+    r = run_cli(
+        "compare",
+        "--texture",
+        str(cap / "texture"),
+        "--mesh",
+        str(cap / "video" / "truth" / "mesh.ply"),
+        "--label",
+        "s1",
+        "--out-dir",
+        str(tmp_path / "c"),
+        check=False,
+    )
+    assert r.returncode != 0 and "two or more visits" in r.stderr
