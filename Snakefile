@@ -18,6 +18,7 @@ include: "workflow/rules/landmarks.smk"
 include: "workflow/rules/recon.smk"
 include: "workflow/rules/fit.smk"
 include: "workflow/rules/eval.smk"
+include: "workflow/rules/texture.smk"
 
 
 rule all:
@@ -26,4 +27,6 @@ rule all:
     input:
         per_video("{results}/{subject}/{video}/overlays"),
         per_video("{results}/{subject}/{video}/plots"),
+        per_video("{results}/{subject}/{video}/texture"),
+        [f"{RESULTS}/{s}/compare" for s in compared_subjects()],
         f"{RESULTS}/tables",

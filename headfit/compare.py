@@ -6,16 +6,28 @@ difference, visit k is brought to the reference's colour scale by one gain per
 channel (the median ratio over the co-covered scalp): exposure and the room's
 light differ between visits, the skin should not.
 
+Both maps are smoothed first (`smooth_mm`, masked Gaussian): the fits register
+the two heads to a few millimetres, so the skin's finer grain cannot be compared.
+Each visit's de-lighting leaves its own broad residual (another room, another key
+light); a smooth colour-ratio field between the visits (`flatten_mm`), fitted
+without the pixels that differ locally, is divided out. This also removes real
+changes broader than `flatten_mm`: the per-sector means before flattening
+(`mean_abs_difference_unflattened_rgb`) keep those.
+
 A change is a connected area of at least `min_area_mm2` where the luminance
 difference exceeds `threshold_sigma` robust standard deviations of the whole
-difference (and at least `min_threshold`). Each change is reported with its area,
-mean difference and centroid on each visit's S_final (model mm).
+difference (and at least `min_threshold`), inside `scalp_top` (`changes_in`) and
+where both visits saw the skin with a mean viewing cosine of at least
+`min_view_cos` (the top of the head, seen only at grazing angles from an orbit at
+head height, is compared but raises no change). Each change is reported with its
+area, mean difference and centroid on each visit's S_final (model mm).
 
 The registration residual bounds what a difference can mean: each visit's S_final
 is registered to its own G to within its scalp distance (`chamfer_G_surface_mm`
 in metrics.json); the two together, sqrt(r_ref^2 + r_k^2), are how far one map
 pixel may sit from the same skin in the other visit, and that distance times the
 reference's colour gradient is the difference misregistration alone can make.
+Beyond `max_registration_mm` the comparison is flagged unreliable.
 """
 
 from __future__ import annotations
@@ -46,6 +58,7 @@ class CompareConfig:
     smooth_mm: float = 2.0  # compare at the scale registration supports (Gaussian sigma)
     min_view_cos: float = 0.3  # changes only where both visits saw the skin this squarely
     changes_in: str = "scalp_top"  # or "all": where changes are looked for
+    max_registration_mm: float = 5.0  # beyond: the comparison is flagged unreliable
     flatten_mm: float = 30.0  # remove colour-ratio trends wider than this (0: keep)
 
     def __post_init__(self) -> None:
@@ -241,6 +254,16 @@ def run(
             }
         rr = [r for r in (residuals[0], residuals[k]) if r is not None]
         reg_mm = float(np.sqrt(sum(r * r for r in rr))) if len(rr) == 2 else None
+        reliable = reg_mm is None or reg_mm <= cfg.max_registration_mm
+        if not reliable:
+            log.warning(
+                "compare %s vs %s: registration residual %.1f mm > %.1f mm: the heads are "
+                "not registered well enough for their differences to mean a change",
+                labels[k],
+                labels[0],
+                reg_mm,
+                cfg.max_registration_mm,
+            )
         rec = {
             "visit": labels[k],
             "reference": labels[0],
@@ -258,12 +281,13 @@ def run(
             "by_sector": by_sector,
             "changes": changes,
             "registration_residual_mm": None if reg_mm is None else round(reg_mm, 3),
+            "reliable": reliable,
             "misregistration_difference_luma": None
             if reg_mm is None
             else round(float(np.median(grad[valid]) * reg_mm), 3),
         }
         visits.append(rec)
-        images[labels[k]] = (cur, diff_l, valid, changed)
+        images[labels[k]] = (cur, diff_l, diff, valid, changed)
         log.info(
             "compare %s vs %s: mean |diff| %s, %d change(s)",
             labels[k],
@@ -280,7 +304,7 @@ def run(
     }
     with atomic.atomic_dir(out_dir) as tmp:
         ref_u8 = np.clip(ref + 0.5, 0, 255).astype(np.uint8)
-        for label, (cur, diff_l, valid, changed) in images.items():
+        for label, (cur, diff_l, diff_rgb, valid, changed) in images.items():
             d = diff_image(diff_l, valid)
             write_png(tmp / f"diff_{label}.png", d)
             cur_u8 = np.clip(cur + 0.5, 0, 255).astype(np.uint8)
@@ -290,7 +314,10 @@ def run(
             strip = np.hstack([ref_u8, cur_u8, d])
             write_png(tmp / f"compare_{label}.png", strip)
             np.savez_compressed(
-                tmp / f"diff_{label}.npz", diff_luma=diff_l.astype(np.float32), valid=valid
+                tmp / f"diff_{label}.npz",
+                diff_luma=diff_l.astype(np.float32),
+                diff_rgb=diff_rgb.astype(np.float32),
+                valid=valid,
             )
         atomic.write_json(tmp / "summary.json", summary)
     return summary

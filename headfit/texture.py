@@ -23,10 +23,17 @@ hair covers only the top breaks that, which is why it can be switched off
 The absolute scale of albedo x illumination is not observable without a colour
 chart: albedo is reported relative to a surface lit head-on by the fitted light.
 
+Work is split over `threads` worker processes by a fixed stride of frames and the
+sums are added in stride order, so the result does not depend on scheduling.
+`frame_step` 2 (the default) uses every other registered frame: at 1080p it keeps
+a video under 30 s here, and on the benchmark its albedo error differs from all
+frames' by about 0.1 level.
+
 Outputs (`texture/`): texture.png (albedo, padded across seams), texture_raw.png,
 coverage.png (texels seen), head.obj + head.mtl (S_final with its UVs, model mm),
 head_colours.ply (per-vertex albedo), scalp_map.png / scalp_coverage.png /
-scalp_map.npz (see `scalpmap`), summary.json.
+scalp_map.npz (see `scalpmap`; with each pixel's mean viewing cosine),
+summary.json (coverage per region, gains, light, timings).
 """
 
 from __future__ import annotations
@@ -44,7 +51,7 @@ from headfit.errors import ConfigError, HeadfitError, InputError
 from headfit.log import get_logger
 from headfit.meshio import read_mesh, write_ply
 from headfit.model import MorphableModel, load_model
-from headfit.uv import TexelGrid, pad, surface_points, texel_grid, uv_layout
+from headfit.uv import TexelGrid, pad_index, surface_points, texel_grid, uv_layout
 
 log = get_logger()
 SCHEMA_VERSION = 1
@@ -167,7 +174,7 @@ class Surface:
         if no vertex faces the camera (with a margin) none of its points does."""
         v = centre - self.vertices
         vc = np.einsum("ij,ij->i", v, self.vertex_normals) / np.linalg.norm(v, axis=1)
-        ok_face = vc[self.faces].max(axis=1) > min_cos - 0.2
+        ok_face = vc[self.faces].max(axis=1) > min_cos - 0.05
         ok = ok_face[self.face]
         return np.flatnonzero(ok)
 
@@ -596,10 +603,13 @@ def run(
     cov[tex_idx[seen]] = True
     cov = cov.reshape(S, S)
 
+    fill = pad_index(cov)
+
     def image(values: np.ndarray) -> np.ndarray:
         img = np.zeros((S * S, 3), np.float32)
         img[tex_idx[seen]] = values[seen]
-        return pad(img.reshape(S, S, 3), cov)
+        img = img.reshape(S, S, 3)
+        return img if fill is None else img[fill]
 
     albedo_img = image(albedo)
     raw_img = image(raw)

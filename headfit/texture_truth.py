@@ -129,6 +129,34 @@ def seam_steps(
     return float(step[sm].mean()) if sm.any() else 0.0, float(step[~sm].mean())
 
 
+def _mm_per_texel(uv_corner: np.ndarray, verts: np.ndarray, faces: np.ndarray, S: int) -> float:
+    """Median surface length of a texel's side over the faces."""
+    e1 = verts[faces[:, 1]] - verts[faces[:, 0]]
+    e2 = verts[faces[:, 2]] - verts[faces[:, 0]]
+    a3 = 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
+    d1 = (uv_corner[:, 1] - uv_corner[:, 0]) * S
+    d2 = (uv_corner[:, 2] - uv_corner[:, 0]) * S
+    a2 = 0.5 * np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
+    ok = a2 > 1e-9
+    return float(np.sqrt(np.median(a3[ok] / a2[ok])))
+
+
+def _mae_at(est: np.ndarray, truth: np.ndarray, flat: np.ndarray, S: int, sigma: float):
+    """MAE (3,) after the same masked Gaussian blur (sigma texels) of both images:
+    the error at the scale the video resolves, not the skin's finest grain."""
+    from headfit.compare import smooth
+
+    mask = np.zeros(S * S, bool)
+    mask[flat] = True
+    mask = mask.reshape(S, S)
+    out = []
+    for img in (est, truth):
+        full = np.zeros((S * S, 3))
+        full[flat] = img
+        out.append(smooth(full.reshape(S, S, 3), mask, sigma).reshape(-1, 3)[flat])
+    return np.abs(out[0] - out[1]).mean(0)
+
+
 def evaluate(
     texture_dir: Path | str,
     mesh: Path | str,
@@ -138,6 +166,7 @@ def evaluate(
     frames_meta: Path | str | None = None,
     to_truth: Similarity | None = None,
     model: MorphableModel | None = None,
+    resolution_mm: float = 1.0,
 ) -> dict[str, Any]:
     """Texture errors against the true albedo (0-255 units, per channel). The fit's
     model space goes to the truth by `to_truth`, else through SfM (`sfm_dir`,
@@ -163,6 +192,8 @@ def evaluate(
     covered = cov.ravel()[idx] > 0
     truth_rgb = true_albedo(truth, sim.apply(pts[covered])) * 255.0
     tex_faces = grid.face.ravel()[idx][covered]
+    S = int(cfg["size"])
+    sigma_px = resolution_mm / _mm_per_texel(uv_corner, verts, faces, S)
     for name in ("texture", "texture_raw"):
         img = cv2.imread(str(texture_dir / f"{name}.png"), cv2.IMREAD_COLOR)
         if img is None:
@@ -174,6 +205,9 @@ def evaluate(
             "gain": np.round(gain, 4).tolist(),
             "mae_raw": np.round(np.abs(est - truth_rgb).mean(0), 3).tolist(),
             "mae": np.round(err.mean(0), 3).tolist(),
+            "mae_at_resolution": np.round(
+                _mae_at(est * gain, truth_rgb, idx[covered], S, sigma_px), 3
+            ).tolist(),
             "mae_by_region": {},
         }
         for region, mask in model.regions.items():

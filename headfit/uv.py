@@ -135,17 +135,14 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return n / (np.linalg.norm(n, axis=1, keepdims=True) + 1e-12)
 
 
-def pad(image: np.ndarray, covered: np.ndarray, gutter: int | None = None) -> np.ndarray:
-    """Copy each covered texel's colour into the empty texels nearest to it (all of
-    them, or those within `gutter` texels), so filtering across a UV seam or island
-    edge does not blend in black."""
+def pad_index(covered: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """(rows, cols) of the covered texel nearest to every texel (None if all or
+    none are covered): `image[pad_index(c)]` copies each covered texel's colour into
+    the empty texels around it, so filtering across a UV seam or island edge does
+    not blend in black."""
     from scipy.ndimage import distance_transform_edt
 
     if covered.all() or not covered.any():
-        return image
-    dist, (ri, ci) = distance_transform_edt(~covered, return_indices=True)
-    out = image[ri, ci]
-    if gutter is not None:
-        far = dist > gutter
-        out[far] = image[far]
-    return out
+        return None
+    _, (ri, ci) = distance_transform_edt(~covered, return_indices=True)
+    return ri, ci

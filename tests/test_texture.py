@@ -259,3 +259,18 @@ def test_bad_inputs_name_the_file(visits, tmp_path):
         check=False,
     )
     assert r.returncode != 0 and "two or more visits" in r.stderr
+
+
+def test_config_schema_defaults_equal_the_dataclasses():
+    import dataclasses
+
+    import yaml
+
+    from headfit.compare import CompareConfig
+
+    root = Path(__file__).resolve().parents[1]
+    schema = yaml.safe_load((root / "workflow/schemas/config.schema.yaml").read_text())
+    for section, cls in (("texture", TextureConfig), ("compare", CompareConfig)):
+        props = schema["properties"][section]["properties"]
+        want = {f.name: f.default for f in dataclasses.fields(cls)}
+        assert {k: v["default"] for k, v in props.items()} == want, section

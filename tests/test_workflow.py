@@ -30,6 +30,21 @@ def test_dry_run_plans_every_sample(workdir: Path):
     assert proc.returncode == 0, proc.stderr + proc.stdout
     out = proc.stdout + proc.stderr
     assert "frames        2" in out or "frames 2" in " ".join(out.split())
+    assert "compare" not in out  # one video per subject: nothing to compare
+
+
+def test_a_subject_with_two_visits_is_compared(workdir: Path):
+    for i in range(2):
+        write_video(workdir / f"v{i}.mp4", n=40)
+    rows = ["subject\tvideo\tpath", "subj0\tvisit1\tv0.mp4", "subj0\tvisit2\tv1.mp4"]
+    (workdir / "config" / "samples.tsv").write_text("\n".join(rows) + "\n")
+    proc = run_snakemake(workdir, "-n", "-p")
+    assert proc.returncode == 0, proc.stderr + proc.stdout
+    out = " ".join((proc.stdout + proc.stderr).split())
+    assert "compare 1" in out and "texture 2" in out
+    # the first video of the subject is the reference
+    cmd = out[out.index("headfit compare") :]
+    assert cmd.index("visit1") < cmd.index("visit2")
 
 
 def test_config_out_of_range_is_rejected(workdir: Path):
@@ -147,6 +162,10 @@ def test_synth_rows_run_through_every_stage(workdir: Path):
     t4 = (workdir / "results/tables/table4_chamfer_lidar.csv").read_text().splitlines()
     assert t4[1].startswith("vertex to vertex,") and "-" not in t4[1].split(",")[1:]
     assert {p.name for p in (out / "plots").glob("*.png")} == {"chamfer.png", "residuals.png"}
+    # the texture of S_final and its scalp map
+    tex = json.loads((out / "texture/summary.json").read_text())
+    assert tex["frames_used"] == -(-sfm["registered"] // 2) and tex["coverage"] > 0.3
+    assert (out / "texture/head.obj").is_file() and (out / "texture/scalp_map.png").is_file()
     rep = run_snakemake(workdir, "--report", "results/report.html")
     assert rep.returncode == 0, rep.stdout + rep.stderr
     assert (workdir / "results/report.html").stat().st_size > 100_000

@@ -66,14 +66,15 @@ for _s, _v, _path, _lidar, _spec in zip(
         )
 
 
-def cli_options(section):
-    """`--key-name value` flags for every key of a config section: the options of
-    a headfit stage (the schema fills in the defaults)."""
+def cli_options(section, exclude=()):
+    """`--key-name value` flags for every key of a config section (but `exclude`):
+    the options of a headfit stage (the schema fills in the defaults)."""
     import shlex
 
     return " ".join(
         f"--{key.replace('_', '-')} {shlex.quote(str(value))}"
         for key, value in sorted(config[section].items())
+        if key not in exclude
     )
 
 

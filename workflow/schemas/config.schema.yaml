@@ -401,6 +401,108 @@ properties:
         type: integer
         minimum: 64
         default: 960
+  texture:
+    type: object
+    default: {}
+    additionalProperties: false
+    description: the video's colour on S_final, and its flat scalp map ([scalpmap])
+    properties:
+      model:
+        type: string
+        default: open
+        description: must be the fit's model
+      size:
+        type: integer
+        minimum: 64
+        maximum: 8192
+        default: 2048
+        description: texture side in texels
+      frame_step:
+        type: integer
+        minimum: 1
+        default: 2
+        description: 'use every n-th registered frame (1: all)'
+      depth_scale:
+        type: number
+        minimum: 0.05
+        maximum: 1
+        default: 0.125
+        description: visibility depth map resolution relative to the frame
+      min_cos:
+        type: number
+        minimum: 0
+        exclusiveMaximum: 1
+        default: 0.01
+        description: views more grazing than this cosine are left out
+      exposure:
+        type: boolean
+        default: true
+        description: per-frame, per-channel exposure gains
+      delight:
+        type: string
+        enum: [lambert, none]
+        default: lambert
+        description: divide out a fitted ambient + key light (none for heads with hair on top only)
+      gain_texel_step:
+        type: integer
+        minimum: 1
+        default: 48
+      scalp_map_size:
+        type: integer
+        minimum: 32
+        default: 512
+      scalp_map_max_deg:
+        type: number
+        minimum: 10
+        maximum: 120
+        default: 90.0
+        description: angular radius of the scalp map around the vertex of the head
+      threads:
+        type: integer
+        minimum: 1
+        default: 2
+  compare:
+    type: object
+    default: {}
+    additionalProperties: false
+    description: a subject's visits compared on the scalp map (first video of the subject in the sheet is the reference)
+    properties:
+      threshold_sigma:
+        type: number
+        exclusiveMinimum: 0
+        default: 5.0
+      min_threshold:
+        type: number
+        minimum: 0
+        default: 12.0
+        description: smallest luminance change counted, 8-bit levels
+      min_area_mm2:
+        type: number
+        minimum: 0
+        default: 10.0
+      smooth_mm:
+        type: number
+        minimum: 0
+        default: 2.0
+      flatten_mm:
+        type: number
+        minimum: 0
+        default: 30.0
+        description: 'colour-ratio trends wider than this are removed (0: keep)'
+      min_view_cos:
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.3
+      changes_in:
+        type: string
+        enum: [scalp_top, all]
+        default: scalp_top
+      max_registration_mm:
+        type: number
+        exclusiveMinimum: 0
+        default: 5.0
+        description: a comparison whose registration residual exceeds this is flagged unreliable
 required:
   - samples
 additionalProperties: true

@@ -1,0 +1,87 @@
+# [scalpmap]: the video's colour on the fitted head, and visits compared.
+import shlex
+
+
+def subject_videos(subject):
+    """The videos of a subject, in sample-sheet order (the first is the reference)."""
+    return [v for s, v in zip(samples["subject"], samples["video"]) if s == subject]
+
+
+def compared_subjects():
+    return [s for s in dict.fromkeys(samples["subject"]) if len(subject_videos(s)) >= 2]
+
+
+def compare_inputs(wildcards):
+    videos = subject_videos(wildcards.subject)
+    base = f"{RESULTS}/{wildcards.subject}"
+    return {
+        "textures": [f"{base}/{v}/texture" for v in videos],
+        "meshes": [f"{base}/{v}/fit/S_final.ply" for v in videos],
+        "metrics": [f"{base}/{v}/eval/metrics.json" for v in videos],
+    }
+
+
+def compare_args(wildcards, input):
+    videos = subject_videos(wildcards.subject)
+    return " ".join(
+        f"--texture {shlex.quote(t)} --mesh {shlex.quote(m)} --metrics {shlex.quote(x)}"
+        f" --label {shlex.quote(v)}"
+        for t, m, x, v in zip(input.textures, input.meshes, input.metrics, videos)
+    )
+
+
+rule texture:
+    """The video's colour on S_final: texture, textured OBJ, vertex colours, scalp map."""
+    input:
+        S_final=f"{VIDEO_DIR}/fit/S_final.ply",
+        poses=f"{VIDEO_DIR}/fit/poses.json",
+        frames=f"{VIDEO_DIR}/frames",
+    output:
+        directory(f"{VIDEO_DIR}/texture"),
+    log:
+        f"{VIDEO_DIR}/logs/texture.log",
+    benchmark:
+        f"{VIDEO_DIR}/benchmarks/texture.tsv"
+    conda:
+        "../envs/headfit.yaml"
+    threads: config["texture"]["threads"]
+    resources:
+        mem_mb=3000,
+        runtime=10,
+    params:
+        options=cli_options("texture", exclude=("threads",)),
+    message:
+        "texture: {wildcards.subject}/{wildcards.video}"
+    shell:
+        "headfit texture --mesh {input.S_final:q} --poses {input.poses:q}"
+        " --frames {input.frames:q} --out-dir {output:q} --threads {threads}"
+        " {params.options} > {log:q} 2>&1"
+
+
+rule compare:
+    """A subject's visits on the common scalp map: difference images, changes."""
+    input:
+        unpack(compare_inputs),
+    output:
+        report(
+            directory(f"{RESULTS}/{{subject}}/compare"),
+            patterns=["compare_{label}.png"],
+            caption="../report/compare.rst",
+            category="Visits",
+            subcategory="{subject}",
+        ),
+    log:
+        f"{RESULTS}/{{subject}}/logs/compare.log",
+    conda:
+        "../envs/headfit.yaml"
+    threads: 1
+    resources:
+        mem_mb=2000,
+        runtime=5,
+    params:
+        visits=compare_args,
+        options=cli_options("compare"),
+    message:
+        "compare visits: {wildcards.subject}"
+    shell:
+        "headfit compare {params.visits} --out-dir {output:q} {params.options} > {log:q} 2>&1"
