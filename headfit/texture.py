@@ -425,18 +425,23 @@ def _map(fn, strides: list[list[int]]) -> list:
     return out
 
 
+def _frames_seen(job: _BlendJob, ids: list[int], reduced: bool):
+    """(frame index, pose, visible points, pixels, cos, distance, image) for each of
+    the frames `ids` that sees any of the job's points."""
+    for i in ids:
+        fp = job.fps[i]
+        vis, px, cos, dist = observe(fp, job.surf, job.depths[i], job.cfg)
+        if len(vis):
+            yield i, fp, vis, px, cos, dist, _read(job.frames_dir / fp.name, reduced)
+
+
 def _observe_sub(ids: list[int]) -> list[tuple]:
     """Pass 1 over frames `ids` on half-size frames: (frame, point indices, colours,
     cos, distance, sharpness) per frame that sees any point."""
     job = _BLEND_JOB
     assert job is not None
     out = []
-    for i in ids:
-        fp = job.fps[i]
-        vis, px, cos, dist = observe(fp, job.surf, job.depths[i], job.cfg)
-        if not len(vis):
-            continue
-        img = _read(job.frames_dir / fp.name, reduced=True)
+    for i, fp, vis, px, cos, dist, img in _frames_seen(job, ids, reduced=True):
         scale = img.shape[1] / fp.camera.width
         out.append((i, vis, sample(img, px, scale), cos, dist, sharpness(img, px, scale)))
     return out
@@ -451,12 +456,7 @@ def _accumulate(ids: list[int]) -> tuple[np.ndarray, np.ndarray]:
     acc = np.zeros((4, n))  # colour, then cos (the weighted mean viewing cosine)
     W = np.zeros(n)
     views = np.zeros(n, np.int32)
-    for i in ids:
-        fp = job.fps[i]
-        vis, px, cos, dist = observe(fp, job.surf, job.depths[i], job.cfg)
-        if not len(vis):
-            continue
-        img = _read(job.frames_dir / fp.name, reduced=False)
+    for i, _, vis, px, cos, dist, img in _frames_seen(job, ids, reduced=False):
         rgb = sample(img, px) / job.gains[i]
         w = cos**2 * (job.d_ref / dist) ** 2 * job.sharp_w[i]
         W += np.bincount(vis, weights=w, minlength=n)
