@@ -1,5 +1,6 @@
 # Helpers shared by the rules: configuration, the sample sheet, final targets.
 import re
+import shlex
 from pathlib import Path
 
 from snakemake.utils import validate
@@ -167,3 +168,32 @@ def lidar_input(wildcards):
 def synth_lidar_flag(wildcards):
     """`--lidar` when a synth row names a recording for the synth rule to write."""
     return "--lidar" if lidar(wildcards) else ""
+
+
+# [scalpmap]: a subject's visits, compared on the scalp map.
+def subject_videos(subject):
+    """The videos of a subject, in sample-sheet order (the first is the reference)."""
+    return [v for s, v in zip(samples["subject"], samples["video"]) if s == subject]
+
+
+def compared_subjects():
+    return [s for s in dict.fromkeys(samples["subject"]) if len(subject_videos(s)) >= 2]
+
+
+def compare_inputs(wildcards):
+    videos = subject_videos(wildcards.subject)
+    base = f"{RESULTS}/{wildcards.subject}"
+    return {
+        "textures": [f"{base}/{v}/texture" for v in videos],
+        "meshes": [f"{base}/{v}/fit/S_final.ply" for v in videos],
+        "metrics": [f"{base}/{v}/eval/metrics.json" for v in videos],
+    }
+
+
+def compare_args(wildcards, input):
+    videos = subject_videos(wildcards.subject)
+    return " ".join(
+        f"--texture {shlex.quote(t)} --mesh {shlex.quote(m)} --metrics {shlex.quote(x)}"
+        f" --label {shlex.quote(v)}"
+        for t, m, x, v in zip(input.textures, input.meshes, input.metrics, videos)
+    )
