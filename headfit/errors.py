@@ -20,6 +20,10 @@ class InputError(HeadfitError):
         self.problem = problem
         super().__init__(f"{path}: {problem}")
 
+    def __reduce__(self):
+        # raised in a worker process, it must cross back to the parent intact
+        return (type(self), (self.path, self.problem))
+
 
 class ConfigError(HeadfitError):
     """A configuration value or sample-sheet row is invalid."""

@@ -246,6 +246,20 @@ def test_bad_inputs_name_the_file(visits, tmp_path):
     with pytest.raises(InputError, match="topology"):
         texture(other, cap / "poses.json", cap / "frames", tmp_path / "t")
     assert not (tmp_path / "t").exists()
+    # a frame missing, found in a worker process: the error reaches the caller
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for f in sorted((cap / "frames").iterdir())[1:]:
+        (frames / f.name).symlink_to(f)
+    with pytest.raises(InputError, match="0000.jpg: frame missing or unreadable"):
+        texture(
+            cap / "video" / "truth" / "mesh.ply",
+            cap / "poses.json",
+            frames,
+            tmp_path / "t",
+            TextureConfig(size=256, threads=2),
+        )
+    assert not (tmp_path / "t").exists()
     r = run_cli(
         "compare",
         "--texture",
