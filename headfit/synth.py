@@ -70,7 +70,7 @@ class SynthConfig:
     workers: int = 2  # rendering processes
     lidar: bool = False  # also write truth/lidar.db3, a RealSense-style recording
     lidar_frames: int = 30
-    lesion_mm: float = 0.0  # radius of a painted lesion on the crown (0: none)
+    lesion_mm: float = 0.0  # radius of a painted lesion at the back of the crown (0: none)
 
     def __post_init__(self) -> None:
         if self.n_frames < 2 or self.width < 64 or self.height < 64:
