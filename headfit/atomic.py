@@ -7,6 +7,7 @@ file or folder a stage produces goes through these helpers.
 from __future__ import annotations
 
 import contextlib
+import glob
 import json
 import os
 import shutil
@@ -16,8 +17,18 @@ from pathlib import Path
 from typing import Any
 
 
-def _tmp_sibling(final: Path, suffix: str = "") -> Path:
+def remove_stale(final: Path) -> None:
+    """Remove temporaries of `final` that a killed run left behind (a SIGKILL runs no
+    cleanup). One job writes one output, so no live writer owns them."""
+    if final.parent.is_dir():
+        for stale in final.parent.glob(f".{glob.escape(final.name)}.*.tmp*"):
+            remove(stale)
+
+
+def _tmp_sibling(final: Path, suffix: str = "", shared: bool = False) -> Path:
     final.parent.mkdir(parents=True, exist_ok=True)
+    if not shared:
+        remove_stale(final)
     fd, name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=f".tmp{suffix}", dir=final.parent)
     os.close(fd)
     # mkstemp creates 0600; give the file the mode a plain open() would.
@@ -36,14 +47,15 @@ def remove(path: Path) -> None:
 
 
 @contextlib.contextmanager
-def atomic_file(final: Path | str, suffix: str = "") -> Iterator[Path]:
+def atomic_file(final: Path | str, suffix: str = "", shared: bool = False) -> Iterator[Path]:
     """Yield a temporary path beside `final`; rename it to `final` on success.
 
     `suffix` keeps the extension for writers that infer the format from it
-    (OpenCV, Open3D, trimesh).
+    (OpenCV, Open3D, trimesh). `shared`: a cache that concurrent jobs may write at
+    once, so other writers' temporaries are not stale and are left alone.
     """
     final = Path(final)
-    tmp = _tmp_sibling(final, suffix)
+    tmp = _tmp_sibling(final, suffix, shared)
     try:
         yield tmp
         os.replace(tmp, final)
@@ -57,6 +69,7 @@ def atomic_dir(final: Path | str) -> Iterator[Path]:
     """Yield an empty temporary folder beside `final`; it replaces `final` on success."""
     final = Path(final)
     final.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale(final)
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent))
     umask = os.umask(0)
     os.umask(umask)

@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from headfit import __version__
-from headfit.errors import HeadfitError
+from headfit.errors import HeadfitError, InputError
 from headfit.log import configure, get_logger
 
 log = get_logger()
@@ -372,6 +373,20 @@ def cmd_tables(args: argparse.Namespace) -> None:
     run(args.samples, args.results, args.out_dir, print_tables=args.print)
 
 
+def cmd_diff_results(args: argparse.Namespace) -> None:
+    from headfit.reruns import compare
+
+    for d in (args.a, args.b):
+        if not d.is_dir():
+            raise InputError(d, "not a results folder")
+    diffs = compare(args.a, args.b)
+    for d in diffs:
+        print(f"{d.path}: {d.what}")
+    if diffs:
+        raise HeadfitError(f"{len(diffs)} files differ between {args.a} and {args.b}")
+    print(f"{args.a} and {args.b}: the same outputs (wall times and logs not compared)")
+
+
 def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("-v", "--verbose", action="count", default=0, help="debug logging")
     p.add_argument("--log", type=Path, default=None, help="also log to this file")
@@ -641,6 +656,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--print", action="store_true", help="print the Markdown tables")
     p.set_defaults(func=cmd_tables)
 
+    p = sub.add_parser(
+        "diff-results", help="are two results folders the same (reruns, resumed runs)?"
+    )
+    _add_common(p)
+    p.add_argument("a", type=Path, help="a results/ folder")
+    p.add_argument("b", type=Path, help="another results/ folder")
+    p.set_defaults(func=cmd_diff_results)
+
     return parser
 
 
@@ -649,6 +672,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     configure(args.verbose, args.log)
     func: Callable[[argparse.Namespace], object] = args.func
+    # OpenMP (Open3D, BLAS) reads this when first used, after the lazy imports below:
+    # the rule's thread budget, and a fixed summation order for a given budget.
+    os.environ["OMP_NUM_THREADS"] = str(max(1, getattr(args, "threads", None) or 1))
     try:
         func(args)
     except HeadfitError as exc:

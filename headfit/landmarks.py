@@ -290,6 +290,8 @@ def run(
     t0 = time.perf_counter()
     cache_path = out_path.with_name(out_path.stem + "_cache.jsonl")
     cache = _read_cache(cache_path, cfg)
+    if cache:
+        log.info("landmarks: %d frames' detections from an earlier run", len(cache))
     detector = _detector(cfg.detector)
     predictor = OnnxLandmarks(cfg) if cfg.backend == "onnx" else _predictor()
     candidates: list[list[dict[str, Any]]] = []

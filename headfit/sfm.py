@@ -302,7 +302,9 @@ def run(
     if stop_after == "features":
         return {"stopped_after": "features", "features_extracted": n_new}
 
-    with tempfile.TemporaryDirectory(prefix=".sfm.", dir=out_dir) as tmp:
+    for stale in out_dir.glob(".sfm.*.tmp"):  # a killed run's scratch folder
+        remove(stale)
+    with tempfile.TemporaryDirectory(prefix=".sfm.", suffix=".tmp", dir=out_dir) as tmp:
         work = Path(tmp)
         t0 = time.perf_counter()
         mode = matching_mode(cfg, meta)

@@ -48,4 +48,23 @@ def fuse(
         )
         vbg.integrate(blocks, depth, colour, intr, extr, 1.0, depth_max, trunc_voxels)
     mesh = vbg.extract_triangle_mesh(weight_threshold=min_weight).to_legacy()
-    return np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+    return canonical_order(np.asarray(mesh.vertices), np.asarray(mesh.triangles))
+
+
+def canonical_order(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The same mesh with vertices sorted by (x, y, z) and faces by their indices.
+
+    The voxel block grid is a hash map filled by several threads, so the order of
+    its extracted vertices (not their values) changes from run to run; sorting
+    makes mesh_raw.ply, and everything computed from it, identical across reruns."""
+    vertices = np.asarray(vertices)
+    order = np.lexsort((vertices[:, 2], vertices[:, 1], vertices[:, 0]))
+    rank = np.empty(len(order), dtype=np.int64)
+    rank[order] = np.arange(len(order))
+    faces = rank[np.asarray(faces, dtype=np.int64)]
+    # rotate each face to start at its smallest index (keeps the winding), then sort
+    first = np.argmin(faces, axis=1)
+    rows = np.arange(len(faces))[:, None]
+    faces = faces[rows, (first[:, None] + np.arange(3)) % 3]
+    faces = faces[np.lexsort((faces[:, 2], faces[:, 1], faces[:, 0]))]
+    return vertices[order], faces.astype(np.int32)

@@ -58,7 +58,7 @@ def uv_layout(model: MorphableModel, model_path: Path | str | None = None) -> np
         from headfit import atomic
 
         try:
-            with atomic.atomic_file(cache, ".npz") as tmp:
+            with atomic.atomic_file(cache, ".npz", shared=True) as tmp:
                 np.savez(tmp, uv_corner=uv, faces_key=np.array(key))
         except OSError as exc:  # a read-only model folder: use it uncached
             log.warning("could not cache the UV layout beside %s (%s)", model_path, exc)

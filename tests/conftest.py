@@ -48,3 +48,35 @@ def workdir(tmp_path: Path) -> Path:
     (tmp_path / "config").mkdir()
     shutil.copy(ROOT / "config" / "config.yaml", tmp_path / "config" / "config.yaml")
     return tmp_path
+
+
+def write_synth_chain(workdir: Path) -> Path:
+    """A project-like folder for one small synthetic video through every rule: a
+    partial orbit over the face (so the landmarks stage finds it) and small
+    reconstruction settings (the chain through every rule, not its accuracy)."""
+    import yaml
+
+    (workdir / "config").mkdir(parents=True, exist_ok=True)
+    rows = [
+        "subject\tvideo\tpath\tground_truth\tlidar\tsynth",
+        "syn1\ts1\tresults/synth/syn1/s1/video.mp4\tresults/synth/syn1/s1/truth"
+        "\tresults/synth/syn1/s1/truth/lidar.db3\tseed=4;session=1",
+    ]
+    (workdir / "config" / "samples.tsv").write_text("\n".join(rows) + "\n")
+    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg["frames"]["n_frames"] = 30
+    cfg["synth"].update(n_frames=32, width=800, height=450, azimuth_span=60)
+    cfg["sfm"].update(max_image_size=800)
+    cfg["dense"].update(work_max_side=320, n_refs=10)
+    (workdir / "config" / "config.yaml").write_text(yaml.safe_dump(cfg))
+    return workdir
+
+
+@pytest.fixture(scope="session")
+def synth_chain(tmp_path_factory) -> Path:
+    """The small synthetic cohort after one uninterrupted workflow run (about 90 s);
+    the reference for the rerun and resume tests."""
+    workdir = write_synth_chain(tmp_path_factory.mktemp("chain"))
+    proc = run_snakemake(workdir)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return workdir

@@ -108,23 +108,8 @@ def test_run_writes_frames_and_isolates_a_bad_video(workdir: Path):
     assert not (workdir / "results/subj9/session1/frames").exists()
 
 
-def test_synth_rows_run_through_every_stage(workdir: Path):
-    rows = [
-        "subject\tvideo\tpath\tground_truth\tlidar\tsynth",
-        "syn1\ts1\tresults/synth/syn1/s1/video.mp4\tresults/synth/syn1/s1/truth"
-        "\tresults/synth/syn1/s1/truth/lidar.db3\tseed=4;session=1",
-    ]
-    (workdir / "config" / "samples.tsv").write_text("\n".join(rows) + "\n")
-    cfg = yaml.safe_load((workdir / "config" / "config.yaml").read_text())
-    cfg["frames"]["n_frames"] = 30
-    # a partial orbit over the face, so the landmarks stage finds it
-    cfg["synth"].update(n_frames=32, width=800, height=450, azimuth_span=60)
-    # small reconstruction settings: the chain through every rule, not its accuracy
-    cfg["sfm"].update(max_image_size=800)
-    cfg["dense"].update(work_max_side=320, n_refs=10)
-    (workdir / "config" / "config.yaml").write_text(yaml.safe_dump(cfg))
-    proc = run_snakemake(workdir)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+def test_synth_rows_run_through_every_stage(synth_chain: Path):
+    workdir = synth_chain
     out = workdir / "results/syn1/s1"
     sfm = json.loads((out / "sfm/summary.json").read_text())
     assert sfm["registered_fraction"] >= 0.9 and "truth" in sfm
