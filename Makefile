@@ -11,7 +11,7 @@ export OPENBLAS_NUM_THREADS ?= 1
 export MKL_NUM_THREADS ?= 1
 export PATH := $(abspath $(BIN)):$(PATH)
 
-.PHONY: all venv sysdeps run report test test-slow lint bench clean
+.PHONY: all venv sysdeps run report test test-slow test-slurm lint bench clean
 
 all: run
 
@@ -36,7 +36,11 @@ run: $(STAMP)
 	@# print them either way, then exit with the workflow's status.
 	$(BIN)/snakemake --profile profiles/default --cores $(CORES); status=$$?; \
 	  if [ $$status -eq 0 ]; then $(BIN)/snakemake --report results/report.html >/dev/null 2>&1 \
-	    && echo "report: results/report.html"; fi; \
+	    && echo "report: results/report.html"; \
+	  elif [ -f results/tables/finished_samples.tsv ]; then \
+	    $(BIN)/snakemake --report results/report.html \
+	      --config samples=results/tables/finished_samples.tsv >/dev/null 2>&1 \
+	    && echo "report (finished videos; the failed ones are in its tables): results/report.html"; fi; \
 	  if [ -f results/tables/tables.md ]; then echo; cat results/tables/tables.md; fi; \
 	  exit $$status
 
@@ -50,6 +54,12 @@ test: $(STAMP)
 test-slow: $(STAMP)
 	@# pytest exits 5 when no test carries the marker yet
 	$(BIN)/python -m pytest -q -m slow; rc=$$?; [ $$rc -eq 5 ] && echo "no slow tests yet" && exit 0; exit $$rc
+
+# A single-node SLURM cluster on this machine (Debian's slurm-wlm and munge, installed
+# when missing), the workflow through the SLURM executor, then the cluster stopped.
+test-slurm: $(STAMP)
+	@bash scripts/slurm-local.sh start
+	$(BIN)/python -m pytest -q -m slurm; rc=$$?; bash scripts/slurm-local.sh stop; exit $$rc
 
 lint: $(STAMP)
 	$(BIN)/ruff check headfit tests benchmarks

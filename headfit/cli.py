@@ -681,6 +681,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         log.debug("failed", exc_info=True)
         print(f"headfit {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # an output folder that cannot be written, a full disk ...
+        log.debug("failed", exc_info=True)
+        where = exc.filename or "a file"
+        print(f"headfit {args.command}: error: {where}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     return 0
 
 

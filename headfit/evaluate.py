@@ -149,6 +149,19 @@ def _fitted(model: MorphableModel, stage1: dict, stage2: dict) -> dict[str, tupl
     }
 
 
+def check_annotation_frames(path: Path | str, ann: dict[str, Any], meta: dict[str, Any]) -> None:
+    """An annotated frame must exist in the video (a frame that exists but was not
+    sampled or not registered is skipped with a warning)."""
+    total = int(meta.get("total_frames") or 0)
+    for i, m in enumerate(ann["measurements"]):
+        if total and int(m["source_index"]) >= total:
+            raise InputError(
+                path,
+                f"measurement {i} ({m['view']}): frame {m['source_index']} is not in the "
+                f"video, which has {total} frames (numbered from 0)",
+            )
+
+
 def _frames_by_source(frames_meta: dict) -> dict[int, str]:
     return {int(f["source_index"]): f["file"] for f in frames_meta["frames"]}
 
@@ -206,6 +219,7 @@ def evaluate(
     ann_ratios: dict[str, float] = {}
     if annotations:
         ann = read_annotations(annotations)
+        check_annotation_frames(annotations, ann, meta)
         for m in ann["measurements"]:
             name = by_source.get(int(m["source_index"]))
             if name is None or name not in views:

@@ -107,6 +107,43 @@ def _write_jpeg(path: Path, image_bgr: np.ndarray, quality: int) -> None:
         raise OSError(f"could not write {path}")
 
 
+# Below these (grey levels, 0-255, on 64-pixel-wide thumbnails) a video has nothing
+# to reconstruct: JPEG noise on a flat frame stays under 1.5, and a hand-held video
+# moves by far more than 1 level on average between two sampled frames.
+BLANK_STD = 3.0
+STILL_DIFF = 1.0
+
+
+def _thumb(image_bgr: np.ndarray) -> np.ndarray:
+    h, w = image_bgr.shape[:2]
+    grey = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY)
+    return cv2.resize(grey, (64, max(1, round(64 * h / w))), interpolation=cv2.INTER_AREA)
+
+
+def check_content(source: Path, thumbs: list[np.ndarray]) -> None:
+    """Refuse sampled frames that are all blank or all the same picture: SfM would
+    fail much later with a less helpful message."""
+    stds = [float(t.std()) for t in thumbs]
+    if max(stds) < BLANK_STD:
+        level = float(np.mean([t.mean() for t in thumbs]))
+        raise InputError(
+            source,
+            f"every sampled frame is blank (one flat colour, mean grey level {level:.0f}: "
+            "a black or covered-lens video?)",
+        )
+    if len(thumbs) >= 2 and len({t.shape for t in thumbs}) == 1:
+        diffs = [
+            float(np.abs(a.astype(np.float32) - b).mean())
+            for a, b in zip(thumbs[:-1], thumbs[1:], strict=True)
+        ]
+        if max(diffs) < STILL_DIFF:
+            raise InputError(
+                source,
+                "every sampled frame shows the same picture (a still image or a camera that "
+                "does not move): headfit needs a video that goes around the head",
+            )
+
+
 def read_upright_image(path: Path) -> tuple[np.ndarray, int]:
     """Decode an image file with its EXIF orientation applied; BGR uint8 and the tag."""
     try:
@@ -148,6 +185,7 @@ def _sample_folder(folder: Path, cfg: FramesConfig, out_dir: Path) -> dict[str, 
         _write_jpeg(out_dir / name, image, cfg.jpeg_quality)
         records.append(
             {
+                "_thumb": _thumb(image),
                 "file": name,
                 "source_index": int(idx),
                 "source_file": images[idx].name,
@@ -265,6 +303,7 @@ def _decode_chosen(
         timestamp = idx / fps if fps else (t_ms / 1000.0 if t_ms > 0 else None)
         records.append(
             {
+                "_thumb": _thumb(image),
                 "file": name,
                 "source_index": idx,
                 "timestamp_s": timestamp,
@@ -290,6 +329,7 @@ def run(source: Path | str, out_dir: Path | str, cfg: FramesConfig | None = None
     meta_path = out_dir / "frames.json"
     # Stale outputs from an earlier run must not survive a failure of this one.
     atomic.remove(meta_path)
+    atomic.remove(frames_dir)
 
     t0 = time.perf_counter()
     if not source.exists():
@@ -312,6 +352,7 @@ def run(source: Path | str, out_dir: Path | str, cfg: FramesConfig | None = None
             record = _sample_folder(source, cfg, tmp_dir)
         else:
             record = _sample_video(source, cfg, tmp_dir)
+        check_content(source, [r.pop("_thumb") for r in record["frames"]])
     n = len(record["frames"])
     if n < cfg.n_frames:
         log.info(

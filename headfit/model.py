@@ -204,6 +204,8 @@ class MorphableModel:
         path = Path(path)
         if not path.is_file():
             raise InputError(path, "model file not found")
+        if not zipfile.is_zipfile(path):  # numpy would say "pickled data", misleadingly
+            raise InputError(path, "not a readable model NPZ (not a zip archive: truncated?)")
         try:
             data = np.load(path, allow_pickle=False)
             keys = set(data.files)

@@ -328,9 +328,15 @@ def run(
                 sizes,
             )
         if fraction < cfg.min_registered_fraction:
+            split = (
+                f"; the frames split into {len(sizes)} separate models of {sizes} frames"
+                " (a gap or a jump in the video, or a stretch without texture)"
+                if len(sizes) > 1
+                else ""
+            )
             raise HeadfitError(
                 f"{name}: SfM registered {n_reg} of {len(names)} frames ({fraction:.0%}), "
-                f"below min_registered_fraction {cfg.min_registered_fraction:.0%}"
+                f"below min_registered_fraction {cfg.min_registered_fraction:.0%}{split}"
             )
         with atomic_dir(out_dir / "model") as model_tmp:
             rec.write_binary(str(model_tmp))

@@ -152,6 +152,28 @@ def failure_reason(video_dir: Path) -> str:
     return "not finished (no metrics.json and no error in its logs)"
 
 
+# what `rule all` asks of every video (the report needs all of them)
+VIDEO_OUTPUTS = ("eval/metrics.json", "overlays", "plots", "texture")
+
+
+def write_finished_sheet(samples_sheet: Path | str, results: Path, out: Path) -> int:
+    """The sample sheet's rows whose every output exists, as a sheet: after a failed
+    video, the report is built from it (`make run` does), so it shows the videos that
+    finished and, in its tables, the failed ones with their reasons."""
+    lines = Path(samples_sheet).read_text().splitlines()
+    rows = [ln for ln in lines if ln.strip() and not ln.startswith("#")]
+    header = rows[0].split("\t")
+    i_s, i_v = header.index("subject"), header.index("video")
+    kept = [rows[0]]
+    for ln in rows[1:]:
+        cells = ln.split("\t")
+        video = results / cells[i_s].strip() / cells[i_v].strip()
+        if all((video / o).exists() for o in VIDEO_OUTPUTS):
+            kept.append(ln)
+    atomic_text(out, "\n".join(kept) + "\n")
+    return len(kept) - 1
+
+
 def run(
     samples_sheet: Path | str, results: Path | str, out_dir: Path | str, print_tables: bool = False
 ) -> dict[str, Any]:
@@ -302,6 +324,7 @@ def run(
     )
     atomic.write_json(out_dir / "summary.json", record)
     atomic_text(out_dir / "tables.md", "\n".join(md))
+    write_finished_sheet(samples_sheet, results, out_dir / "finished_samples.tsv")
     if print_tables:
         print("\n".join(md))
     log.info("tables: %d videos, %d failed -> %s", len(metrics), len(failures), out_dir)

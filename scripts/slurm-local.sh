@@ -3,14 +3,17 @@
 #   scripts/slurm-local.sh install   Debian's slurm-wlm and munge (root; apt-get)
 #   scripts/slurm-local.sh start     write slurm.conf, start munged, slurmctld, slurmd
 #   scripts/slurm-local.sh stop      stop them
-#   scripts/slurm-local.sh env       print the export line that points clients at it
-# Everything lives in $HEADFIT_SLURM_DIR (default /tmp/headfit-slurm): its own munge
-# key and socket, so a system munge or SLURM is left alone. No accounting database:
+# State, logs and its own munge key and socket live in $HEADFIT_SLURM_DIR (default
+# /tmp/headfit-slurm), so a system munge is left alone. The config must be at SLURM's
+# standard place, /etc/slurm/slurm.conf: the executor plugin's job step clears
+# SLURM_CONF before its srun. An existing slurm.conf that this script did not write
+# is never touched (start refuses). No accounting database:
 # the profile has the executor plugin read job states with squeue, which works
 # because MinJobAge keeps finished jobs visible for 10 minutes.
 set -euo pipefail
 DIR=${HEADFIT_SLURM_DIR:-/tmp/headfit-slurm}
-CONF=$DIR/slurm.conf
+CONF=/etc/slurm/slurm.conf
+MARK="# written by headfit scripts/slurm-local.sh"
 HOST=$(hostname -s)
 
 die() { echo "slurm-local: $*" >&2; exit 1; }
@@ -26,11 +29,15 @@ install_packages() {
 
 write_conf() {
   local cpus mem
-  cpus=$(nproc)
+  cpus=$(getconf _NPROCESSORS_ONLN)  # not nproc: it obeys OMP_NUM_THREADS
   # leave 1 GB to the system; SLURM refuses a node with less than it declares
   mem=$(( $(awk '/MemTotal/ {print int($2 / 1024)}' /proc/meminfo) - 1024 ))
-  mkdir -p "$DIR/state" "$DIR/spool" "$DIR/log"
+  mkdir -p "$DIR/state" "$DIR/spool" "$DIR/log" /etc/slurm
+  if [ -e "$CONF" ] && ! head -1 "$CONF" | grep -qF "$MARK"; then
+    die "$CONF exists and is not this script's: a SLURM is configured here already"
+  fi
   cat > "$CONF" <<CONF
+$MARK
 ClusterName=headfit
 SlurmctldHost=$HOST
 SlurmUser=root
@@ -75,7 +82,6 @@ start() {
   munged --force --key-file="$DIR/munge.key" --socket="$DIR/munge.socket" \
     --pid-file="$DIR/munged.pid" --log-file="$DIR/log/munged.log" \
     --seed-file="$DIR/munge.seed" || die "munged did not start (see $DIR/log/munged.log)"
-  export SLURM_CONF=$CONF
   slurmctld -f "$CONF" || die "slurmctld did not start (see $DIR/log/slurmctld.log)"
   slurmd -f "$CONF" || die "slurmd did not start (see $DIR/log/slurmd.log)"
   for _ in $(seq 60); do
@@ -89,14 +95,16 @@ start() {
 }
 
 stop() {
-  local f
+  local f pid
   for f in slurmd slurmctld munged; do
     if [ -s "$DIR/$f.pid" ]; then
-      kill "$(cat "$DIR/$f.pid")" 2>/dev/null || true
-      for _ in $(seq 20); do kill -0 "$(cat "$DIR/$f.pid")" 2>/dev/null || break; sleep 0.5; done
+      pid=$(cat "$DIR/$f.pid")
+      kill "$pid" 2>/dev/null || true
+      for _ in $(seq 20); do kill -0 "$pid" 2>/dev/null || break; sleep 0.5; done
       rm -f "$DIR/$f.pid"
     fi
   done
+  if [ -e "$CONF" ] && head -1 "$CONF" | grep -qF "$MARK"; then rm -f "$CONF"; fi
   echo "slurm-local: stopped"
 }
 
@@ -104,6 +112,5 @@ case "${1:-}" in
   install) install_packages ;;
   start) start ;;
   stop) stop ;;
-  env) echo "export SLURM_CONF=$CONF" ;;
-  *) die "usage: $0 install|start|stop|env" ;;
+  *) die "usage: $0 install|start|stop" ;;
 esac

@@ -205,7 +205,7 @@ def test_failure_removes_stale_outputs_of_an_earlier_run(tmp_path: Path):
     assert (out / "frames.json").exists()
     with pytest.raises(InputError):
         frames.run(tmp_path / "missing.mp4", out, frames.FramesConfig(n_frames=10))
-    assert not (out / "frames.json").exists()
+    assert not (out / "frames.json").exists() and not (out / "frames").exists()
 
 
 def test_allow_truncated_uses_the_decodable_part(tmp_path: Path):

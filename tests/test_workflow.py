@@ -9,7 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import yaml
-from conftest import BIN, ROOT, run_snakemake
+from conftest import BIN, ROOT, run_snakemake, write_synth_chain
 from media import decode_index, write_video
 
 
@@ -174,3 +174,37 @@ def test_a_failed_video_is_listed_in_the_tables(workdir: Path):
     fails = (workdir / "results/tables/failures.csv").read_text()
     assert "bad1/v1" in fails and "frames: headfit frames: error:" in fails
     assert "Failed videos (1 of 1)" in (workdir / "results/tables/tables.md").read_text()
+
+
+def test_one_broken_video_does_not_stop_the_cohort(tmp_path: Path):
+    """A good and a broken video: the good one goes through every stage, the tables
+    list the broken one with its reason, and the report (built from the finished
+    videos, as `make run` does after a failure) carries that table."""
+    w = write_synth_chain(tmp_path / "w")
+    (w / "broken.mp4").write_bytes(b"\x00\x00\x00\x18ftypmp42" + b"\x00" * 500)
+    sheet = w / "config" / "samples.tsv"
+    sheet.write_text(sheet.read_text() + "bad1\tv1\tbroken.mp4\t\t\t\n")
+    proc = run_snakemake(w, "--profile", str(ROOT / "profiles/default"), "--cores", "1")
+    assert proc.returncode != 0
+    good = w / "results/syn1/s1"
+    for out in ("eval/metrics.json", "overlays", "plots", "texture/summary.json"):
+        assert (good / out).exists(), out
+    fails = (w / "results/tables/failures.csv").read_text().splitlines()
+    assert fails[0] == "video,reason" and len(fails) == 2
+    assert (
+        fails[1].startswith("bad1/v1,frames: headfit frames: error:") and "broken.mp4" in fails[1]
+    )
+    per_video = (w / "results/tables/table3_chamfer_G_per_video.csv").read_text().splitlines()
+    assert len(per_video) == 2 and per_video[1].startswith("syn1/s1,")
+    finished = (w / "results/tables/finished_samples.tsv").read_text().splitlines()
+    assert [ln.split("\t")[:2] for ln in finished[1:]] == [["syn1", "s1"]]
+    rep = run_snakemake(
+        w,
+        "--report",
+        "results/report.html",
+        "--config",
+        "samples=results/tables/finished_samples.tsv",
+    )
+    assert rep.returncode == 0, rep.stdout + rep.stderr
+    assert "Adding failures.csv" in rep.stdout + rep.stderr
+    assert (w / "results/report.html").stat().st_size > 100_000

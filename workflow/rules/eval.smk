@@ -86,6 +86,9 @@ rule tables:
     conda:
         "../envs/headfit.yaml"
     threads: 1
+    resources:
+        mem_mb=1000,
+        runtime=5,
     params:
         samples=config["samples"],
         results=lambda wildcards, output: os.path.dirname(output[0]),

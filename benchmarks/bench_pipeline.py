@@ -1,0 +1,99 @@
+"""The whole workflow on one synthetic video (250 frames at 1080p, the benchmark
+config), as `snakemake --cores 2` runs it: per-stage wall time and peak memory from
+the rules' `benchmark:` files, and the total against the target of 5 minutes.
+
+The synthetic video itself is rendered once and cached (it is the input, not part
+of processing a capture); every rule from `frames` on is run again each time.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+sys.path.insert(0, str(Path(__file__).parent))
+from common import BIN, parser, write  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+TARGET_S = 300.0
+SUBJECT, VIDEO = "pipe01", "session1"
+
+
+def prepare(work: Path, seed: int) -> None:
+    (work / "config").mkdir(parents=True, exist_ok=True)
+    synth = f"results/synth/{SUBJECT}/{VIDEO}"
+    rows = [
+        "subject\tvideo\tpath\tground_truth\tannotations\tlidar\tsynth",
+        f"{SUBJECT}\t{VIDEO}\t{synth}/video.mp4\t{synth}/truth\t{synth}/truth/annotations.json"
+        f"\t{synth}/truth/lidar.db3\tseed={seed};session=1",
+    ]
+    (work / "config" / "samples.tsv").write_text("\n".join(rows) + "\n")
+    cfg = yaml.safe_load((ROOT / "config" / "bench" / "config.yaml").read_text())
+    cfg.update(samples="config/samples.tsv", results="results")
+    (work / "config" / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
+
+
+def snakemake(work: Path, *args: str) -> float:
+    env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}")
+    cmd = [str(BIN / "snakemake"), "-s", str(ROOT / "Snakefile"), "-d", str(work)]
+    t0 = time.perf_counter()
+    log = work / "snakemake.log"
+    with log.open("w") as fh:
+        proc = subprocess.run([*cmd, "--cores", "2", *args], stdout=fh, stderr=fh, env=env)
+    if proc.returncode != 0:
+        sys.stderr.write(log.read_text()[-4000:])
+        raise SystemExit(f"the workflow failed (see {log})")
+    return time.perf_counter() - t0
+
+
+def stage_figures(work: Path) -> dict[str, dict[str, float]]:
+    """Each rule's wall seconds and peak resident memory from its benchmark file."""
+    out = {}
+    bench = sorted((work / "results" / SUBJECT / VIDEO / "benchmarks").glob("*.tsv"))
+    for path in bench:
+        with path.open() as fh:
+            row = next(csv.DictReader(fh, delimiter="\t"))
+        out[path.stem] = {"seconds": float(row["s"]), "peak_mb": float(row["max_rss"])}
+    return out
+
+
+def main() -> None:
+    p = parser(__doc__)
+    p.add_argument("--seed", type=int, default=1)
+    args = p.parse_args()
+    work = (args.cache / f"pipeline_seed{args.seed}").resolve()
+    prepare(work, args.seed)
+    video = f"results/synth/{SUBJECT}/{VIDEO}/video.mp4"
+    if not (work / video).is_file():
+        print(f"rendering the synthetic video once into {work} ...")
+        snakemake(work, video)
+    seconds = snakemake(work, "--forcerun", "frames")
+    stages = stage_figures(work)
+    metrics = json.loads((work / "results" / SUBJECT / VIDEO / "eval" / "metrics.json").read_text())
+    final = metrics["meshes"]["S_final"]
+    record = {
+        "video": "synthetic, 250 frames at 1920x1080",
+        "seconds": round(seconds, 1),
+        "target_seconds": TARGET_S,
+        "meets_target": seconds <= TARGET_S,
+        "stage_seconds_sum": round(sum(s["seconds"] for s in stages.values()), 1),
+        "peak_mb": max(s["peak_mb"] for s in stages.values()),
+        "stages": stages,
+        "chamfer_final_mm": final.get("chamfer_G_mm"),
+        "scalp_surface_final_mm": final.get("truth", {}).get("scalp_surface_mm"),
+    }
+    for name, s in sorted(stages.items(), key=lambda kv: -kv[1]["seconds"]):
+        print(f"  {name:12s} {s['seconds']:8.1f} s {s['peak_mb']:8.0f} MB")
+    print(f"  {'total':12s} {seconds:8.1f} s (target {TARGET_S:.0f} s)")
+    write(args.out, "pipeline", record)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,237 @@
+"""The bad-input suite: each case runs a stage as a user would (the `headfit` CLI),
+and checks the exit status, that the one error line names the input and the
+problem, that there is no traceback, and that nothing that looks complete is left.
+
+More cases live beside the code they test: the frames stage's unreadable, empty,
+truncated, too-short and unsupported inputs (test_frames.py), sample sheets with
+duplicate ids, missing paths, unsafe characters and unknown columns
+(test_samples.py), out-of-range and unknown config values (test_workflow.py,
+test_frames.py, test_fit.py), no face, too few frontal frames and a missing ONNX
+model (test_landmarks.py), corrupt RealSense recordings (test_realsense.py),
+textureless and too few frames for SfM and a tiny G (test_recon.py), model files in
+unknown formats (test_model_io.py) and bad annotation points (test_synth.py). The
+README lists them all.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from conftest import run_cli
+from media import write_video
+
+BUDDHA = Path(__file__).resolve().parents[2] / "shared" / "data" / "buddha" / "images"
+
+
+def expect_error(args: list[str], *needles: str, absent: tuple[Path, ...] = ()) -> str:
+    """Run `headfit args`; it must fail with one error line holding every needle."""
+    proc = run_cli(*args)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "Traceback" not in proc.stderr, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if " error: " in ln]
+    assert len(lines) == 1, proc.stderr
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+    for p in absent:
+        assert not p.exists(), f"{p} was left behind"
+    return lines[0]
+
+
+def _video(path: Path, frame, n: int = 40, size=(320, 240)) -> Path:
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 30, size)
+    for i in range(n):
+        w.write(frame(i))
+    w.release()
+    return path
+
+
+def _frames(tmp_path: Path, src: Path, n: int = 12) -> Path:
+    out = tmp_path / "v"
+    r = run_cli("frames", "--input", str(src), "--out-dir", str(out), "--n-frames", str(n))
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+# --- videos ------------------------------------------------------------------
+
+
+def test_an_all_black_video(tmp_path: Path):
+    src = _video(tmp_path / "black.mp4", lambda i: np.zeros((240, 320, 3), np.uint8))
+    out = tmp_path / "out"
+    expect_error(
+        ["frames", "--input", str(src), "--out-dir", str(out)],
+        str(src),
+        "every sampled frame is blank",
+        absent=(out / "frames.json", out / "frames"),
+    )
+
+
+def test_a_still_image_repeated(tmp_path: Path):
+    rng = np.random.default_rng(0)
+    still = cv2.GaussianBlur(rng.integers(0, 255, (240, 320, 3), dtype=np.uint8), (5, 5), 0)
+    src = _video(tmp_path / "still.mp4", lambda i: still)
+    out = tmp_path / "out"
+    expect_error(
+        ["frames", "--input", str(src), "--out-dir", str(out)],
+        str(src),
+        "the same picture",
+        absent=(out / "frames.json", out / "frames"),
+    )
+
+
+def test_a_video_with_no_face(tmp_path: Path):
+    v = _frames(tmp_path, write_video(tmp_path / "v.mp4", n=40))
+    out = v / "landmarks.json"
+    expect_error(
+        ["landmarks", "--frames", str(v / "frames"), "--out", str(out), "--video", "s1/v1"],
+        "s1/v1",
+        "no face",
+        absent=(out,),
+    )
+
+
+@pytest.mark.skipif(not BUDDHA.is_dir(), reason="the Buddha photos are not here")
+def test_frames_that_split_into_several_sfm_models(tmp_path: Path):
+    """Two sides of the statue with nothing in between: two separate models."""
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for i in [*range(1, 11), *range(36, 44)]:
+        shutil.copy(BUDDHA / f"{i:05d}.jpg", photos / f"{i:05d}.jpg")
+    args = ["--input", str(photos), "--out-dir", str(tmp_path / "v"), "--n-frames", "18"]
+    r = run_cli("frames", *args, "--min-frames", "10", "--max-side", "640")
+    assert r.returncode == 0, r.stderr
+    sfm = tmp_path / "v" / "sfm"
+    frames = tmp_path / "v" / "frames"
+    expect_error(
+        ["sfm", "--frames", str(frames), "--out-dir", str(sfm), "--threads", "2"],
+        str(frames),
+        "below min_registered_fraction",
+        "separate models",
+        absent=(sfm / "summary.json", sfm / "model"),
+    )
+
+
+# --- files a stage reads -------------------------------------------------------
+
+
+def test_an_unreadable_model_file(tmp_path: Path):
+    bad = tmp_path / "head.npz"
+    bad.write_bytes(b"\x00" * 100)
+    expect_error(["model", "info", str(bad)], str(bad), "not a readable model NPZ")
+
+
+def test_a_model_file_missing_a_key(tmp_path: Path):
+    bad = tmp_path / "head.npz"
+    np.savez(bad, mean=np.zeros((10, 3)), faces=np.zeros((4, 3), np.int32))
+    expect_error(["model", "info", str(bad)], str(bad), "missing key 'U'")
+
+
+def test_a_model_that_does_not_exist(tmp_path: Path, synth_chain: Path):
+    v = synth_chain / "results/syn1/s1"
+    out = tmp_path / "fit"
+    args = ["stage1", "--mesh", str(v / "mesh/G.ply"), "--sfm", str(v / "sfm")]
+    args += ["--landmarks", str(v / "landmarks.json"), "--out-dir", str(out)]
+    expect_error(
+        [*args, "--model", str(tmp_path / "nosuch.npz")],
+        "nosuch.npz",
+        "model file not found",
+        absent=(out / "stage1.json",),
+    )
+
+
+def test_a_truncated_landmarks_file(tmp_path: Path, synth_chain: Path):
+    v = synth_chain / "results/syn1/s1"
+    bad = tmp_path / "landmarks.json"
+    text = (v / "landmarks.json").read_text()
+    bad.write_text(text[: len(text) // 2])
+    out = tmp_path / "fit"
+    args = ["stage1", "--mesh", str(v / "mesh/G.ply"), "--sfm", str(v / "sfm")]
+    expect_error(
+        [*args, "--landmarks", str(bad), "--out-dir", str(out)],
+        str(bad),
+        "not a readable JSON file",
+        absent=(out / "stage1.json", out / "S_front.ply"),
+    )
+
+
+def test_a_corrupt_mesh(tmp_path: Path, synth_chain: Path):
+    v = synth_chain / "results/syn1/s1"
+    bad = tmp_path / "G.ply"
+    bad.write_bytes((v / "mesh/G.ply").read_bytes()[:400])  # header and a few vertices
+    out = tmp_path / "silhouettes"
+    expect_error(
+        ["silhouettes", "--mesh", str(bad), "--sfm", str(v / "sfm"), "--out-dir", str(out)],
+        str(bad),
+        absent=(out,),
+    )
+
+
+def test_an_empty_raw_mesh(tmp_path: Path, synth_chain: Path):
+    bad = tmp_path / "mesh_raw.ply"
+    bad.write_bytes(b"")
+    out = tmp_path / "G.ply"
+    expect_error(["mesh", "--mesh-raw", str(bad), "--out", str(out)], str(bad), absent=(out,))
+
+
+def test_an_sfm_folder_without_a_model(tmp_path: Path, synth_chain: Path):
+    v = synth_chain / "results/syn1/s1"
+    empty = tmp_path / "sfm"
+    empty.mkdir()
+    out = tmp_path / "dense"
+    expect_error(
+        ["dense", "--frames", str(v / "frames"), "--sfm", str(empty), "--out-dir", str(out)],
+        str(empty),
+        absent=(out / "mesh_raw.ply", out / "summary.json"),
+    )
+
+
+def test_missing_poses_for_the_texture(tmp_path: Path, synth_chain: Path):
+    v = synth_chain / "results/syn1/s1"
+    out = tmp_path / "texture"
+    poses = tmp_path / "poses.json"
+    expect_error(
+        ["texture", "--mesh", str(v / "fit/S_final.ply"), "--poses", str(poses)]
+        + ["--frames", str(v / "frames"), "--out-dir", str(out)],
+        str(poses),
+        "file not found",
+        absent=(out,),
+    )
+
+
+def test_an_annotation_file_naming_a_missing_frame(tmp_path: Path, synth_chain: Path):
+    v = synth_chain / "results/syn1/s1"
+    ann = json.loads((synth_chain / "results/synth/syn1/s1/truth/annotations.json").read_text())
+    ann["measurements"][0]["source_index"] = 999
+    bad = tmp_path / "annotations.json"
+    bad.write_text(json.dumps(ann))
+    out = tmp_path / "metrics.json"
+    args = ["evaluate", "--fit-dir", str(v / "fit"), "--mesh", str(v / "mesh/G.ply")]
+    args += ["--sfm", str(v / "sfm"), "--landmarks", str(v / "landmarks.json")]
+    args += ["--frames-meta", str(v / "frames.json"), "--out", str(out)]
+    expect_error(
+        [*args, f"--annotations={bad}"],
+        str(bad),
+        "frame 999 is not in the video, which has 32 frames",
+        absent=(out,),
+    )
+
+
+# --- outputs -------------------------------------------------------------------
+
+
+def test_an_output_folder_that_cannot_be_written(tmp_path: Path):
+    src = write_video(tmp_path / "v.mp4", n=40)
+    blocker = tmp_path / "results"
+    blocker.write_text("a file where the results folder should be")
+    out = blocker / "s1" / "v1"
+    expect_error(
+        ["frames", "--input", str(src), "--out-dir", str(out), "--n-frames", "12"],
+        str(blocker),
+        "Not a directory",
+    )
+    assert blocker.read_text().startswith("a file")
