@@ -4,8 +4,8 @@ One workflow run of the small synthetic cohort is killed (SIGKILL, the whole
 process tree, as a power cut or the OOM killer would) part-way through every stage
 in turn, each time resumed with `--unlock` and `--rerun-incomplete`. Finished work
 inside a stage must be reused (COLMAP's database, depth maps, per-frame
-detections), and the final outputs must equal an uninterrupted run's. A second
-uninterrupted run must give the same outputs too.
+detections), and the final outputs must equal an uninterrupted run's. (A second
+uninterrupted run of the same video is compared in test_workflow.py.)
 """
 
 from __future__ import annotations
@@ -205,20 +205,6 @@ def test_resumed_outputs_equal_an_uninterrupted_run(resumed: Resumed, synth_chai
     assert diffs == []
     # the temporaries of the killed writes are gone: each rewrite removed its own
     assert list((resumed.workdir / "results").rglob(".*.tmp*")) == []
-
-
-def test_two_uninterrupted_runs_give_the_same_outputs(synth_chain: Path, tmp_path: Path):
-    w = write_synth_chain(tmp_path / "again")
-    proc = run_snakemake(w)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert compare(synth_chain / "results", w / "results") == []
-    # the comparison can fail: a changed mesh and a changed number are both found
-    g = w / VIDEO / "mesh/G.ply"
-    g.write_bytes(g.read_bytes()[:-4] + b"\x00\x00\x80\x3f")
-    m = w / VIDEO / "eval/metrics.json"
-    m.write_text(m.read_text().replace('"chamfer_mm": ', '"chamfer_mm": 1', 1))
-    found = {d.path for d in compare(synth_chain / "results", w / "results")}
-    assert found == {"syn1/s1/mesh/G.ply", "syn1/s1/eval/metrics.json"}
 
 
 def test_rerun_comparison_rules(tmp_path: Path):

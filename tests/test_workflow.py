@@ -12,6 +12,8 @@ import yaml
 from conftest import BIN, ROOT, run_snakemake, write_synth_chain
 from media import decode_index, write_video
 
+from headfit.reruns import compare
+
 
 def _cohort(workdir: Path, n_videos: int = 2, frames: int = 40) -> None:
     rows = ["subject\tvideo\tpath"]
@@ -176,10 +178,11 @@ def test_a_failed_video_is_listed_in_the_tables(workdir: Path):
     assert "Failed videos (1 of 1)" in (workdir / "results/tables/tables.md").read_text()
 
 
-def test_one_broken_video_does_not_stop_the_cohort(tmp_path: Path):
+def test_one_broken_video_does_not_stop_the_cohort(tmp_path: Path, synth_chain: Path):
     """A good and a broken video: the good one goes through every stage, the tables
     list the broken one with its reason, and the report (built from the finished
-    videos, as `make run` does after a failure) carries that table."""
+    videos, as `make run` does after a failure) carries that table. The good video's
+    outputs are those of an earlier run of it (identical reruns)."""
     w = write_synth_chain(tmp_path / "w")
     (w / "broken.mp4").write_bytes(b"\x00\x00\x00\x18ftypmp42" + b"\x00" * 500)
     sheet = w / "config" / "samples.tsv"
@@ -189,6 +192,8 @@ def test_one_broken_video_does_not_stop_the_cohort(tmp_path: Path):
     good = w / "results/syn1/s1"
     for out in ("eval/metrics.json", "overlays", "plots", "texture/summary.json"):
         assert (good / out).exists(), out
+    for part in ("syn1", "synth"):  # a second run: the same outputs (see headfit.reruns)
+        assert compare(synth_chain / "results" / part, w / "results" / part) == []
     fails = (w / "results/tables/failures.csv").read_text().splitlines()
     assert fails[0] == "video,reason" and len(fails) == 2
     assert (
