@@ -60,26 +60,24 @@ def _frames(tmp_path: Path, src: Path, n: int = 12) -> Path:
 # --- videos ------------------------------------------------------------------
 
 
-def test_an_all_black_video(tmp_path: Path):
-    src = _video(tmp_path / "black.mp4", lambda i: np.zeros((240, 320, 3), np.uint8))
+_STILL = cv2.GaussianBlur(
+    np.random.default_rng(0).integers(0, 255, (240, 320, 3), dtype=np.uint8), (5, 5), 0
+)
+CONTENT = {  # name: (every frame, the problem named)
+    "an all-black video": (np.zeros((240, 320, 3), np.uint8), "every sampled frame is blank"),
+    "a still image repeated": (_STILL, "every sampled frame shows the same picture"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CONTENT))
+def test_videos_with_nothing_to_reconstruct(tmp_path: Path, case: str):
+    frame, problem = CONTENT[case]
+    src = _video(tmp_path / "v.mp4", lambda i: frame)
     out = tmp_path / "out"
     expect_error(
         ["frames", "--input", str(src), "--out-dir", str(out)],
         str(src),
-        "every sampled frame is blank",
-        absent=(out / "frames.json", out / "frames"),
-    )
-
-
-def test_a_still_image_repeated(tmp_path: Path):
-    rng = np.random.default_rng(0)
-    still = cv2.GaussianBlur(rng.integers(0, 255, (240, 320, 3), dtype=np.uint8), (5, 5), 0)
-    src = _video(tmp_path / "still.mp4", lambda i: still)
-    out = tmp_path / "out"
-    expect_error(
-        ["frames", "--input", str(src), "--out-dir", str(out)],
-        str(src),
-        "the same picture",
+        problem,
         absent=(out / "frames.json", out / "frames"),
     )
 
