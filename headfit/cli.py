@@ -370,7 +370,13 @@ def cmd_plots(args: argparse.Namespace) -> None:
 def cmd_tables(args: argparse.Namespace) -> None:
     from headfit.tables import run
 
-    run(args.samples, args.results, args.out_dir, print_tables=args.print)
+    run(
+        args.samples,
+        args.results,
+        args.out_dir,
+        print_tables=args.print,
+        finished_sheet=args.finished_sheet,
+    )
 
 
 def cmd_diff_results(args: argparse.Namespace) -> None:
@@ -654,6 +660,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--results", type=Path, required=True, help="the results/ folder")
     p.add_argument("--out-dir", type=Path, required=True, help="results/tables")
     p.add_argument("--print", action="store_true", help="print the Markdown tables")
+    p.add_argument(
+        "--finished-sheet",
+        type=Path,
+        default=None,
+        help="also write the sheet of the videos whose every output exists (after a run)",
+    )
     p.set_defaults(func=cmd_tables)
 
     p = sub.add_parser(

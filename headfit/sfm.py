@@ -127,7 +127,54 @@ def extract(db_path: Path, frames_dir: Path, names: list[str], meta: dict, cfg: 
         extraction_options=ext,
         device=_device(),
     )
+    renumber_images(db_path)
     return len(todo)
+
+
+def renumber_images(db_path: Path) -> bool:
+    """Give the database's images (and their frames) ids in name order.
+
+    COLMAP's extractor numbers images in the order its threads finish them, which
+    changes from run to run; pairs, the mapper's choices and so the whole model
+    follow the ids. Renumbering before matching makes SfM with several threads give
+    the same model every time. Returns whether anything changed."""
+    import sqlite3
+
+    con = sqlite3.connect(db_path)
+    try:
+        rows = con.execute("SELECT image_id, name FROM images").fetchall()
+        new_id = {old: i for i, (old, _) in enumerate(sorted(rows, key=lambda r: r[1]), 1)}
+        if all(old == new for old, new in new_id.items()):
+            return False
+        if con.execute("SELECT COUNT(*) FROM matches").fetchone()[0]:
+            log.warning("features: image ids not in name order, but matches exist; kept")
+            return False
+        # one frame per image (one camera): its frame takes the image's new id
+        frame_of = dict(
+            con.execute("SELECT data_id, frame_id FROM frame_data WHERE sensor_type = 0")
+        )
+        new_frame = {frame_of[old]: new for old, new in new_id.items() if old in frame_of}
+        off = 1 + max([*new_id, *new_id.values(), *new_frame, 0])
+        with con:  # one transaction: a kill leaves the old numbering
+            for table, col, ids, where in (
+                ("images", "image_id", new_id, ""),
+                ("keypoints", "image_id", new_id, ""),
+                ("descriptors", "image_id", new_id, ""),
+                ("frame_data", "data_id", new_id, " AND sensor_type = 0"),
+                ("frames", "frame_id", new_frame, ""),
+                ("frame_data", "frame_id", new_frame, ""),
+            ):
+                for old, new in ids.items():
+                    con.execute(
+                        f"UPDATE {table} SET {col} = ? WHERE {col} = ?{where}", (new + off, old)
+                    )
+                con.execute(
+                    f"UPDATE {table} SET {col} = {col} - ? WHERE {col} >= ?{where}", (off, off)
+                )
+    finally:
+        con.close()
+    log.info("features: %d images renumbered in name order", len(rows))
+    return True
 
 
 def loop_pairs(names: list[str], every: int, overlap: int) -> list[tuple[str, str]]:

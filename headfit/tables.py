@@ -159,7 +159,8 @@ VIDEO_OUTPUTS = ("eval/metrics.json", "overlays", "plots", "texture")
 def write_finished_sheet(samples_sheet: Path | str, results: Path, out: Path) -> int:
     """The sample sheet's rows whose every output exists, as a sheet: after a failed
     video, the report is built from it (`make run` does), so it shows the videos that
-    finished and, in its tables, the failed ones with their reasons."""
+    finished and, in its tables, the failed ones with their reasons. Only meaningful
+    once the run has ended (other videos' jobs may still be writing before)."""
     lines = Path(samples_sheet).read_text().splitlines()
     rows = [ln for ln in lines if ln.strip() and not ln.startswith("#")]
     header = rows[0].split("\t")
@@ -175,8 +176,14 @@ def write_finished_sheet(samples_sheet: Path | str, results: Path, out: Path) ->
 
 
 def run(
-    samples_sheet: Path | str, results: Path | str, out_dir: Path | str, print_tables: bool = False
+    samples_sheet: Path | str,
+    results: Path | str,
+    out_dir: Path | str,
+    print_tables: bool = False,
+    finished_sheet: Path | str | None = None,
 ) -> dict[str, Any]:
+    """The cohort's tables into `out_dir`; `finished_sheet` (given by the workflow's
+    error handler, when every job has ended) also writes the sheet of finished videos."""
     from headfit.meshio import read_mesh
     from headfit.model import load_model
     from headfit.samples import load_samples
@@ -324,7 +331,8 @@ def run(
     )
     atomic.write_json(out_dir / "summary.json", record)
     atomic_text(out_dir / "tables.md", "\n".join(md))
-    write_finished_sheet(samples_sheet, results, out_dir / "finished_samples.tsv")
+    if finished_sheet is not None:
+        write_finished_sheet(samples_sheet, results, Path(finished_sheet))
     if print_tables:
         print("\n".join(md))
     log.info("tables: %d videos, %d failed -> %s", len(metrics), len(failures), out_dir)

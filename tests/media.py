@@ -16,10 +16,14 @@ CELL = 16
 
 
 def coded_frame(index: int, width: int = 320, height: int = 240) -> np.ndarray:
-    """BGR frame: grey background, a white marker in the top-left corner, and the
-    index as binary cells along the middle row."""
+    """BGR frame: grey background, a white marker in the top-left corner, the
+    index as binary cells along the middle row, and a bar in the lower quarter that
+    moves with the index (so frames differ as a moving camera's do)."""
     img = np.full((height, width, 3), 96, np.uint8)
     img[:CELL, :CELL] = 255  # orientation marker: top-left
+    bw, bh = width // 8, height // 8
+    x = (index * 11) % (width - bw)
+    img[3 * height // 4 : 3 * height // 4 + bh, x : x + bw] = 200
     y0 = height // 2 - CELL // 2
     for b in range(CODE_BITS):
         value = 255 if (index >> b) & 1 else 0

@@ -238,8 +238,9 @@ def test_exif_focal_reaches_the_sfm_initial_camera(tmp_path: Path):
 
     photos = tmp_path / "photos"
     photos.mkdir()
+    rng = np.random.default_rng(0)
     for i in range(3):
-        im = Image.fromarray(np.full((300, 400, 3), 40 * i, np.uint8))
+        im = Image.fromarray(rng.integers(0, 255, (300, 400, 3), dtype=np.uint8))
         exif = Image.Exif()
         exif.get_ifd(0x8769)[0xA405] = 27  # FocalLengthIn35mmFilm
         im.save(photos / f"p{i}.jpg", exif=exif)

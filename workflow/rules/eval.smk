@@ -105,6 +105,8 @@ rule tables:
 onerror:
     shell(
         f"mkdir -p {RESULTS}/logs; headfit tables --samples {config['samples']}"
-        f" --results {RESULTS} --out-dir {RESULTS}/tables > {RESULTS}/logs/tables.log 2>&1"
+        f" --results {RESULTS} --out-dir {RESULTS}/tables"
+        f" --finished-sheet {RESULTS}/tables/finished_samples.tsv"
+        f" > {RESULTS}/logs/tables.log 2>&1"
         " || true"
     )
