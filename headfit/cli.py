@@ -385,7 +385,7 @@ def cmd_diff_results(args: argparse.Namespace) -> None:
     for d in (args.a, args.b):
         if not d.is_dir():
             raise InputError(d, "not a results folder")
-    diffs = compare(args.a, args.b)
+    diffs = compare(args.a, args.b, rel_tol=args.rel_tol)
     for d in diffs:
         print(f"{d.path}: {d.what}")
     if diffs:
@@ -674,6 +674,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.add_argument("a", type=Path, help="a results/ folder")
     p.add_argument("b", type=Path, help="another results/ folder")
+    p.add_argument(
+        "--rel-tol",
+        type=float,
+        default=0.0,
+        help="relative difference allowed in JSON numbers (default 0: exact)",
+    )
     p.set_defaults(func=cmd_diff_results)
 
     return parser

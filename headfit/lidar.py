@@ -46,7 +46,6 @@ def lidar_surface(
 ) -> LidarSurface:
     import open3d as o3d
 
-    from headfit.mesh import MeshConfig, filter_mesh
     from headfit.realsense import read_recording
     from headfit.tsdf import fuse
 
@@ -68,6 +67,32 @@ def lidar_surface(
     # Frame-to-frame point-to-plane ICP, coarse to fine, started from the previous
     # step's motion (a capture moves smoothly): on the synthetic arc it drifts 4 mm
     # over 140 degrees, where RGB-D odometry lost the large steps.
+    # Open3D's ICP sums its normal equations over threads in a run-dependent order
+    # (and takes every core, whatever OMP_NUM_THREADS says): one thread makes the
+    # poses, and so the evaluation, the same in every run. The frames are small.
+    threads = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(1)
+    try:
+        poses = _track(rec, cloud, depth_max_m, path)
+    finally:
+        o3d.utility.set_max_threads(threads)
+    frames = (
+        (
+            np.where(rec.depth_m[i] < depth_max_m, rec.depth_m[i], 0),
+            np.asarray(rec.color[i], np.float32).mean(axis=2) / 255.0,
+            K,
+            poses[i],
+        )
+        for i in range(len(poses))
+    )
+    v, f = fuse(frames, voxel_m, 4.0, depth_max_m, min_weight)
+    return _head_part(v, f, poses, rec, K, roi_m, path)
+
+
+def _track(rec, cloud, depth_max_m: float, path) -> list[np.ndarray]:
+    """cam_from_world of every frame (the first frame's camera is the world)."""
+    import open3d as o3d
+
     poses = [np.eye(4)]
     delta = np.eye(4)
     prev = cloud(0)
@@ -85,16 +110,12 @@ def lidar_surface(
         delta = T
         poses.append(T @ poses[-1])  # T maps frame i-1's points into frame i
         prev = cur
-    frames = (
-        (
-            np.where(rec.depth_m[i] < depth_max_m, rec.depth_m[i], 0),
-            np.asarray(rec.color[i], np.float32).mean(axis=2) / 255.0,
-            K,
-            poses[i],
-        )
-        for i in range(len(poses))
-    )
-    v, f = fuse(frames, voxel_m, 4.0, depth_max_m, min_weight)
+    return poses
+
+
+def _head_part(v, f, poses, rec, K, roi_m: float, path) -> LidarSurface:
+    from headfit.mesh import MeshConfig, filter_mesh
+
     # The subject is where the cameras' axes converge (the recording orbits the
     # head): keep what lies within `roi_m` of it, then its largest component.
     R = np.array([p[:3, :3] for p in poses])

@@ -8,11 +8,11 @@ byte-identical files, with these exceptions, which this check knows about:
   resumed run reused (`features_extracted`, `depth_maps_computed`) are dropped, and absolute
   paths under either results folder's parent are compared relative to it (a run
   in another folder names its own inputs).
-- Numbers in JSON records agree to a relative 1e-9 (`REL_TOL`), not bit for bit:
-  the LiDAR evaluation registers the recording's frames with Open3D's ICP, whose
-  parallel reductions sum in a run-dependent order even on one thread; its poses
-  change by about 1e-14 between runs, which reaches the LiDAR Chamfer figures at
-  about 1e-12. Every mesh, image and table is compared byte for byte.
+- Numbers in JSON records are compared exactly by default. `rel_tol` (the CLI's
+  `--rel-tol`) allows a relative difference, for runs with other thread counts:
+  COLMAP's bundle adjustment and the dense stage sum in parallel, so a different
+  `--cores` moves their results at about 1e-8 relative. Meshes, images and tables
+  are always compared byte for byte.
 - Not compared: logs and Snakemake's benchmark files (wall times), COLMAP's
   `database.db` (SQLite page layout depends on the order of writes, not on their
   content: a resumed run writes the same rows in another order), and RealSense
@@ -32,7 +32,6 @@ from typing import Any
 # wall times, and how much of a stage's work this run did itself (a resumed run
 # reuses the killed run's features and depth maps)
 VOLATILE_KEYS = frozenset({"seconds", "timings", "features_extracted", "depth_maps_computed"})
-REL_TOL = 1e-9
 SKIP_DIRS = frozenset({"logs", "benchmarks", ".snakemake"})
 SKIP_SUFFIXES = (".log", ".benchmark.tsv", ".db", ".db3", ".bag", ".html")
 
@@ -71,40 +70,40 @@ def normalise(record: Any, anchor: str) -> Any:
     return record
 
 
-def same(a: Any, b: Any) -> bool:
-    """Equal JSON values, numbers to within REL_TOL."""
+def same(a: Any, b: Any, rel_tol: float = 0.0) -> bool:
+    """Equal JSON values, numbers to within `rel_tol` (relative)."""
     if isinstance(a, float) or isinstance(b, float):
         if isinstance(a, bool) or isinstance(b, bool):
             return a == b
         if not isinstance(a, int | float) or not isinstance(b, int | float):
             return False
-        return math.isclose(a, b, rel_tol=REL_TOL, abs_tol=0.0)
+        return a == b or math.isclose(a, b, rel_tol=rel_tol, abs_tol=0.0)
     if isinstance(a, dict) and isinstance(b, dict):
-        return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+        return a.keys() == b.keys() and all(same(a[k], b[k], rel_tol) for k in a)
     if isinstance(a, list) and isinstance(b, list):
-        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b, strict=True))
+        return len(a) == len(b) and all(same(x, y, rel_tol) for x, y in zip(a, b, strict=True))
     return type(a) is type(b) and a == b
 
 
-def _first_difference(a: Any, b: Any, where: str = "") -> str:
+def _first_difference(a: Any, b: Any, where: str = "", rel_tol: float = 0.0) -> str:
     if type(a) is not type(b):
         return f"{where or '/'}: {type(a).__name__} vs {type(b).__name__}"
     if isinstance(a, dict):
         for k in sorted(set(a) | set(b)):
             if k not in a or k not in b:
                 return f"{where}/{k}: only in {'the second' if k not in a else 'the first'}"
-            if not same(a[k], b[k]):
-                return _first_difference(a[k], b[k], f"{where}/{k}")
+            if not same(a[k], b[k], rel_tol):
+                return _first_difference(a[k], b[k], f"{where}/{k}", rel_tol)
     if isinstance(a, list):
         if len(a) != len(b):
             return f"{where}: {len(a)} vs {len(b)} items"
         for i, (x, y) in enumerate(zip(a, b, strict=True)):
-            if not same(x, y):
-                return _first_difference(x, y, f"{where}/{i}")
+            if not same(x, y, rel_tol):
+                return _first_difference(x, y, f"{where}/{i}", rel_tol)
     return f"{where or '/'}: {a!r} vs {b!r}"
 
 
-def compare(a: Path | str, b: Path | str) -> list[Difference]:
+def compare(a: Path | str, b: Path | str, rel_tol: float = 0.0) -> list[Difference]:
     """Every difference between the results folders `a` and `b` (empty: the same)."""
     a, b = Path(a).resolve(), Path(b).resolve()
     fa, fb = files(a), files(b)
@@ -120,8 +119,8 @@ def compare(a: Path | str, b: Path | str) -> list[Difference]:
             except ValueError as exc:
                 out.append(Difference(str(rel), f"not readable JSON ({exc})"))
                 continue
-            if not same(ja, jb):
-                out.append(Difference(str(rel), _first_difference(ja, jb)))
+            if not same(ja, jb, rel_tol):
+                out.append(Difference(str(rel), _first_difference(ja, jb, rel_tol=rel_tol)))
         elif pa.read_bytes() != pb.read_bytes():
             sa, sb = pa.stat().st_size, pb.stat().st_size
             out.append(Difference(str(rel), f"bytes differ ({sa} vs {sb} bytes)"))

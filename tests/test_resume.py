@@ -217,11 +217,12 @@ def test_rerun_comparison_rules(tmp_path: Path):
         (res / "v/m.json").write_text(json.dumps(record))
         (res / "v/t.csv").write_text("a,b\n1,2\n")
     a, b = tmp_path / "a/results", tmp_path / "b/results"
-    assert compare(a, b) == []  # wall time, run folder and a 1e-12 change
+    assert [d.path for d in compare(a, b)] == ["v/m.json"]  # exact by default
+    assert compare(a, b, rel_tol=1e-9) == []  # wall time, run folder, a 1e-12 change
     (b / "v/m.json").write_text((b / "v/m.json").read_text().replace("2.0000", "2.0001"))
     (b / "v/t.csv").write_text("a,b\n1,3\n")
     (b / "v/new.png").write_bytes(b"x")
-    diffs = {d.path: d.what for d in compare(a, b)}
+    diffs = {d.path: d.what for d in compare(a, b, rel_tol=1e-9)}
     assert diffs.keys() == {"v/m.json", "v/t.csv", "v/new.png"}
     assert diffs["v/m.json"].startswith("/value: 2.0 vs 2.0001")
     assert diffs["v/new.png"] == "only in the second"
