@@ -45,6 +45,11 @@ class SfmConfig:
     ba_global_ratio: float = 1.6  # incremental: global BA when the model grew by 60%
     min_registered_fraction: float = 0.5
     seed: int = 0
+    # Map (bundle adjustment) on one thread: Ceres sums over threads in a
+    # run-dependent order, so with several the model changes by about 1e-15 between
+    # runs, and a later threshold can turn that into a different G. Features and
+    # matching use all `threads` either way (they are deterministic).
+    deterministic: bool = True
     threads: int = 1
 
     def __post_init__(self) -> None:
@@ -249,11 +254,12 @@ def match(db_path: Path, names: list[str], cfg: SfmConfig, work: Path, mode: str
 def _map(db_path: Path, frames_dir: Path, out: Path, cfg: SfmConfig, mapper: str) -> dict:
     import pycolmap
 
+    threads = 1 if cfg.deterministic else cfg.threads
     if mapper == "global":
         opt = pycolmap.GlobalPipelineOptions()
-        opt.num_threads = cfg.threads
+        opt.num_threads = threads
         opt.random_seed = cfg.seed
-        opt.mapper.num_threads = cfg.threads
+        opt.mapper.num_threads = threads
         opt.mapper.random_seed = cfg.seed
         opt.mapper.rotation_averaging.random_seed = cfg.seed
         opt.mapper.global_positioning.random_seed = cfg.seed
@@ -263,9 +269,9 @@ def _map(db_path: Path, frames_dir: Path, out: Path, cfg: SfmConfig, mapper: str
             opt.mapper.bundle_adjustment.ceres.use_gpu = False
         return pycolmap.global_mapping(str(db_path), str(frames_dir), str(out), opt)
     opt = pycolmap.IncrementalPipelineOptions()
-    opt.num_threads = cfg.threads
+    opt.num_threads = threads
     opt.random_seed = cfg.seed
-    opt.mapper.num_threads = cfg.threads
+    opt.mapper.num_threads = threads
     opt.mapper.random_seed = cfg.seed
     opt.extract_colors = False  # re-reads every frame; nothing downstream uses the colours
     # A video's frames form a chain: global bundle adjustment less often than COLMAP's

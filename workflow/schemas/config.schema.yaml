@@ -188,6 +188,10 @@ properties:
         type: integer
         default: 0
         description: random seed of RANSAC and the mappers
+      deterministic:
+        type: boolean
+        default: true
+        description: map on one thread, so reruns give the same model (several threads are faster but change it at 1e-15, which later thresholds can amplify)
   dense:
     type: object
     default: {}
