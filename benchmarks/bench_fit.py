@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import frames_cmd, headfit, parser, run_timed, write  # noqa: E402
+from common import frames_cmd, headfit, parser, paths, run_timed, write  # noqa: E402
 
 
 def reconstruct(
@@ -45,65 +45,33 @@ def reconstruct(
             )
         )
     steps = [
-        (
-            "frames.json",
-            frames_cmd(video / "video.mp4", work, 250),
-        ),
+        ("frames.json", frames_cmd(video / "video.mp4", work, 250)),
         (
             "sfm/summary.json",
-            headfit(
-                "sfm",
-                "--frames",
-                str(work / "frames"),
-                "--out-dir",
-                str(work / "sfm"),
-                "--threads",
-                "2",
-            ),
+            headfit("sfm", *paths(work, frames="frames", out_dir="sfm"), "--threads", "2"),
         ),
         (
             "dense/mesh_raw.ply",
             headfit(
-                "dense",
-                "--frames",
-                str(work / "frames"),
-                "--sfm",
-                str(work / "sfm"),
-                "--out-dir",
-                str(work / "dense"),
-                "--threads",
-                "2",
+                "dense", *paths(work, frames="frames", sfm="sfm", out_dir="dense"), "--threads", "2"
             ),
         ),
         (
             "mesh/G.ply",
-            headfit(
-                "mesh",
-                "--mesh-raw",
-                str(work / "dense" / "mesh_raw.ply"),
-                "--out",
-                str(work / "mesh" / "G.ply"),
-            ),
+            headfit("mesh", *paths(work, mesh_raw="dense/mesh_raw.ply", out="mesh/G.ply")),
         ),
         (
             "silhouettes/silhouettes.json",
             headfit(
                 "silhouettes",
-                "--mesh",
-                str(work / "mesh" / "G.ply"),
-                "--sfm",
-                str(work / "sfm"),
-                "--out-dir",
-                str(work / "silhouettes"),
+                *paths(work, mesh="mesh/G.ply", sfm="sfm", out_dir="silhouettes"),
                 "--threads",
                 "2",
             ),
         ),
         (
             "landmarks.json",
-            headfit(
-                "landmarks", "--frames", str(work / "frames"), "--out", str(work / "landmarks.json")
-            ),
+            headfit("landmarks", *paths(work, frames="frames", out="landmarks.json")),
         ),
     ]
     for marker, cmd in steps:
@@ -115,63 +83,34 @@ def reconstruct(
 def fit_subject(work: Path, video: Path, options: list[str]) -> dict:
     fit_dir = work / "fit"
     common = ["--sfm", str(work / "sfm"), "--threads", "1", *options]
+    g = paths(work, mesh="mesh/G.ply")
     t1 = run_timed(
         headfit(
             "stage1",
-            "--mesh",
-            str(work / "mesh" / "G.ply"),
-            "--landmarks",
-            str(work / "landmarks.json"),
-            "--out-dir",
-            str(fit_dir),
+            *g,
+            *paths(work, landmarks="landmarks.json", out_dir="fit"),
             *common,
         )
     )
     ta = run_timed(
-        headfit(
-            "allpose",
-            "--stage1",
-            str(fit_dir / "stage1.json"),
-            "--out",
-            str(fit_dir / "allpose.json"),
-            *common,
-        )
+        headfit("allpose", *paths(fit_dir, stage1="stage1.json", out="allpose.json"), *common)
     )
     t2 = run_timed(
         headfit(
             "stage2",
-            "--mesh",
-            str(work / "mesh" / "G.ply"),
-            "--out-dir",
-            str(fit_dir),
-            "--stage1",
-            str(fit_dir / "stage1.json"),
-            "--allpose",
-            str(fit_dir / "allpose.json"),
-            "--silhouettes",
-            str(work / "silhouettes"),
+            *g,
+            *paths(fit_dir, out_dir=".", stage1="stage1.json", allpose="allpose.json"),
+            *paths(work, silhouettes="silhouettes"),
             *common,
         )
     )
     run_timed(
         headfit(
             "evaluate",
-            "--fit-dir",
-            str(fit_dir),
-            "--mesh",
-            str(work / "mesh" / "G.ply"),
-            "--sfm",
-            str(work / "sfm"),
-            "--landmarks",
-            str(work / "landmarks.json"),
-            "--frames-meta",
-            str(work / "frames.json"),
-            "--out",
-            str(fit_dir / "metrics.json"),
-            "--annotations",
-            str(video / "truth" / "annotations.json"),
-            "--ground-truth",
-            str(video),
+            *paths(fit_dir, fit_dir=".", out="metrics.json"),
+            *g,
+            *paths(work, sfm="sfm", landmarks="landmarks.json", frames_meta="frames.json"),
+            *paths(video, annotations="truth/annotations.json", ground_truth="."),
         )
     )
     m = json.loads((fit_dir / "metrics.json").read_text())["meshes"]

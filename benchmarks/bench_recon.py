@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import frames_cmd, headfit, parser, run_timed, write  # noqa: E402
+from common import frames_cmd, headfit, parser, paths, run_timed, write  # noqa: E402
 
 BUDDHA = Path(__file__).resolve().parents[2] / "shared" / "data" / "buddha"
 
@@ -26,31 +26,16 @@ def synthetic(cache: Path) -> dict:
     work = cache / "recon_seed1_run"
     shutil.rmtree(work, ignore_errors=True)
     run_timed(frames_cmd(video / "video.mp4", work, 250))
+    truth = paths(video, ground_truth=".")
     steps = {}
     steps["sfm"] = run_timed(
-        headfit(
-            "sfm",
-            "--frames",
-            str(work / "frames"),
-            "--out-dir",
-            str(work / "sfm"),
-            "--ground-truth",
-            str(video),
-            "--threads",
-            "2",
-        )
+        headfit("sfm", *paths(work, frames="frames", out_dir="sfm"), *truth, "--threads", "2")
     )
     steps["dense"] = run_timed(
         headfit(
             "dense",
-            "--frames",
-            str(work / "frames"),
-            "--sfm",
-            str(work / "sfm"),
-            "--out-dir",
-            str(work / "dense"),
-            "--ground-truth",
-            str(video),
+            *paths(work, frames="frames", sfm="sfm", out_dir="dense"),
+            *truth,
             "--threads",
             "2",
         )
@@ -58,27 +43,20 @@ def synthetic(cache: Path) -> dict:
     steps["mesh"] = run_timed(
         headfit(
             "mesh",
-            "--mesh-raw",
-            str(work / "dense" / "mesh_raw.ply"),
-            "--out",
-            str(work / "mesh" / "G.ply"),
-            "--sfm",
-            str(work / "sfm"),
-            "--frames-meta",
-            str(work / "frames.json"),
-            "--ground-truth",
-            str(video),
+            *paths(
+                work,
+                mesh_raw="dense/mesh_raw.ply",
+                out="mesh/G.ply",
+                sfm="sfm",
+                frames_meta="frames.json",
+            ),
+            *truth,
         )
     )
     steps["silhouettes"] = run_timed(
         headfit(
             "silhouettes",
-            "--mesh",
-            str(work / "mesh" / "G.ply"),
-            "--sfm",
-            str(work / "sfm"),
-            "--out-dir",
-            str(work / "silhouettes"),
+            *paths(work, mesh="mesh/G.ply", sfm="sfm", out_dir="silhouettes"),
             "--threads",
             "2",
         )
@@ -115,26 +93,11 @@ def buddha(cache: Path) -> dict:
         return {"skipped": f"{BUDDHA} not found"}
     work = cache / "buddha_run"
     shutil.rmtree(work, ignore_errors=True)
-    run_timed(
-        headfit(
-            "frames",
-            "--input",
-            str(BUDDHA / "images"),
-            "--out-dir",
-            str(work),
-            "--n-frames",
-            "67",
-            "--min-frames",
-            "10",
-        )
-    )
+    run_timed(frames_cmd(BUDDHA / "images", work, 67) + ["--min-frames", "10"])
     timing = run_timed(
         headfit(
             "sfm",
-            "--frames",
-            str(work / "frames"),
-            "--out-dir",
-            str(work / "sfm"),
+            *paths(work, frames="frames", out_dir="sfm"),
             "--threads",
             "2",
             "--max-image-size",

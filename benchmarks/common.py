@@ -83,3 +83,12 @@ def frames_cmd(source: Path, work: Path, n_frames: int) -> list[str]:
     return headfit(
         "frames", "--input", str(source), "--out-dir", str(work), "--n-frames", str(n_frames)
     )
+
+
+def paths(root: Path, **rel: str) -> list[str]:
+    """`--name root/rel` for each keyword (`out_dir` gives `--out-dir`): the file
+    options of a `headfit` command over one work folder."""
+    out = []
+    for name, path in rel.items():
+        out += [f"--{name.replace('_', '-')}", str(root / path)]
+    return out
