@@ -11,7 +11,7 @@ export OPENBLAS_NUM_THREADS ?= 1
 export MKL_NUM_THREADS ?= 1
 export PATH := $(abspath $(BIN)):$(PATH)
 
-.PHONY: all venv sysdeps run report test test-slow test-slurm lint bench clean
+.PHONY: all venv sysdeps run report test test-slow test-slurm lint bench bench-cohort clean
 
 all: run
 
@@ -65,6 +65,12 @@ lint: $(STAMP)
 	$(BIN)/ruff check headfit tests benchmarks
 	$(BIN)/snakefmt --check Snakefile workflow/rules
 	$(BIN)/snakemake --lint --cores 1
+
+# The paper's tables on the benchmark cohort (config/bench/: 10 videos at 250 frames
+# and 1080p; about two hours here), into results/bench_cohort/.
+bench-cohort: $(STAMP)
+	$(BIN)/snakemake --profile profiles/default --cores $(CORES) --configfile config/bench/config.yaml; \
+	  status=$$?; cat results/bench_cohort/tables/tables.md 2>/dev/null; exit $$status
 
 bench: $(STAMP)
 	@mkdir -p results/bench

@@ -1,7 +1,7 @@
 # headfit benchmark cohort: 5 synthetic subjects x 2 sessions, 250 frames at 1080p
 # (see workflow/schemas/config.schema.yaml for every key, its default and its range).
 samples: config/bench/samples.tsv
-results: results
+results: results/bench_cohort
 
 frames:
   n_frames: 250
