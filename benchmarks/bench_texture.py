@@ -20,24 +20,18 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_fit import fit_subject, reconstruct  # noqa: E402
-from common import headfit, parser, run_timed, write  # noqa: E402
+from common import headfit, parser, paths, run_timed, write  # noqa: E402
 
 
 def texture(work: Path, video: Path) -> dict:
     if not (work / "fit" / "poses.json").exists():
         fit_subject(work, video, [])
-    out = work / "texture"
+    fit = paths(work, mesh="fit/S_final.ply", poses="fit/poses.json")
     t = run_timed(
         headfit(
             "texture",
-            "--mesh",
-            str(work / "fit" / "S_final.ply"),
-            "--poses",
-            str(work / "fit" / "poses.json"),
-            "--frames",
-            str(work / "frames"),
-            "--out-dir",
-            str(out),
+            *fit,
+            *paths(work, frames="frames", g_mesh="mesh/G.ply", out_dir="texture"),
             "--threads",
             "2",
         )
@@ -45,20 +39,10 @@ def texture(work: Path, video: Path) -> dict:
     run_timed(
         headfit(
             "texture-truth",
-            "--texture-dir",
-            str(out),
-            "--mesh",
-            str(work / "fit" / "S_final.ply"),
-            "--poses",
-            str(work / "fit" / "poses.json"),
-            "--sfm",
-            str(work / "sfm"),
-            "--frames-meta",
-            str(work / "frames.json"),
-            "--ground-truth",
-            str(video),
-            "--out",
-            str(work / "texture_truth.json"),
+            *fit,
+            *paths(work, texture_dir="texture", sfm="sfm", frames_meta="frames.json"),
+            *paths(work, out="texture_truth.json"),
+            *paths(video, ground_truth="."),
         )
     )
     ev = json.loads((work / "texture_truth.json").read_text())

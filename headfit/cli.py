@@ -314,7 +314,7 @@ def cmd_texture(args: argparse.Namespace) -> None:
 
     cfg = _options(TextureConfig, args)
     _set_threads(cfg.threads)
-    run(args.mesh, args.poses, args.frames, args.out_dir, cfg)
+    run(args.mesh, args.poses, args.frames, args.out_dir, cfg, g_mesh=args.g_mesh)
 
 
 def cmd_texture_truth(args: argparse.Namespace) -> None:
@@ -595,6 +595,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--poses", type=Path, required=True, help="fit/poses.json")
     p.add_argument("--frames", type=Path, required=True)
     p.add_argument("--out-dir", type=Path, required=True, help="the texture/ folder")
+    p.add_argument(
+        "--g-mesh", type=Path, help="mesh/G.ply: colours where G crosses each texel's normal"
+    )
     _add_options(p, TextureConfig)
     p.set_defaults(func=cmd_texture)
 

@@ -1,12 +1,18 @@
 """`headfit texture`: the video's colour on S_final's fixed topology.
 
 Every registered frame of `poses.json` is projected onto S_final (model space, mm)
-with its pose and its COLMAP camera (lens distortion included). A texel takes a
-frame's colour where the frame sees it: facing the camera by more than `min_cos`
-and not hidden, judged against a depth map of S_final cast through the frame at
-`depth_scale` resolution. Each observation is weighted by cos^2 of the viewing
-angle, (d_ref / d)^2 for distance and the frame's sharpness (variance of the
-Laplacian relative to the video's median), and divided by the frame's exposure gain.
+with its pose and its COLMAP camera (lens distortion included). Each texel is a
+point of S_final's topology; it takes its colour where the dense mesh G (`--g-mesh`)
+crosses the texel's normal within `onto_g_mm`, else on S_final itself: the fit is
+smooth and a few mm off the real surface, so views of a point on S_final see
+slightly different skin (parallax) and blur it, while on G they agree. A texel
+takes a frame's colour where the frame sees it: facing the camera by more than
+`min_cos` and not hidden, judged against a depth map of S_final cast through the
+frame at `depth_scale` resolution. Each observation is weighted by cos^4 of the
+viewing angle, (d_ref / d)^2 for distance, the frame's sharpness (variance of the
+Laplacian relative to the video's median) and a weight that falls within
+`edge_margin` of S_final's outline in the frame (where a fitted surface a little
+larger than the head takes the background), and divided by the frame's exposure gain.
 
 Exposure gains (one per frame and channel) are solved first on a subsample of the
 texels, on half-size frames: alternately the texels' weighted mean over frames and
@@ -14,9 +20,14 @@ each frame's median ratio to it, normalised to a median gain of 1. This removes
 auto-exposure and white-balance drift.
 
 De-lighting (`delight: lambert`): the head stays still under the room's light, so
-its shading is a fixed function of the surface normal in model space. We fit
-albedo_c * (b + max(0, n . l)) / (1 + b) robustly to the blended subsample (one
-light direction l, an ambient share b, a colour per channel) and divide it out.
+its shading is a fixed function of the surface normal in model space, plus a fill
+light that comes from the camera side (indoors, the room behind the phone), so it
+goes with the cosine of the viewing angle. We fit
+albedo_c * (b + max(0, n . l) + f cos) / (1 + b + f) robustly to the blended
+subsample (one light direction l, an ambient share b, a fill share f, a colour
+per channel; cos is the texel's weighted mean viewing cosine, exact for a linear
+blend) and divide it out. On the benchmark the fill term took the error of the
+lightest skin from 13 to 8.5 levels.
 The fit assumes albedo does not vary with the normal at low frequency; a head whose
 hair covers only the top breaks that, which is why it can be switched off
 (`delight: none`) and why `texture_raw.png` (before de-lighting) is written too.
@@ -67,6 +78,8 @@ class TextureConfig:
     exposure: bool = True  # per-frame, per-channel gains
     delight: str = "lambert"  # or "none"
     gain_texel_step: int = 48  # subsample for the gains and the light fit
+    edge_margin: float = 0.006  # views nearer S_final's outline weigh less (frame widths)
+    onto_g_mm: float = 6.0  # colours from G along each texel's normal, this far at most
     scalp_map_size: int = 512
     scalp_map_max_deg: float = 90.0  # angular radius of the scalp map
     threads: int = 2
@@ -82,6 +95,10 @@ class TextureConfig:
             raise ConfigError("texture: min_cos must be in [0, 1)")
         if self.delight not in ("lambert", "none"):
             raise ConfigError(f"texture: delight must be 'lambert' or 'none', got {self.delight!r}")
+        if not 0 <= self.onto_g_mm <= 30:
+            raise ConfigError("texture: onto_g_mm must be in [0, 30]")
+        if not 0 <= self.edge_margin <= 0.1:
+            raise ConfigError("texture: edge_margin must be in [0, 0.1]")
         if not 10 <= self.scalp_map_max_deg <= 120:
             raise ConfigError("texture: scalp_map_max_deg must be in [10, 120]")
 
@@ -133,8 +150,10 @@ def load_poses(poses_json: Path | str) -> list[FramePose]:
 
 @dataclass
 class Surface:
-    """Points on S_final (model mm, float32) with unit normals and n . p, grouped
-    by the face they lie on (`face` sorted), so a frame can skip whole faces."""
+    """Points where texels take their colour (model mm, float32: on S_final, or
+    moved along its normal onto G) with S_final's unit normals there and n . p,
+    grouped by the face they lie on (`face` sorted), so a frame can skip whole
+    faces; `slack` (mm) is how far each point was moved off S_final."""
 
     points: np.ndarray
     normals: np.ndarray
@@ -143,6 +162,7 @@ class Surface:
     vertices: np.ndarray  # (V, 3) S_final
     vertex_normals: np.ndarray  # (V, 3)
     faces: np.ndarray  # (F, 3)
+    slack: np.ndarray  # (N,) mm
 
     @classmethod
     def of(
@@ -155,7 +175,24 @@ class Surface:
         p = np.ascontiguousarray(points, np.float32)
         n = np.ascontiguousarray(normals, np.float32)
         vn = vertex_normals(vertices, faces)
-        return cls(p, n, np.einsum("ij,ij->i", n, p), face, vertices, vn, faces)
+        slack = np.zeros(len(p), np.float32)
+        return cls(p, n, np.einsum("ij,ij->i", n, p), face, vertices, vn, faces, slack)
+
+    def moved(self, points: np.ndarray) -> Surface:
+        """The same texels taking their colour at `points` (model mm)."""
+        p = np.ascontiguousarray(points, np.float32)
+        slack = np.linalg.norm(p - self.points, axis=1).astype(np.float32)
+        n_dot_p = np.einsum("ij,ij->i", self.normals, p)
+        return Surface(
+            p,
+            self.normals,
+            n_dot_p,
+            self.face,
+            self.vertices,
+            self.vertex_normals,
+            self.faces,
+            slack,
+        )
 
     def subset(self, idx: np.ndarray) -> Surface:
         return Surface(
@@ -166,6 +203,7 @@ class Surface:
             self.vertices,
             self.vertex_normals,
             self.faces,
+            self.slack[idx],
         )
 
     def candidates(self, centre: np.ndarray, min_cos: float) -> np.ndarray:
@@ -256,9 +294,57 @@ def observe(
     # surface this slanted (capped: far behind is hidden however slanted).
     mm_per_px = d * (W / w / fp.camera.mean_focal_length())  # footprint is angular
     tan = np.sqrt(np.maximum(1 - cs * cs, 0)) / np.maximum(cs, 1e-3)
-    tol = np.minimum(1.0 + 1.5 * mm_per_px * tan, 15.0)
+    # A point moved onto G may lie that much behind S_final's depth.
+    slack = surf.slack[cand[keep]] / np.maximum(cs, 0.3)
+    tol = np.minimum(1.0 + 1.5 * mm_per_px * tan + slack, 15.0)
     vis = np.flatnonzero(inside & (~np.isfinite(hit) | (d <= hit + tol)))
     return cand[keep[vis]], px[vis], cs[vis], d[vis]
+
+
+def g_in_model(g_mesh: Path | str, poses_json: Path | str) -> tuple[np.ndarray, np.ndarray]:
+    """G's vertices in S_final's model space (mm) and its faces, through the fit's
+    model-to-SfM similarity in `poses.json`."""
+    rec = atomic.read_json(poses_json).get("model_to_sfm")
+    if not rec:
+        raise InputError(poses_json, "no model_to_sfm transform (needed to place G)")
+    M = np.asarray(rec["matrix"], np.float64)
+    v, f = read_mesh(g_mesh)
+    if not len(f):
+        raise InputError(g_mesh, "G has no faces")
+    return (v - M[:3, 3]) @ np.linalg.inv(M[:3, :3]).T, f
+
+
+def onto_g(
+    points: np.ndarray,
+    normals: np.ndarray,
+    g_vertices: np.ndarray,
+    g_faces: np.ndarray,
+    max_mm: float,
+    threads: int = 1,
+) -> np.ndarray:
+    """`points` (model mm) moved along their unit `normals` to the nearest crossing
+    of G (model mm) within `max_mm` either way; points with none stay. The fitted
+    head is smooth and a few mm off the real surface, so the views of a texel
+    placed on S_final see slightly different skin (parallax); G is where the
+    cameras agree."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene(nthreads=max(1, threads))
+    scene.add_triangles(
+        o3d.core.Tensor(g_vertices.astype(np.float32)), o3d.core.Tensor(g_faces.astype(np.uint32))
+    )
+    p = points.astype(np.float32)
+    n = normals.astype(np.float32)
+    best = np.full(len(p), np.inf, np.float32)
+    for sign in (1.0, -1.0):
+        rays = np.concatenate([p, sign * n], axis=1)
+        t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+        t = np.where(t <= max_mm, t, np.inf).astype(np.float32)
+        best = np.where(np.abs(t) < np.abs(best), sign * t, best)
+    hit = np.isfinite(best)
+    out = p.copy()
+    out[hit] += best[hit, None] * n[hit]
+    return out
 
 
 def sample(image: np.ndarray, px: np.ndarray, scale: float = 1.0) -> np.ndarray:
@@ -340,30 +426,45 @@ def light_direction(az: float, el: float) -> np.ndarray:
     return np.array([np.cos(el) * np.sin(az), np.sin(el), np.cos(el) * np.cos(az)])
 
 
-def shading(normals: np.ndarray, light: dict[str, Any]) -> np.ndarray:
-    """(N,) relative irradiance, 1 for a surface facing the key light: an ambient
-    share b plus a key light l, both fixed in model space (the head stays still in
-    the room). Floored: a surface in deep shadow would turn noise into albedo."""
+def shading(
+    normals: np.ndarray, light: dict[str, Any], view_cos: np.ndarray | float = 1.0
+) -> np.ndarray:
+    """(N,) relative irradiance, 1 for a surface facing the key light and seen
+    head-on: an ambient share b plus a key light l, both fixed in model space (the
+    head stays still in the room), plus a fill share f that comes from the camera
+    side and so goes with the cosine of the viewing angle (`view_cos`: the texel's
+    weighted mean over the frames blended; the blend is linear, so this is exact).
+    Floored: a surface in deep shadow would turn noise into albedo."""
     b = light["ambient_share"]
+    f = light.get("fill_share", 0.0)
     key = np.clip(normals @ np.asarray(light["direction"]), 0, None)
-    return np.maximum((b + key) / (1 + b), 0.05)
+    return np.maximum((b + key + f * view_cos) / (1 + b + f), 0.05)
 
 
-def fit_light(colour: np.ndarray, normals: np.ndarray) -> dict[str, Any]:
-    """Robust fit of colour = albedo * shading(n) over points (blended colour
-    (N, 3) in [0, 1], model-space unit normals) with one albedo for all: the
-    head's albedo is assumed not to vary with the normal, so what does is light."""
+def fit_light(
+    colour: np.ndarray, normals: np.ndarray, view_cos: np.ndarray | None = None
+) -> dict[str, Any]:
+    """Robust fit of colour = albedo * shading(n, view_cos) over points (blended
+    colour (N, 3) in [0, 1], model-space unit normals, mean viewing cosines) with
+    one albedo for all: the head's albedo is assumed not to vary with the normal,
+    so what does is light. Without `view_cos` there is no fill term."""
     from scipy.optimize import least_squares
 
-    if len(colour) > 6000:  # plenty for 6 parameters; keeps the fit to a second
+    if len(colour) > 6000:  # plenty for 7 parameters; keeps the fit to a second
         pick = np.linspace(0, len(colour) - 1, 6000).astype(int)
         colour, normals = colour[pick], normals[pick]
+        view_cos = None if view_cos is None else view_cos[pick]
+    with_fill = view_cos is not None
 
     def light_of(x: np.ndarray) -> dict[str, Any]:
-        return {"ambient_share": float(np.exp(x[3])), "direction": light_direction(x[4], x[5])}
+        light = {"ambient_share": float(np.exp(x[3])), "direction": light_direction(x[4], x[5])}
+        if with_fill:
+            light["fill_share"] = float(np.exp(x[6]))
+        return light
 
     def resid(x: np.ndarray) -> np.ndarray:
-        return (colour - x[:3][None, :] * shading(normals, light_of(x))[:, None]).ravel()
+        s = shading(normals, light_of(x), 1.0 if view_cos is None else view_cos)
+        return (colour - x[:3][None, :] * s[:, None]).ravel()
 
     base = np.median(colour, axis=0)
     best = None
@@ -371,6 +472,8 @@ def fit_light(colour: np.ndarray, normals: np.ndarray) -> dict[str, Any]:
     for az in np.radians([-120, 0, 120]):
         for el in np.radians([0, 50]):
             x0 = np.r_[base * 1.3, np.log(1.0), az, el]
+            if with_fill:
+                x0 = np.r_[x0, np.log(0.3)]
             r = least_squares(resid, x0, loss="soft_l1", f_scale=0.03, max_nfev=200)
             if best is None or r.cost < best.cost:
                 best = r
@@ -425,25 +528,51 @@ def _map(fn, strides: list[list[int]]) -> list:
     return out
 
 
+def edge_weight(D: np.ndarray, px: np.ndarray, width: int, margin: float) -> np.ndarray:
+    """(M,) weight in [0.05, 1] of views at pixels `px` (COLMAP convention) of a
+    frame `width` pixels wide whose depth map of S_final is `D`: it falls towards
+    S_final's outline in the frame, where a fitted surface slightly larger than the
+    head (ears, the crown in profile) takes the background's colour. `margin`:
+    the distance to the outline, as a fraction of the frame's width, beyond which
+    the weight is 1."""
+    if margin <= 0:
+        return np.ones(len(px))
+    h, w = D.shape
+    inside = np.isfinite(D).astype(np.uint8)
+    inside = cv2.copyMakeBorder(inside, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
+    dt = cv2.distanceTransform(inside, cv2.DIST_L2, 3)[1:-1, 1:-1]
+    d = remap_points(dt, px * (w / width) - 0.5, cv2.INTER_LINEAR)[:, 0]
+    return np.clip(d / (margin * w), 0.05, 1.0)
+
+
+def view_weight(cos: np.ndarray, dist: np.ndarray, d_ref: float, edge: np.ndarray) -> np.ndarray:
+    """Blending weight of views, before the frame's sharpness: cos^4 of the viewing
+    angle (the head-on view resolves the skin best and a misfit moves it least),
+    (d_ref / d)^2 for distance, and the outline weight."""
+    return cos**4 * (d_ref / dist) ** 2 * edge
+
+
 def _frames_seen(job: _BlendJob, ids: list[int], reduced: bool):
-    """(frame index, pose, visible points, pixels, cos, distance, image) for each of
-    the frames `ids` that sees any of the job's points."""
+    """(frame index, pose, visible points, pixels, cos, distance, outline weight,
+    image) for each of the frames `ids` that sees any of the job's points."""
     for i in ids:
         fp = job.fps[i]
-        vis, px, cos, dist = observe(fp, job.surf, job.depths[i], job.cfg)
+        D = job.depths[i]
+        vis, px, cos, dist = observe(fp, job.surf, D, job.cfg)
         if len(vis):
-            yield i, fp, vis, px, cos, dist, _read(job.frames_dir / fp.name, reduced)
+            ew = edge_weight(D, px, fp.camera.width, job.cfg.edge_margin)
+            yield i, fp, vis, px, cos, dist, ew, _read(job.frames_dir / fp.name, reduced)
 
 
 def _observe_sub(ids: list[int]) -> list[tuple]:
     """Pass 1 over frames `ids` on half-size frames: (frame, point indices, colours,
-    cos, distance, sharpness) per frame that sees any point."""
+    cos, distance, sharpness, outline weight) per frame that sees any point."""
     job = _BLEND_JOB
     assert job is not None
     out = []
-    for i, fp, vis, px, cos, dist, img in _frames_seen(job, ids, reduced=True):
+    for i, fp, vis, px, cos, dist, ew, img in _frames_seen(job, ids, reduced=True):
         scale = img.shape[1] / fp.camera.width
-        out.append((i, vis, sample(img, px, scale), cos, dist, sharpness(img, px, scale)))
+        out.append((i, vis, sample(img, px, scale), cos, dist, sharpness(img, px, scale), ew))
     return out
 
 
@@ -456,9 +585,9 @@ def _accumulate(ids: list[int]) -> tuple[np.ndarray, np.ndarray]:
     acc = np.zeros((4, n))  # colour, then cos (the weighted mean viewing cosine)
     W = np.zeros(n)
     views = np.zeros(n, np.int32)
-    for i, _, vis, px, cos, dist, img in _frames_seen(job, ids, reduced=False):
+    for i, _, vis, px, cos, dist, ew, img in _frames_seen(job, ids, reduced=False):
         rgb = sample(img, px) / job.gains[i]
-        w = cos**2 * (job.d_ref / dist) ** 2 * job.sharp_w[i]
+        w = view_weight(cos, dist, job.d_ref, ew) * job.sharp_w[i]
         W += np.bincount(vis, weights=w, minlength=n)
         for c in range(3):
             acc[c] += np.bincount(vis, weights=w * rgb[:, c], minlength=n)
@@ -516,8 +645,11 @@ def run(
     out_dir: Path | str,
     cfg: TextureConfig = TextureConfig(),
     model: MorphableModel | None = None,
+    g_mesh: Path | str | None = None,
 ) -> dict[str, Any]:
-    """Texture S_final (`mesh`: model space, mm) from the video's frames."""
+    """Texture S_final (`mesh`: model space, mm) from the video's frames, with
+    colours taken on the dense mesh G (`g_mesh`, SfM frame) where it lies within
+    `onto_g_mm` along the texel's normal."""
     from headfit import scalpmap
 
     t0 = time.perf_counter()
@@ -536,6 +668,12 @@ def run(
     order = np.argsort(grid.face.ravel()[tex_idx], kind="stable")
     tex_idx, points, normals = tex_idx[order], points[order], normals[order]
     surf = Surface.of(points, normals, grid.face.ravel()[tex_idx], verts, faces)
+    on_g = 0.0
+    if g_mesh is not None and cfg.onto_g_mm > 0:
+        gv, gf = g_in_model(g_mesh, poses_json)
+        moved = onto_g(surf.points, surf.normals, gv, gf, cfg.onto_g_mm, cfg.threads)
+        surf = surf.moved(moved)
+        on_g = float((surf.slack > 0).mean())
     fps = load_poses(poses_json)[:: cfg.frame_step]
     proj = Projector(verts, faces, cfg)
     t_setup = time.perf_counter() - t0
@@ -555,18 +693,18 @@ def run(
     if not obs:
         raise InputError(poses_json, "no frame sees S_final")
     sharp = np.zeros(len(fps))
-    for i, _, _, _, _, sh in obs:
+    for i, _, _, _, _, sh, _ in obs:
         sharp[i] = sh
     obs_i = [o[1] for o in obs]
     obs_f = [np.full(len(o[1]), o[0]) for o in obs]
     obs_rgb = [o[2] for o in obs]
-    obs_w = [o[3] ** 2 / o[4] ** 2 for o in obs]
     d_ref = float(np.median([np.median(o[4]) for o in obs]))
+    obs_w = [view_weight(o[3], o[4], d_ref, o[6]) for o in obs]
     sharp_w = np.clip(sharp / max(np.median(sharp[sharp > 0]), 1e-9), 0.2, 2.0)
     idx = np.concatenate(obs_i)
     fr = np.concatenate(obs_f)
     rgb = np.concatenate(obs_rgb)
-    w = np.concatenate(obs_w) * d_ref**2 * sharp_w[fr]
+    w = np.concatenate(obs_w) * sharp_w[fr]
     if cfg.exposure:
         gains, sub_colour = solve_gains(idx, fr, rgb, w, len(sub), len(fps))
     else:
@@ -575,7 +713,10 @@ def run(
     seen_sub = np.bincount(idx, minlength=len(sub)) > 0
     light = None
     if cfg.delight == "lambert":
-        light = fit_light(sub_colour[seen_sub], surf.normals[sub][seen_sub])
+        cos_all = np.concatenate([o[3] for o in obs])
+        sub_cos = _blend(idx, np.repeat(cos_all[:, None], 3, axis=1), w, len(sub))[:, 0]
+        n_sub = surf.normals[sub]
+        light = fit_light(sub_colour[seen_sub], n_sub[seen_sub], sub_cos[seen_sub])
     t_pass1 = time.perf_counter() - t0 - t_setup
 
     # Pass 2: every texel, full-size frames; frames split over threads by a fixed
@@ -595,7 +736,7 @@ def run(
     view_cos[seen] = acc[seen, 3] / W[seen]
     albedo = raw.copy()
     if light is not None:
-        albedo[seen] = raw[seen] / shading(surf.normals[seen], light)[:, None]
+        albedo[seen] = raw[seen] / shading(surf.normals[seen], light, view_cos[seen])[:, None]
     t_pass2 = time.perf_counter() - t0 - t_setup - t_pass1
 
     S = cfg.size
@@ -634,9 +775,14 @@ def run(
         "coverage_by_region": regions,
         "scalp_map_coverage": smap["coverage_fraction"],
         "views_per_texel_median": float(np.median(views[seen])) if seen.any() else 0.0,
+        "on_g_fraction": round(on_g, 4),
+        "on_g_offset_mm_median": round(float(np.median(surf.slack[surf.slack > 0])), 3)
+        if on_g
+        else None,
         "gains": {
             "min": np.round(gains.min(axis=0), 4).tolist(),
             "max": np.round(gains.max(axis=0), 4).tolist(),
+            "per_frame": np.round(gains, 4).tolist(),
         },
         "sharpness_weight": {"min": float(sharp_w.min()), "max": float(sharp_w.max())},
         "light": light,

@@ -18,7 +18,14 @@ from headfit.compare import run as compare
 from headfit.errors import InputError
 from headfit.geometry import Similarity
 from headfit.model import MorphableModel, load_model
-from headfit.texture import TextureConfig, fit_light, shading, solve_gains
+from headfit.texture import (
+    TextureConfig,
+    edge_weight,
+    fit_light,
+    onto_g,
+    shading,
+    solve_gains,
+)
 from headfit.texture import run as texture
 from headfit.texture_truth import evaluate
 from headfit.uv import texel_grid, uv_layout, xatlas_layout
@@ -137,7 +144,11 @@ def test_lesion_shows_at_its_place_and_unchanged_skin_does_not(visits, tmp_path)
     top = v["changes"][int(np.argmin(errs))]
     assert min(errs) <= 5.0, (errs, v["changes"])
     assert top["mean_difference_luma"] < -10  # the lesion is darker
-    assert 0.5 * np.pi * 15.0**2 < top["area_mm2"] < 1.5 * np.pi * 15.0**2
+    # about the right size: its edge is blurred by the 1.7 mm video pixel and the
+    # comparison's 2 mm smoothing, which widen a 64-level step by 2-4 mm at the
+    # 12-level threshold
+    radius = np.sqrt(top["area_mm2"] / np.pi)
+    assert 15.0 - 2.0 < radius < 15.0 + 4.0, top
     # outside the lesion the skin did not change: the difference is small
     d = np.load(tmp_path / "cmp" / "diff_s2.npz")
     model = load_model("open")
@@ -231,6 +242,52 @@ def test_gains_and_light_are_recovered():
     fit = fit_light(col, n)
     assert np.dot(fit["direction"], light["direction"]) > 0.999
     assert abs(fit["ambient_share"] - 0.8) < 0.02
+    # with a fill light at the camera: it goes with each point's viewing cosine
+    view_cos = rng.uniform(0.2, 1.0, len(n))
+    light = {"ambient_share": 0.9, "direction": [0.6, 0.64, 0.48], "fill_share": 0.5}
+    col = np.array([0.7, 0.5, 0.4]) * shading(n, light, view_cos)[:, None]
+    fit = fit_light(col, n, view_cos)
+    assert np.dot(fit["direction"], light["direction"]) > 0.999
+    assert abs(fit["ambient_share"] - 0.9) < 0.03 and abs(fit["fill_share"] - 0.5) < 0.03
+    # ignoring the fill leaves an error that the fill term removes
+    plain = fit_light(col, n)
+    err = np.abs(col / shading(n, plain)[:, None] - col / shading(n, fit, view_cos)[:, None])
+    assert err.max() > 0.05
+
+
+def test_colours_are_taken_on_g_along_the_normal():
+    import trimesh
+
+    s_final = trimesh.creation.icosphere(subdivisions=4, radius=100.0)
+    g = trimesh.creation.icosphere(subdivisions=5, radius=102.5)
+    # a hole in G (a textureless patch SfM did not reconstruct): around +z
+    keep = g.triangles_center[:, 2] < 80
+    gv, gf = g.vertices, g.faces[keep]
+    pts, fid = trimesh.sample.sample_surface_even(s_final, 2000, seed=0)
+    nrm = pts / np.linalg.norm(pts, axis=1, keepdims=True)
+    moved = onto_g(pts, nrm, gv, gf, max_mm=6.0)
+    r = np.linalg.norm(moved, axis=1)
+    hole = pts[:, 2] > 90
+    assert np.all(np.abs(r[~hole & (pts[:, 2] < 70)] - 102.5) < 0.1)  # moved out onto G
+    np.testing.assert_allclose(moved[hole], pts[hole], atol=1e-4)  # no G: stays
+    # beyond max_mm G is not taken
+    far = onto_g(pts, nrm, gv * 1.1, gf, max_mm=6.0)
+    np.testing.assert_allclose(far, pts, atol=1e-4)
+    # inwards too: G inside S_final
+    inner = onto_g(pts, nrm, gv * 0.95, gf, max_mm=6.0)
+    r = np.linalg.norm(inner, axis=1)
+    assert np.all(np.abs(r[pts[:, 2] < 70] - 102.5 * 0.95) < 0.1)
+
+
+def test_views_weigh_less_near_the_outline():
+    D = np.full((100, 200), np.inf, np.float32)
+    yy, xx = np.mgrid[:100, :200]
+    D[(yy - 50) ** 2 + (xx - 100) ** 2 < 40**2] = 500.0  # the head: a disc of radius 40
+    # frame 8x the depth map: 1600 px wide; margin 0.01 -> 2 depth pixels
+    px = np.array([[800.0, 400.0], [800.0 + 8 * 39.5, 400.0], [800.0 + 8 * 38, 400.0]])
+    w = edge_weight(D, px, 1600, 0.01)
+    assert w[0] == 1.0 and w[1] < 0.5 and 0.5 < w[2] <= 1.0
+    np.testing.assert_array_equal(edge_weight(D, px, 1600, 0.0), 1.0)
 
 
 def test_bad_inputs_name_the_file(visits, tmp_path):

@@ -7,6 +7,7 @@ rule texture:
         S_final=f"{VIDEO_DIR}/fit/S_final.ply",
         poses=f"{VIDEO_DIR}/fit/poses.json",
         frames=f"{VIDEO_DIR}/frames",
+        G=f"{VIDEO_DIR}/mesh/G.ply",
     output:
         directory(f"{VIDEO_DIR}/texture"),
     log:
@@ -25,7 +26,7 @@ rule texture:
         "texture: {wildcards.subject}/{wildcards.video}"
     shell:
         "headfit texture --mesh {input.S_final:q} --poses {input.poses:q}"
-        " --frames {input.frames:q} --out-dir {output:q} --threads {threads}"
+        " --frames {input.frames:q} --g-mesh {input.G:q} --out-dir {output:q} --threads {threads}"
         " {params.options} > {log:q} 2>&1"
 
 

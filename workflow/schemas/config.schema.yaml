@@ -446,11 +446,23 @@ properties:
         type: string
         enum: [lambert, none]
         default: lambert
-        description: divide out a fitted ambient + key light (none for heads with hair on top only)
+        description: divide out a fitted ambient + key light + camera-side fill (none for heads with hair on top only)
       gain_texel_step:
         type: integer
         minimum: 1
         default: 48
+      edge_margin:
+        type: number
+        minimum: 0
+        maximum: 0.1
+        default: 0.006
+        description: views weigh less within this distance of S_final's outline (fraction of the frame width)
+      onto_g_mm:
+        type: number
+        minimum: 0
+        maximum: 30
+        default: 6.0
+        description: take each texel's colour where G lies along its normal, at most this far (mm; 0 keeps S_final)
       scalp_map_size:
         type: integer
         minimum: 32
