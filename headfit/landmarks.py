@@ -45,6 +45,9 @@ class LandmarksConfig:
     min_frontal: int = 6  # fewer frontal frames than this is an error
     max_pnp_error: float = 0.12  # PnP reprojection RMS / inter-ocular distance
     jump_weight: float = 2.0  # subject tracking: cost per face-size of centre jump
+    # Frames the detector misses between two of the subject's detections at most
+    # this many frames apart get the predictor on the interpolated box (0: off).
+    track_gap: int = 3
     # Landmark backend: dlib's 68-point predictor, or a user-supplied FAN-style ONNX
     # model (input (1, 3, S, S) RGB, output (1, 68, h, w) heatmaps).
     backend: str = "dlib"
@@ -65,6 +68,8 @@ class LandmarksConfig:
             raise ConfigError("landmarks.detect_max_side must be at least 64")
         if self.min_frontal < 1:
             raise ConfigError("landmarks.min_frontal must be at least 1")
+        if not 0 <= self.track_gap <= 30:
+            raise ConfigError("landmarks.track_gap must be in [0, 30]")
 
 
 def _detector(kind: str):
@@ -176,11 +181,7 @@ def detect_candidates(
             int(round(rect.bottom() * s)),
         )
         box = [full.left(), full.top(), full.right(), full.bottom()]
-        if isinstance(predictor, OnnxLandmarks):
-            pts = predictor(rgb, box)
-        else:
-            shape = predictor(rgb, full)
-            pts = np.array([[p.x, p.y] for p in shape.parts()], dtype=np.float64) + 0.5
+        pts = predict_in_box(rgb, box, predictor)
         out.append(
             {
                 "box": box,
@@ -243,6 +244,58 @@ def choose_subject(candidates: list[list[dict[str, Any]]], jump_weight: float) -
         choice[frames[k]] = j
         j = int(back[k][j])
     return choice
+
+
+def gap_boxes(
+    candidates: list[list[dict[str, Any]]], choice: list[int | None], max_gap: int
+) -> dict[int, list[int]]:
+    """Boxes (full-frame px) for the frames without a face that lie between two
+    frames with the subject's face at most `max_gap` + 1 frames apart: the HOG
+    detector drops faces at some yaw and pitch combinations while the face is in
+    view, and the camera moves smoothly, so the box is interpolated linearly."""
+    have = [i for i, j in enumerate(choice) if j is not None]
+    out: dict[int, list[int]] = {}
+    for a, b in zip(have, have[1:], strict=False):
+        if not 1 < b - a <= max_gap + 1:
+            continue
+        ba = np.array(candidates[a][choice[a]]["box"], float)
+        bb = np.array(candidates[b][choice[b]]["box"], float)
+        for i in range(a + 1, b):
+            t = (i - a) / (b - a)
+            out[i] = [int(round(v)) for v in (1 - t) * ba + t * bb]
+    return out
+
+
+def box_from_points(faces: list[dict[str, Any]]):
+    """A function from 68 points to the box the detector draws around such a face,
+    learnt from this video's detections (median offset and scale of the box
+    relative to the points' non-jawline bounding box)."""
+    rel = []
+    for f in faces:
+        p = np.asarray(f["points"], float)[17:]
+        lo, hi = p.min(0), p.max(0)
+        c, size = (lo + hi) / 2, max(hi[0] - lo[0], 1.0)
+        b = np.asarray(f["box"], float)
+        rel.append(np.r_[(b[:2] - c) / size, (b[2:] - c) / size])
+    r = np.median(np.array(rel), axis=0)
+
+    def to_box(points: np.ndarray) -> list[int]:
+        p = points[17:]
+        lo, hi = p.min(0), p.max(0)
+        c, size = (lo + hi) / 2, max(hi[0] - lo[0], 1.0)
+        return [int(round(v)) for v in np.r_[c + r[:2] * size, c + r[2:] * size]]
+
+    return to_box
+
+
+def predict_in_box(rgb: np.ndarray, box: list[int], predictor) -> np.ndarray:
+    """The 68 points (+0.5 pixel-centre convention) of the face in `box`."""
+    import dlib
+
+    if isinstance(predictor, OnnxLandmarks):
+        return predictor(rgb, box)
+    shape = predictor(rgb, dlib.rectangle(*box))
+    return np.array([[p.x, p.y] for p in shape.parts()], dtype=np.float64) + 0.5
 
 
 def pnp_yaw(
@@ -315,6 +368,17 @@ def run(
             fh.write(json.dumps({"key": key, "candidates": cands}) + "\n")
             fh.flush()
     choice = choose_subject(candidates, cfg.jump_weight)
+    tracked = {}
+    gaps = gap_boxes(candidates, choice, cfg.track_gap)
+    if gaps:
+        to_box = box_from_points([candidates[i][j] for i, j in enumerate(choice) if j is not None])
+    for i, box in gaps.items():
+        rgb = cv2.cvtColor(cv2.imread(str(files[i]), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        pts = predict_in_box(rgb, box, predictor)
+        for _ in range(2):  # the box the detector would have drawn around these points
+            box = to_box(pts)
+            pts = predict_in_box(rgb, box, predictor)
+        tracked[i] = {"box": box, "score": None, "points": np.round(pts, 2).tolist()}
     model_lm = load_model("open").landmarks()
     records, frontal = [], []
     for i, (f, cands, j) in enumerate(zip(files, candidates, choice, strict=True)):
@@ -325,13 +389,18 @@ def run(
             "face": None,
             "frontal": False,
         }
-        if j is not None:
-            face = dict(cands[j])
+        face = dict(cands[j]) if j is not None else tracked.get(i)
+        if face is not None:
             yaw, err = pnp_yaw(np.array(face["points"]), model_lm, *sizes[i])
+            good = bool(np.isfinite(err) and err <= cfg.max_pnp_error)
+            if j is None and not good:
+                face = None  # a tracked box must hold a face as well as a detection does
+        if face is not None:
             face["yaw_deg"] = round(yaw, 2) if np.isfinite(yaw) else None
             face["pnp_error"] = round(err, 4) if np.isfinite(err) else None
+            face["tracked"] = j is None
             rec["face"] = face
-            rec["frontal"] = bool(np.isfinite(err) and err <= cfg.max_pnp_error)
+            rec["frontal"] = good
             if rec["frontal"]:
                 frontal.append(f.name)
         records.append(rec)
@@ -371,7 +440,10 @@ def run(
 
 def _cache_key(cfg: LandmarksConfig) -> dict[str, Any]:
     """The settings that change detections (JSON-normalised)."""
-    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+    key = dataclasses.asdict(cfg)
+    for later in ("min_frontal", "max_pnp_error", "jump_weight", "track_gap"):
+        key.pop(later)  # used after detection: changing them keeps the cache
+    return json.loads(json.dumps(key))
 
 
 def _read_cache(path: Path, cfg: LandmarksConfig) -> dict[str, list[dict[str, Any]]]:

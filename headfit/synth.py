@@ -187,7 +187,9 @@ class Subject:
     deformation: np.ndarray  # (V, 3) mm, out-of-span part
     skin: Material
     hair: Material | None
-    feature_mask: np.ndarray  # (H, W) uint8 frontal-plane paint: 1 brow, 2 lip, 3 eye white, 4 iris
+    feature_mask: (
+        np.ndarray
+    )  # (H, W) uint8 frontal-plane paint: 1 brow, 2 lip, 3 eye white, 4 iris, 5 lip line
     mask_origin: np.ndarray  # (2,) model x, y of mask pixel (0, 0), mm
     mask_mm_per_px: float
     face_front_z: float  # features are painted only where z exceeds this (mm)
@@ -253,25 +255,37 @@ def _feature_mask(
         return np.round(q * 16).astype(np.int32)  # cv2 shift=4 sub-pixel
 
     for brow in (lm[17:22], lm[22:27]):
-        # a brow is a band along dlib's brow points
-        top = brow + [0, 2.0, 0]
-        bottom = brow - [0, 2.5, 0]
+        # a brow is a band hanging from dlib's brow points: iBUG marks its upper edge
+        top = brow + [0, 1.25, 0]
+        bottom = brow - [0, 3.25, 0]
         poly = np.vstack([top, bottom[::-1]])
         cv2.fillPoly(mask, [px(poly)], 1, lineType=cv2.LINE_AA, shift=4)
     cv2.fillPoly(mask, [px(lm[48:60])], 2, lineType=cv2.LINE_8, shift=4)
+    # the dark line where the lips meet (the inner contour of a closed mouth)
+    line_px = max(1, int(round(1.2 / mm_per_px)))
+    cv2.polylines(mask, [px(lm[60:68])], True, 5, line_px, lineType=cv2.LINE_8, shift=4)
     for eye in (lm[36:42], lm[42:48]):
-        cv2.fillPoly(mask, [px(eye)], 3, lineType=cv2.LINE_8, shift=4)
+        white = np.zeros_like(mask)
+        cv2.fillPoly(white, [px(eye)], 1, lineType=cv2.LINE_8, shift=4)
+        mask[white > 0] = 3
+        # The iris spans the opening and the lids cover its top and bottom, as in a
+        # real eye; a small iris inside a wide white reads as a narrower eye.
         c = eye.mean(0)
-        r = np.linalg.norm(eye[0] - eye[3]) * 0.18
+        opening = 0.5 * (np.linalg.norm(eye[1] - eye[5]) + np.linalg.norm(eye[2] - eye[4]))
+        r = max(np.linalg.norm(eye[0] - eye[3]) * 0.18, 0.6 * opening)
+        iris = np.zeros_like(mask)
         cv2.circle(
-            mask,
+            iris,
             tuple(int(x) for x in px(c[None])[0]),
             int(r / mm_per_px * 16),
-            4,
+            1,
             -1,
             lineType=cv2.LINE_8,
             shift=4,
         )
+        mask[(iris > 0) & (white > 0)] = 4
+        # the lash line along the upper lid
+        cv2.polylines(mask, [px(eye[:4])], False, 4, line_px, lineType=cv2.LINE_8, shift=4)
     return mask, lo
 
 
@@ -346,8 +360,9 @@ def skin_colour(
     paint = {
         1: ([0.20, 0.14, 0.10], 0.55),
         2: ([0.62, 0.30, 0.30], 0.45),
-        3: ([0.45, 0.40, 0.38], 0.35),
+        3: ([0.80, 0.76, 0.72], 0.7),  # the white of the eye
         4: ([0.15, 0.11, 0.09], 0.6),
+        5: ([0.25, 0.10, 0.10], 0.6),
     }
     for k, (rgb, a) in paint.items():
         sel = feat == k

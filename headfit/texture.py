@@ -36,9 +36,10 @@ chart: albedo is reported relative to a surface lit head-on by the fitted light.
 
 Work is split over `threads` worker processes by a fixed stride of frames and the
 sums are added in stride order, so the result does not depend on scheduling.
-`frame_step` 2 (the default) uses every other registered frame: at 1080p it keeps
-a video under 30 s here, and on the benchmark its albedo error differs from all
-frames' by about 0.1 level.
+`frame_step` 2 (the default) uses every other registered frame, and at most
+`max_frames` (90) frames are used (a larger step where there are more), so a
+video's cost is bounded: on the benchmark (250 frames at 1080p, step 3) the albedo
+error differs from step 2's by 0.02-0.16 level.
 
 Outputs (`texture/`): texture.png (albedo, padded across seams), texture_raw.png,
 coverage.png (texels seen), head.obj + head.mtl (S_final with its UVs, model mm),
@@ -73,6 +74,7 @@ class TextureConfig:
     model: str = "open"
     size: int = 2048  # texture side, texels
     frame_step: int = 2  # every other registered frame (1: all of them)
+    max_frames: int = 90  # at most this many frames (a larger step); 0: no limit
     depth_scale: float = 0.125  # visibility depth map, relative to the frame
     min_cos: float = 0.01  # grazing views count (weight cos^2) where nothing better sees
     exposure: bool = True  # per-frame, per-channel gains
@@ -89,6 +91,8 @@ class TextureConfig:
             raise ConfigError(f"texture: size must be in [64, 8192], got {self.size}")
         if self.frame_step < 1:
             raise ConfigError("texture: frame_step must be at least 1")
+        if self.max_frames < 0:
+            raise ConfigError("texture: max_frames must be at least 0 (0: no limit)")
         if not 0.05 <= self.depth_scale <= 1:
             raise ConfigError("texture: depth_scale must be in [0.05, 1]")
         if not 0 <= self.min_cos < 1:
@@ -674,7 +678,11 @@ def run(
         moved = onto_g(surf.points, surf.normals, gv, gf, cfg.onto_g_mm, cfg.threads)
         surf = surf.moved(moved)
         on_g = float((surf.slack > 0).mean())
-    fps = load_poses(poses_json)[:: cfg.frame_step]
+    fps = load_poses(poses_json)
+    step = cfg.frame_step
+    if cfg.max_frames:
+        step = max(step, -(-len(fps) // cfg.max_frames))
+    fps = fps[::step]
     proj = Projector(verts, faces, cfg)
     t_setup = time.perf_counter() - t0
 
@@ -770,6 +778,7 @@ def run(
         "mesh": str(mesh),
         "frame": "model space of S_final, mm; texture v up (OBJ)",
         "frames_used": len(fps),
+        "frame_step_used": step,
         "texels": int(len(tex_idx)),
         "coverage": round(float(seen.mean()), 4),
         "coverage_by_region": regions,

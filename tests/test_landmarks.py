@@ -130,6 +130,58 @@ def test_resume_reuses_cached_detections(video: Path, tmp_path: Path, monkeypatc
     assert second["frames"] == first["frames"]
 
 
+def test_missed_frames_between_detections_are_tracked(video: Path, tmp_path: Path, monkeypatch):
+    """The detector drops a face between two detections: the predictor runs on the
+    interpolated box and finds the subject's landmarks there; a longer gap than
+    `track_gap` stays empty."""
+    first = json.loads(landmarks.run(video / "frames", tmp_path / "a.json").read_text())
+    with_face = [r["index"] for r in first["frames"] if r["face"] is not None]
+    # three consecutive detected frames inside a run of detections
+    runs = [i for i in with_face if {i - 2, i - 1, i + 1, i + 2} <= set(with_face)]
+    assert runs, with_face
+    miss = {runs[len(runs) // 2]}
+    real = landmarks.detect_candidates
+    calls = iter(range(1000))
+
+    def detect(*a, **k):
+        return [] if next(calls) in miss else real(*a, **k)
+
+    monkeypatch.setattr(landmarks, "detect_candidates", detect)
+    rec = json.loads(landmarks.run(video / "frames", tmp_path / "b.json").read_text())
+    i = next(iter(miss))
+    got = rec["frames"][i]
+    assert got["n_faces"] == 0 and got["face"]["tracked"] and got["frontal"]
+    truth = synth.load_truth(video / "synth")
+    gt = np.array(truth["landmarks"][i]["points"])
+    iod = np.linalg.norm(gt[36] - gt[45])
+    err = np.linalg.norm(np.array(got["face"]["points"]) - gt, axis=1)[NON_JAWLINE] / iod
+    assert np.sqrt(np.mean(err**2)) < 0.08
+    det = np.array(first["frames"][i]["face"]["points"])
+    assert np.abs(np.array(got["face"]["points"]) - det).max() < 0.1 * iod
+    assert got["file"] in rec["frontal"]
+    # the same miss with tracking off, and a gap longer than track_gap: no face
+    calls = iter(range(1000))
+    cfg = landmarks.LandmarksConfig(track_gap=0)
+    rec = json.loads(landmarks.run(video / "frames", tmp_path / "c.json", cfg).read_text())
+    assert rec["frames"][i]["face"] is None
+    j = runs[len(runs) // 2]
+    miss = {j - 1, j, j + 1}
+    calls = iter(range(1000))
+    cfg = landmarks.LandmarksConfig(track_gap=2)
+    rec = json.loads(landmarks.run(video / "frames", tmp_path / "d.json", cfg).read_text())
+    assert all(rec["frames"][k]["face"] is None for k in miss)
+
+
+def test_gap_boxes_interpolate_only_between_detections():
+    def face(x):
+        return [{"box": [x, 100, x + 200, 300], "score": 1.0, "points": []}]
+
+    cands = [face(0), [], [], face(30), [], [], [], [], face(100), []]
+    choice = [0, None, None, 0, None, None, None, None, 0, None]
+    boxes = landmarks.gap_boxes(cands, choice, 3)
+    assert boxes == {1: [10, 100, 210, 300], 2: [20, 100, 220, 300]}  # not 4-7, not 9
+
+
 def test_heatmap_decoding_is_sub_pixel():
     h, w = 32, 40
     yy, xx = np.mgrid[0:h, 0:w] + 0.5  # pixel centres

@@ -64,6 +64,12 @@ properties:
         minimum: 1
         default: 6
         description: fewer frontal frames than this fails the video
+      track_gap:
+        type: integer
+        minimum: 0
+        maximum: 30
+        default: 3
+        description: frames the detector misses between two detections at most this far apart get the predictor on the interpolated box (0 off)
       backend:
         type: string
         enum: [dlib, onnx]
@@ -426,6 +432,11 @@ properties:
         minimum: 1
         default: 2
         description: 'use every n-th registered frame (1: all)'
+      max_frames:
+        type: integer
+        minimum: 0
+        default: 90
+        description: at most this many frames are projected (a larger step where there are more; 0 no limit)
       depth_scale:
         type: number
         minimum: 0.05
