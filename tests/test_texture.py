@@ -279,6 +279,21 @@ def test_colours_are_taken_on_g_along_the_normal():
     assert np.all(np.abs(r[pts[:, 2] < 70] - 102.5 * 0.95) < 0.1)
 
 
+def test_g_without_faces_or_transform_is_an_error(tmp_path):
+    from headfit.meshio import write_ply
+    from headfit.texture import g_in_model
+
+    poses = tmp_path / "poses.json"
+    poses.write_text(json.dumps({"frames": {}}))
+    g = tmp_path / "G.ply"
+    write_ply(g, np.zeros((3, 3)), np.zeros((0, 3), np.int64))
+    with pytest.raises(InputError, match="no model_to_sfm transform"):
+        g_in_model(g, poses)
+    poses.write_text(json.dumps({"model_to_sfm": {"matrix": np.eye(4).tolist(), "scale": 1.0}}))
+    with pytest.raises(InputError, match=r"G\.ply: (mesh has no vertices|G has no faces)"):
+        g_in_model(g, poses)
+
+
 def test_views_weigh_less_near_the_outline():
     D = np.full((100, 200), np.inf, np.float32)
     yy, xx = np.mgrid[:100, :200]
