@@ -266,23 +266,26 @@ def gap_boxes(
     return out
 
 
+def _points_frame(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Centre and width (px) of the non-jawline points' bounding box."""
+    p = np.asarray(points, float)[17:]
+    lo, hi = p.min(0), p.max(0)
+    return (lo + hi) / 2, max(hi[0] - lo[0], 1.0)
+
+
 def box_from_points(faces: list[dict[str, Any]]):
     """A function from 68 points to the box the detector draws around such a face,
     learnt from this video's detections (median offset and scale of the box
     relative to the points' non-jawline bounding box)."""
     rel = []
     for f in faces:
-        p = np.asarray(f["points"], float)[17:]
-        lo, hi = p.min(0), p.max(0)
-        c, size = (lo + hi) / 2, max(hi[0] - lo[0], 1.0)
+        c, size = _points_frame(f["points"])
         b = np.asarray(f["box"], float)
         rel.append(np.r_[(b[:2] - c) / size, (b[2:] - c) / size])
     r = np.median(np.array(rel), axis=0)
 
     def to_box(points: np.ndarray) -> list[int]:
-        p = points[17:]
-        lo, hi = p.min(0), p.max(0)
-        c, size = (lo + hi) / 2, max(hi[0] - lo[0], 1.0)
+        c, size = _points_frame(points)
         return [int(round(v)) for v in np.r_[c + r[:2] * size, c + r[2:] * size]]
 
     return to_box
