@@ -104,6 +104,10 @@ def buddha(cache: Path) -> dict:
             "1368",
             "--max-num-features",
             "4096",
+            # photos: few and far apart, so features from the doubled frame (the
+            # finest octave) pay off; with first_octave 0, 66 of 67 registered
+            "--first-octave",
+            "-1",
         )
     )
     meta = json.loads((work / "frames.json").read_text())

@@ -31,7 +31,7 @@ synth:
 # suit 250 frames at 1080p; the demo's 80 frames at 960x540 use them as they are.
 sfm:
   max_image_size: 1024
-  max_num_features: 1024
+  max_num_features: 2048
   overlap: 10
   loop_every: 10
   mapper: incremental

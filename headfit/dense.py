@@ -191,12 +191,26 @@ def pick_sources(views: list[View], ref: int, roi: Roi, cfg: DenseConfig) -> lis
     return chosen[: cfg.n_src]
 
 
-def depth_range(view: View, points3d: dict[int, np.ndarray], roi: Roi) -> tuple[float, float]:
-    """Near and far depth for the sweep: the frame's sparse points inside the ROI,
-    or, without enough of them, the ROI sphere along the optical axis."""
+def depth_range(
+    view: View,
+    points3d: dict[int, np.ndarray],
+    roi: Roi,
+    roi_points: np.ndarray | None = None,
+) -> tuple[float, float]:
+    """Near and far depth for the sweep: the frame's sparse points inside the ROI;
+    without enough of them, every sparse point of the ROI (`roi_points`, (N, 3) SfM
+    space) that falls inside the frame, occluded or not; without those either, the
+    ROI sphere along the optical axis (a wide range: coarser planes)."""
     pts = np.array([points3d[i] for i in view.point_ids if i in points3d]).reshape(-1, 3)
     if len(pts):
         pts = pts[np.linalg.norm(pts - roi.centre, axis=1) < roi.radius]
+    if len(pts) < 20 and roi_points is not None and len(roi_points):
+        cam = roi_points @ view.R.T + view.t
+        z = np.maximum(cam[:, 2], 1e-9)
+        u = view.K[0, 0] * cam[:, 0] / z + view.K[0, 2]
+        v = view.K[1, 1] * cam[:, 1] / z + view.K[1, 2]
+        inside = (cam[:, 2] > 0) & (u >= 0) & (u < view.width) & (v >= 0) & (v < view.height)
+        pts = roi_points[inside]
     if len(pts) >= 20:
         z = (pts @ view.R.T + view.t)[:, 2]
         near, far = np.percentile(z, [1, 99])
@@ -395,6 +409,8 @@ def compute_depth_maps(
         raise HeadfitError(f"{frames_dir}: {len(views)} registered frames, dense needs 3")
     roi = region_of_interest(views, cfg.roi_radius)
     points3d = {int(i): np.asarray(p.xyz) for i, p in rec.points3D.items()}
+    xyz = np.array(list(points3d.values())).reshape(-1, 3)
+    roi_points = xyz[np.linalg.norm(xyz - roi.centre, axis=1) < roi.radius]
     refs = pick_references(len(views), cfg.n_refs)
     maps = undistort_maps(cam, views[0])  # one camera for the whole video
     cache: dict[int, np.ndarray] = {}
@@ -419,7 +435,7 @@ def compute_depth_maps(
         if not srcs:
             log.warning("dense: %s has no neighbour in range; skipped", views[r].name)
             return np.zeros((views[r].height, views[r].width), np.float32)
-        near, far = depth_range(views[r], points3d, roi)
+        near, far = depth_range(views[r], points3d, roi, roi_points)
         depth, ncc = plane_sweep(
             views[r], image(r), [(views[s], image(s)) for s in srcs], near, far, cfg
         )

@@ -1,10 +1,12 @@
 """The generic reconstruction G: `mesh_raw.ply` filtered with pymeshlab (the paper's 3.2).
 
 Keep the largest connected component (head, neck and torso are always the
-largest), remove faces with an edge longer than `max_edge_factor` times the median
-edge (TSDF bridges over holes and stray sheets), keep the largest component again
-(the removal can split it), smooth (`smooth_iterations` Laplacian steps). SfM space
-in, SfM space out.
+largest) with the patches that come within a few median edges of it (the top of
+the head, seen only at grazing angles, often comes out as such patches), remove
+faces with an edge longer than `max_edge_factor` times the median edge (TSDF
+bridges over holes and stray sheets), keep those components again (the removal
+can split them), close small holes, smooth (`smooth_iterations` Laplacian steps).
+SfM space in, SfM space out.
 """
 
 from __future__ import annotations
@@ -30,6 +32,10 @@ class MeshConfig:
     max_edge_factor: float = 4.0
     smooth_iterations: int = 5
     max_hole_edges: int = 60  # close holes with at most this many boundary edges (0: off)
+    # also keep components within this many median edges of the largest (0: the
+    # largest only, as in the paper) when they have at least `min_patch_faces` faces
+    patch_gap_edges: float = 4.0
+    min_patch_faces: int = 10
     min_faces: int = 2000  # a G with fewer faces is an error, not a head
 
     def __post_init__(self) -> None:
@@ -37,11 +43,53 @@ class MeshConfig:
             raise HeadfitError("mesh: max_edge_factor > 1, smooth_iterations >= 0, min_faces >= 1")
 
 
-def _keep_largest(ms) -> None:
-    # Components below 99.9% of the largest one's face count: all but the largest.
-    ms.compute_selection_by_small_disconnected_components_per_face(nbfaceratio=0.999)
-    ms.meshing_remove_selected_vertices_and_faces()
-    ms.meshing_remove_unreferenced_vertices()
+def head_components(
+    vertices: np.ndarray, faces: np.ndarray, max_gap: float, min_faces: int
+) -> np.ndarray:
+    """Mask (F,) of the faces to keep: the largest connected component, and the
+    smaller ones of at least `min_faces` faces that come within `max_gap` (the
+    vertices' unit) of it. The top of a head, seen only at grazing angles, often
+    comes out of the TSDF as patches a few mm off the main surface; floaters in the
+    room are far from it."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])
+    n = len(vertices)
+    _, label = connected_components(
+        coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)), directed=False
+    )
+    face_label = label[faces[:, 0]]
+    count = np.bincount(face_label)
+    # ties broken by the lowest label, so the choice does not depend on anything else
+    main = int(np.argmax(count))
+    keep = face_label == main
+    if max_gap <= 0:
+        return keep
+    tree = cKDTree(vertices[np.unique(faces[keep])])
+    for c in np.nonzero(count >= min_faces)[0]:
+        if c == main:
+            continue
+        sel = face_label == c
+        d, _ = tree.query(vertices[np.unique(faces[sel])], k=1, distance_upper_bound=max_gap)
+        if np.isfinite(d).any():
+            keep |= sel
+    return keep
+
+
+def _keep_head(ms, max_gap: float, min_faces: int) -> None:
+    """Replace the current mesh by its head components (`head_components`)."""
+    import pymeshlab
+
+    m = ms.current_mesh()
+    v, f = m.vertex_matrix(), m.face_matrix()
+    keep = head_components(v, f, max_gap, min_faces)
+    if keep.all():
+        return
+    used, f_new = np.unique(f[keep], return_inverse=True)
+    ms.clear()
+    ms.add_mesh(pymeshlab.Mesh(v[used], f_new.reshape(-1, 3).astype(np.int32)))
 
 
 def median_edge(vertices: np.ndarray, faces: np.ndarray) -> float:
@@ -52,7 +100,7 @@ def median_edge(vertices: np.ndarray, faces: np.ndarray) -> float:
 def filter_mesh(vertices: np.ndarray, faces: np.ndarray, cfg: MeshConfig):
     """(vertices, faces, stats) of G from a raw mesh (any frame and unit).
 
-    Order: largest component, long edges, largest component again, small holes,
+    Order: head components, long edges, head components again, small holes,
     smoothing."""
     import pymeshlab
 
@@ -61,7 +109,9 @@ def filter_mesh(vertices: np.ndarray, faces: np.ndarray, cfg: MeshConfig):
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int32)))
     ms.meshing_remove_duplicate_vertices()
-    _keep_largest(ms)
+    med = median_edge(ms.current_mesh().vertex_matrix(), ms.current_mesh().face_matrix())
+    gap = cfg.patch_gap_edges * med
+    _keep_head(ms, gap, cfg.min_patch_faces)
     m = ms.current_mesh()
     med = median_edge(m.vertex_matrix(), m.face_matrix())
     ms.compute_selection_by_edge_length(threshold=float(cfg.max_edge_factor * med))
@@ -70,7 +120,7 @@ def filter_mesh(vertices: np.ndarray, faces: np.ndarray, cfg: MeshConfig):
     ms.meshing_remove_unreferenced_vertices()
     if ms.current_mesh().face_number() == 0:
         raise HeadfitError("no face left after removing long edges")
-    _keep_largest(ms)
+    _keep_head(ms, gap, cfg.min_patch_faces)
     if cfg.max_hole_edges:
         # Small holes are where no depth map agreed (shadows, grazing views), not
         # openings of the head; the torso's cut and the neck stay open (larger).

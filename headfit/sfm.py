@@ -35,7 +35,13 @@ class SfmConfig:
     """Options of the sfm stage (config section `sfm`)."""
 
     max_image_size: int = 1024  # SIFT runs on frames downscaled to this long side (px)
-    max_num_features: int = 1024
+    max_num_features: int = 2048
+    # auto: COLMAP's SIFT on CUDA, OpenCV's on a CPU (about 4x faster than COLMAP's
+    # CPU SIFT for the same features); or colmap / opencv
+    features: str = "auto"
+    # A video of more frames maps every k-th frame only (k = ceil(frames / this); 0:
+    # all), and registers the frames between by tracking and PnP (sfm_track.py)
+    max_keyframes: int = 125
     first_octave: int = 0  # COLMAP default -1 doubles the image first: 4x the work
     focal_factor: float = 0.8  # initial focal = factor * long side, without metadata
     matching: str = "auto"  # auto: exhaustive for photo folders of <= 200, else sequential
@@ -53,6 +59,12 @@ class SfmConfig:
     threads: int = 1
 
     def __post_init__(self) -> None:
+        if self.features not in ("auto", "colmap", "opencv"):
+            raise HeadfitError(
+                f"sfm: features must be auto, colmap or opencv, not {self.features!r}"
+            )
+        if self.max_keyframes < 0:
+            raise HeadfitError("sfm: max_keyframes must be >= 0 (0: every frame)")
         if self.matching not in ("auto", "sequential", "exhaustive"):
             raise HeadfitError(
                 f"sfm: matching must be auto, sequential or exhaustive, not {self.matching!r}"
@@ -116,13 +128,38 @@ def extract(db_path: Path, frames_dir: Path, names: list[str], meta: dict, cfg: 
     reader.camera_params = _initial_camera(meta, cfg)
     if camera_ids:  # a resumed run: keep the one shared camera
         reader.existing_camera_id = camera_ids[0]
+    backend = feature_backend(cfg)
+    log.info("features: extracting %d of %d frames (%s SIFT)", len(todo), len(names), backend)
+    if backend == "opencv":
+        from headfit.sift import write_features
+
+        imported = {im.name for im in _read_images(db_path)}
+        new = [n for n in todo if n not in imported]
+        if new:
+            pycolmap.import_images(
+                str(db_path),
+                str(frames_dir),
+                camera_mode=pycolmap.CameraMode.SINGLE,
+                image_names=new,
+                options=reader,
+            )
+        renumber_images(db_path)
+        write_features(
+            db_path,
+            frames_dir,
+            todo,
+            cfg.max_image_size,
+            cfg.max_num_features,
+            cfg.first_octave,
+            cfg.threads,
+        )
+        return len(todo)
     ext = pycolmap.FeatureExtractionOptions()
     ext.max_image_size = cfg.max_image_size
     ext.num_threads = cfg.threads
     ext.use_gpu = bool(pycolmap.has_cuda)
     ext.sift.max_num_features = cfg.max_num_features
     ext.sift.first_octave = cfg.first_octave
-    log.info("features: extracting %d of %d frames", len(todo), len(names))
     pycolmap.extract_features(
         str(db_path),
         str(frames_dir),
@@ -134,6 +171,32 @@ def extract(db_path: Path, frames_dir: Path, names: list[str], meta: dict, cfg: 
     )
     renumber_images(db_path)
     return len(todo)
+
+
+def feature_backend(cfg: SfmConfig) -> str:
+    import pycolmap
+
+    if cfg.features != "auto":
+        return cfg.features
+    return "colmap" if pycolmap.has_cuda else "opencv"
+
+
+def _read_images(db_path: Path) -> list:
+    import pycolmap
+
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        return db.read_all_images()
+    finally:
+        db.close()
+
+
+def keyframes(names: list[str], cfg: SfmConfig, mode: str) -> list[str]:
+    """The frames the mapper sees: every k-th of a long video (photos: all)."""
+    if mode != "sequential" or cfg.max_keyframes <= 0 or len(names) <= cfg.max_keyframes:
+        return list(names)
+    step = math.ceil(len(names) / cfg.max_keyframes)
+    return names[::step]
 
 
 def renumber_images(db_path: Path) -> bool:
@@ -343,8 +406,17 @@ def run(
     db_path = out_dir / "database.db"
     timings: dict[str, float] = {}
 
+    mode = matching_mode(cfg, meta)
+    keys = keyframes(names, cfg, mode)
+    if len(keys) < len(names):
+        log.info(
+            "keyframes: %d of %d frames (every %d-th)",
+            len(keys),
+            len(names),
+            len(names) // len(keys),
+        )
     t0 = time.perf_counter()
-    n_new = extract(db_path, frames_dir, names, meta, cfg)
+    n_new = extract(db_path, frames_dir, keys, meta, cfg)
     timings["features_s"] = round(time.perf_counter() - t0, 2)
     n_kp = _keypoint_counts(db_path)
     if np.median(n_kp) < 50:
@@ -360,17 +432,34 @@ def run(
     with tempfile.TemporaryDirectory(prefix=".sfm.", suffix=".tmp", dir=out_dir) as tmp:
         work = Path(tmp)
         t0 = time.perf_counter()
-        mode = matching_mode(cfg, meta)
-        match(db_path, names, cfg, work, mode)
+        match(db_path, keys, cfg, work, mode)
         timings["matching_s"] = round(time.perf_counter() - t0, 2)
         if stop_after == "matches":
             return {"stopped_after": "matches", "features_extracted": n_new}
         t0 = time.perf_counter()
-        best, tried = reconstruct(db_path, frames_dir, len(names), cfg, work)
+        best, tried = reconstruct(db_path, frames_dir, len(keys), cfg, work)
         timings["mapping_s"] = round(time.perf_counter() - t0, 2)
         if best is None:
             raise HeadfitError(f"{name}: SfM registered no frames (no reconstruction)")
         rec, mapper, sizes = best
+        tracking = None
+        if len(keys) < len(names):
+            from headfit.sfm_track import TrackConfig, register_between
+
+            t0 = time.perf_counter()
+            tracking = register_between(
+                rec,
+                frames_dir,
+                names,
+                keys,
+                TrackConfig(work_max_side=cfg.max_image_size, seed=cfg.seed),
+            )
+            timings["tracking_s"] = round(time.perf_counter() - t0, 2)
+            log.info(
+                "tracking: registered %d of the %d frames between keyframes",
+                tracking["tracked"],
+                len(names) - len(keys),
+            )
         n_reg = rec.num_reg_images()
         fraction = n_reg / len(names)
         if len(sizes) > 1 and sizes[1] >= 3:
@@ -405,6 +494,9 @@ def run(
         "model_sizes": sizes,
         "mapper": mapper,
         "matching": mode,
+        "keyframes": len(keys),
+        "registered_by_tracking": tracking["tracked"] if tracking else 0,
+        "features": feature_backend(cfg),
         "mapping_attempts": tried,
         "points3d": rec.num_points3D(),
         "reprojection_error_px": round(float(errs.mean()), 4) if len(errs) else None,

@@ -77,6 +77,96 @@ def test_sfm_registers_every_frame_with_true_poses(video):
     assert (video["out"] / "sfm" / "model" / "images.bin").is_file()
 
 
+def test_sfm_registers_the_frames_between_keyframes_by_tracking(tmp_path):
+    """Map every other frame of a video 1.5 degrees per frame apart (the benchmark's
+    spacing), track into the others: every frame is registered, the tracked ones as
+    accurately as the keyframes, with their points as observations."""
+    from headfit.recon_truth import (
+        align_cameras,
+        camera_centres,
+        matched_cameras,
+        reconstruction_poses,
+    )
+
+    cfg = synth.SynthConfig(
+        seed=7, n_frames=40, width=640, height=360, azimuth_span_deg=60.0, workers=2
+    )
+    synth.run(cfg, tmp_path / "synth")
+    out = tmp_path / "video"
+    r = run_cli(
+        "frames",
+        "--input",
+        str(tmp_path / "synth" / "video.mp4"),
+        "--out-dir",
+        str(out),
+        "--n-frames",
+        "40",
+    )
+    assert r.returncode == 0, r.stderr
+    scfg = sfm.SfmConfig(max_image_size=640, threads=2, max_keyframes=20)
+    s = sfm.run(out / "frames", out / "sfm", scfg, ground_truth=tmp_path / "synth")
+    assert s["keyframes"] == 20 and s["registered_by_tracking"] == 20
+    assert s["registered"] == 40
+    assert s["truth"]["centre_error_median_rel"] <= 0.01
+    assert s["truth"]["rotation_error_median_deg"] <= 0.5
+    rec = sfm.load_model(out / "sfm")
+    names, est, ref = matched_cameras(
+        reconstruction_poses(rec),
+        read_json(out / "frames.json"),
+        synth.load_truth(tmp_path / "synth"),
+    )
+    sim, all_err = align_cameras(est, ref)
+    err = np.linalg.norm(sim.apply(camera_centres(est)) - camera_centres(ref), axis=1)
+    tracked = np.array([int(n[:4]) % 2 == 1 for n in names])
+    assert tracked.sum() == 20
+    assert np.median(err[tracked]) <= 0.01 * all_err["orbit_radius_mm"]
+    assert err[tracked].max() <= 3 * max(err[~tracked].max(), 1.0)
+    # a tracked frame's points are observations of the model's 3D points
+    im = rec.find_image_with_name("0001.jpg")
+    obs = [p for p in im.points2D if p.has_point3D()]
+    assert len(obs) >= 40
+    cam = rec.cameras[im.camera_id]
+    xyz = np.array([rec.points3D[p.point3D_id].xyz for p in obs])
+    uv = cam.img_from_cam(
+        xyz @ im.cam_from_world().rotation.matrix().T + im.cam_from_world().translation
+    )
+    assert np.median(np.linalg.norm(uv - np.array([p.xy for p in obs]), axis=1)) < 1.5
+    assert any(te.image_id == im.image_id for te in rec.points3D[obs[0].point3D_id].track.elements)
+    # the database holds the keyframes only
+    db = pycolmap.Database.open(str(out / "sfm" / "database.db"))
+    assert db.num_images() == 20
+    db.close()
+
+
+def test_opencv_sift_follows_colmaps_pixel_convention(tmp_path):
+    """Keypoints in frame pixels with centres at +0.5: the same texture at twice the
+    size, shrunk back for SIFT, gives keypoints at twice the coordinates; descriptors
+    are RootSIFT bytes of norm 512."""
+    from headfit.sift import sift_features
+
+    rng = np.random.default_rng(3)
+    small = cv2.GaussianBlur(rng.uniform(0, 255, (240, 320)).astype(np.float32), (0, 0), 2.0)
+    small = cv2.normalize(small, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    big = cv2.resize(small, (640, 480), interpolation=cv2.INTER_CUBIC)
+    cv2.imwrite(str(tmp_path / "small.png"), small)
+    cv2.imwrite(str(tmp_path / "big.png"), big)
+    kp1, d1 = sift_features(tmp_path / "small.png", 320, 500)
+    kp2, d2 = sift_features(tmp_path / "big.png", 320, 500)
+    assert 100 <= len(kp1) <= 500 and kp1.dtype == np.float32 and d1.dtype == np.uint8
+    norm = np.linalg.norm(d1.astype(float), axis=1)
+    assert np.all(np.abs(norm - 512) < 12)
+    m = cv2.BFMatcher(cv2.NORM_L2, crossCheck=True).match(
+        d1.astype(np.float32), d2.astype(np.float32)
+    )
+    a = np.array([kp1[x.queryIdx, :2] for x in m])
+    b = np.array([kp2[x.trainIdx, :2] for x in m])
+    good = np.linalg.norm(b - 2 * a, axis=1) < 2
+    assert good.mean() > 0.8
+    assert np.abs(np.median(b[good] - 2 * a[good], axis=0)).max() < 0.1
+    # keypoints come out at full size even when SIFT ran on the shrunk frame
+    assert kp2[:, 0].max() > 400
+
+
 def test_sfm_resumes_from_the_database(video, tmp_path):
     """A run stopped after features (as a kill would) is resumed without re-extracting
     (the full resumed run is the `video` fixture's own path through the same code)."""
@@ -179,6 +269,29 @@ def test_mesh_keeps_the_largest_component_and_drops_long_edges():
     assert np.linalg.norm(gv, axis=1).max() < 101
     with pytest.raises(HeadfitError, match="no faces"):
         mesh.filter_mesh(v, np.zeros((0, 3), int), mesh.MeshConfig())
+
+
+def test_mesh_keeps_patches_near_the_head_and_drops_far_ones():
+    import trimesh
+
+    big = trimesh.creation.icosphere(subdivisions=4, radius=100.0)
+    edge = mesh.median_edge(big.vertices, big.faces)
+    near = trimesh.creation.icosphere(subdivisions=2, radius=10.0)
+    near.vertices += [0, 100.0 + 10 + 2 * edge, 0]  # 2 median edges above the top
+    far = trimesh.creation.icosphere(subdivisions=2, radius=10.0)
+    far.vertices += [0, 100.0 + 10 + 8 * edge, 0]
+    parts = [big, near, far]
+    offs = np.cumsum([0] + [len(p.vertices) for p in parts])
+    v = np.vstack([p.vertices for p in parts])
+    f = np.vstack([p.faces + o for p, o in zip(parts, offs, strict=False)])
+    keep = mesh.head_components(v, f, 4 * edge, 10)
+    assert keep.sum() == len(big.faces) + len(near.faces)
+    assert not keep[-len(far.faces) :].any()
+    assert mesh.head_components(v, f, 0.0, 10).sum() == len(big.faces)
+    gv, gf, _ = mesh.filter_mesh(v, f, mesh.MeshConfig(smooth_iterations=0))
+    assert len(gf) == len(big.faces) + len(near.faces)
+    gv, gf, _ = mesh.filter_mesh(v, f, mesh.MeshConfig(smooth_iterations=0, patch_gap_edges=0))
+    assert len(gf) == len(big.faces)
 
 
 def test_mesh_rejects_a_tiny_g(tmp_path):

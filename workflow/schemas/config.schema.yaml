@@ -146,8 +146,18 @@ properties:
         minimum: 0
       max_num_features:
         type: integer
-        default: 1024
+        default: 2048
         description: SIFT features per frame
+        minimum: 0
+      features:
+        type: string
+        enum: [auto, colmap, opencv]
+        default: auto
+        description: "SIFT implementation: auto is COLMAP's on CUDA, OpenCV's on a CPU (about 4x faster than COLMAP's CPU SIFT)"
+      max_keyframes:
+        type: integer
+        default: 125
+        description: "a longer video maps every k-th frame (k = ceil(frames / this)) and registers the others by tracking and PnP (0: map every frame)"
         minimum: 0
       first_octave:
         type: integer
@@ -318,6 +328,16 @@ properties:
         default: 60
         description: 'close holes with at most this many edges (0: off)'
         minimum: 0
+      patch_gap_edges:
+        type: number
+        default: 4.0
+        description: "also keep components within this many median edges of the largest (0: the largest only, as in the paper)"
+        minimum: 0
+      min_patch_faces:
+        type: integer
+        default: 10
+        description: smallest component kept near the largest one (faces)
+        minimum: 1
       min_faces:
         type: integer
         default: 2000
