@@ -174,7 +174,10 @@ class MaterialTable:
         v = np.floor(b * inv).astype(np.int32) & mask
         c = 1 + self.contrast[gid] * self.tex[gid, v, u]
         st = self.stripes[gid]
-        c *= 1 + st * np.sign(np.sin((2 * np.pi) * p[:, 1] / self.period[gid]))
+        s = np.flatnonzero(st)  # the sine only where a material has stripes
+        if len(s):
+            gs = gid[s]
+            c[s] *= 1 + st[s] * np.sign(np.sin((2 * np.pi) * p[s, 1] / self.period[gs]))
         return self.base[gid] * c[:, None]
 
 
@@ -189,7 +192,8 @@ class Subject:
     hair: Material | None
     feature_mask: (
         np.ndarray
-    )  # (H, W) uint8 frontal-plane paint: 1 brow, 2 lip, 3 eye white, 4 iris, 5 lip line
+    )  # (H, W) uint8 frontal-plane paint: 1 brow, 2 lip, 3 eye white, 4 iris, 5 lip line,
+    # 6 nostril
     mask_origin: np.ndarray  # (2,) model x, y of mask pixel (0, 0), mm
     mask_mm_per_px: float
     face_front_z: float  # features are painted only where z exceeds this (mm)
@@ -244,7 +248,7 @@ def out_of_span(
 def _feature_mask(
     model: MorphableModel, lm: np.ndarray, mm_per_px: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Paint brows, lips and eyes in the frontal (x, y) plane of model space."""
+    """Paint brows, lips, eyes and nostrils in the frontal (x, y) plane of model space."""
     lo = lm[:, :2].min(0) - 30
     hi = lm[:, :2].max(0) + 30
     size = np.ceil((hi - lo) / mm_per_px).astype(int)
@@ -261,6 +265,16 @@ def _feature_mask(
         poly = np.vstack([top, bottom[::-1]])
         cv2.fillPoly(mask, [px(poly)], 1, lineType=cv2.LINE_AA, shift=4)
     cv2.fillPoly(mask, [px(lm[48:60])], 2, lineType=cv2.LINE_8, shift=4)
+    # The nostrils: dark, just above the nose's base (points 31-35). Without them the
+    # HOG detector lost the face in views from more than about 12 degrees above it.
+    for a in (31, 35):
+        c = 0.6 * lm[a] + 0.4 * lm[33] + [0, 1.2, 0]
+        axes = (
+            int(0.35 * np.linalg.norm(lm[a, :2] - lm[33, :2]) / mm_per_px * 16),
+            int(1.3 / mm_per_px * 16),
+        )
+        centre = tuple(int(x) for x in px(c[None])[0])
+        cv2.ellipse(mask, centre, axes, 0, 0, 360, 6, -1, lineType=cv2.LINE_8, shift=4)
     # the dark line where the lips meet (the inner contour of a closed mouth)
     line_px = max(1, int(round(1.2 / mm_per_px)))
     cv2.polylines(mask, [px(lm[60:68])], True, 5, line_px, lineType=cv2.LINE_8, shift=4)
@@ -363,6 +377,7 @@ def skin_colour(
         3: ([0.80, 0.76, 0.72], 0.7),  # the white of the eye
         4: ([0.15, 0.11, 0.09], 0.6),
         5: ([0.25, 0.10, 0.10], 0.6),
+        6: ([0.12, 0.07, 0.06], 0.7),  # nostrils
     }
     for k, (rgb, a) in paint.items():
         sel = feat == k
