@@ -1,7 +1,8 @@
 """Dense reconstruction: depth maps, their consistency filter, TSDF fusion into a mesh.
 
-Depth maps come from our own CPU multi-view plane sweep (PyPI pycolmap has no
-CUDA, so COLMAP's PatchMatch is unavailable here; a CUDA back-end is open work).
+Depth maps come from COLMAP's PatchMatch stereo when pycolmap has CUDA
+(pycolmap-cuda12; `dense_cuda.py`), otherwise from our own CPU multi-view plane
+sweep (PyPI's pycolmap has no CUDA).
 
 CPU plane sweep, per reference frame:
 1. undistort the frame to a pinhole image of `work_max_side` px (area-downscaled);
@@ -49,7 +50,7 @@ log = get_logger()
 class DenseConfig:
     """Options of the dense stage (config section `dense`)."""
 
-    backend: str = "auto"  # auto = cpu in this version; cuda (PatchMatch) is not wired in yet
+    backend: str = "auto"  # auto: cuda (COLMAP's PatchMatch) when pycolmap has CUDA, else cpu
     work_max_side: int = 640  # depth maps at this long side (px)
     n_refs: int = 60  # reference frames (evenly spaced over the registered ones)
     n_src: int = 4  # neighbour frames per reference
@@ -481,20 +482,23 @@ def run(
 
     frames_dir, sfm_dir, out_dir = Path(frames_dir), Path(sfm_dir), Path(out_dir)
     rec = load_model(sfm_dir)
-    backend = "cpu" if cfg.backend == "auto" else cfg.backend
-    if backend == "cuda":
-        # COLMAP's PatchMatch needs pycolmap built with CUDA; wiring it in is open work
-        # (see the README's limits), so say so rather than silently use the CPU.
-        raise HeadfitError(
-            "dense: backend 'cuda' (COLMAP PatchMatch) is not available in this version; "
-            f"pycolmap has CUDA: {pycolmap.has_cuda}. Use backend 'cpu' or 'auto'"
-        )
+    backend = cfg.backend
+    if backend == "auto":
+        backend = "cuda" if pycolmap.has_cuda else "cpu"
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    views, roi, depths, images, computed = compute_depth_maps(frames_dir, out_dir, rec, cfg)
+    if backend == "cuda":
+        from headfit.dense_cuda import patch_match_depth_maps
+
+        views, roi, depths, images, computed = patch_match_depth_maps(
+            frames_dir, sfm_dir, out_dir, cfg
+        )
+    else:
+        views, roi, depths, images, computed = compute_depth_maps(frames_dir, out_dir, rec, cfg)
     t_depth = time.perf_counter() - t0
     t0 = time.perf_counter()
-    filtered = consistency_filter(depths, views, roi, cfg)
+    # PatchMatch's geometric pass has filtered its maps for consistency already
+    filtered = depths if backend == "cuda" else consistency_filter(depths, views, roi, cfg)
     t_filter = time.perf_counter() - t0
     n_raw = int(sum((d > 0).sum() for d in depths.values()))
     n_kept = int(sum((d > 0).sum() for d in filtered.values()))

@@ -248,6 +248,93 @@ def test_dense_mesh_and_silhouettes_match_the_true_head(video):
     assert (full != fast).mean() < 1e-3
 
 
+def _write_colmap_array(path: Path, arr: np.ndarray) -> None:
+    """COLMAP's dense array format: "width&height&channels&", float32, column-major."""
+    a = arr if arr.ndim == 3 else arr[:, :, None]
+    h, w, c = a.shape
+    data = a.transpose(1, 0, 2).astype(np.float32).ravel(order="F")
+    path.write_bytes(f"{w}&{h}&{c}&".encode() + data.tobytes())
+
+
+def test_colmap_dense_arrays_and_patch_match_config(tmp_path):
+    from headfit.dense_cuda import read_colmap_array, write_patch_match_config
+
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(1, 2, (3, 5)).astype(np.float32)  # not square: catches a transpose
+    _write_colmap_array(tmp_path / "d.bin", depth)
+    np.testing.assert_array_equal(read_colmap_array(tmp_path / "d.bin"), depth)
+    normals = rng.normal(size=(4, 6, 3)).astype(np.float32)
+    _write_colmap_array(tmp_path / "n.bin", normals)
+    np.testing.assert_array_equal(read_colmap_array(tmp_path / "n.bin"), normals)
+    (tmp_path / "bad.bin").write_bytes(b"5&3&1&" + b"\0" * 8)
+    with pytest.raises(HeadfitError, match="holds 2 values, its header says 5x3x1"):
+        read_colmap_array(tmp_path / "bad.bin")
+    write_patch_match_config(tmp_path / "pm.cfg", {"a.jpg": ["b.jpg", "c.jpg"], "b.jpg": ["a.jpg"]})
+    assert (tmp_path / "pm.cfg").read_text() == "a.jpg\nb.jpg, c.jpg\nb.jpg\na.jpg\n"
+
+
+def test_dense_cuda_backend_around_patch_match(video, tmp_path, monkeypatch):
+    """The CUDA path up to and after PatchMatch, on a CPU: the undistortion, the
+    config, reading the maps back and fusing them. PatchMatch itself (CUDA only) is
+    stood in for by depth maps cast from the true head, written as COLMAP writes
+    them; G must then lie on the true head. Without CUDA the backend says so."""
+    import open3d as o3d
+
+    from headfit.recon_truth import reconstruction_poses
+
+    out = video["out"]
+    cfg = dense.DenseConfig(backend="cuda", work_max_side=480, n_refs=30, threads=2)
+    with pytest.raises(HeadfitError, match="pycolmap-cuda12"):
+        dense.run(out / "frames", out / "sfm", tmp_path / "none", cfg)
+
+    rec = sfm.load_model(out / "sfm")
+    sim = truth_similarity(
+        reconstruction_poses(rec), read_json(out / "frames.json"), video["synth"]
+    )
+    tv, tf = read_mesh(video["synth"] / "truth" / "mesh.ply")
+    scene = o3d.t.geometry.RaycastingScene()
+    v_sfm = ((tv - sim.t) @ sim.R) / sim.s
+    scene.add_triangles(
+        o3d.core.Tensor(v_sfm.astype(np.float32)), o3d.core.Tensor(tf.astype(np.uint32))
+    )
+    ran = []
+
+    def cast_true_depths(workspace, options=None, **_):
+        ws = Path(workspace)
+        lines = (ws / "stereo" / "patch-match.cfg").read_text().splitlines()
+        urec = pycolmap.Reconstruction(str(ws / "sparse"))
+        for name in lines[0::2]:
+            im = urec.find_image_with_name(name)
+            cam = urec.cameras[im.camera_id]
+            assert cam.model.name == "PINHOLE" and max(cam.width, cam.height) <= 480
+            u, v = np.meshgrid(np.arange(cam.width) + 0.5, np.arange(cam.height) + 0.5)
+            d_cam = np.c_[
+                (u.ravel() - cam.params[2]) / cam.params[0],
+                (v.ravel() - cam.params[3]) / cam.params[1],
+                np.ones(u.size),
+            ]
+            m = im.cam_from_world().matrix()
+            R, t = m[:, :3], m[:, 3]
+            origin = -R.T @ t
+            rays = np.c_[np.broadcast_to(origin, d_cam.shape), d_cam @ R].astype(np.float32)
+            hit = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+            depth = np.where(np.isfinite(hit), hit, 0).reshape(cam.height, cam.width)
+            _write_colmap_array(ws / "stereo" / "depth_maps" / f"{name}.geometric.bin", depth)
+            ran.append(name)
+
+    monkeypatch.setattr(pycolmap, "has_cuda", True)
+    monkeypatch.setattr(pycolmap, "patch_match_stereo", cast_true_depths)
+    s = dense.run(out / "frames", out / "sfm", tmp_path / "dense", cfg, ground_truth=video["synth"])
+    assert s["backend"] == "cuda" and s["n_depth_maps"] == len(ran) == 30
+    assert (tmp_path / "dense" / "patchmatch" / "sparse" / "images.bin").is_file()
+    assert s["truth_mesh_raw"]["mean_error_mm"] <= 1.0  # the TSDF's voxels, about 1.7 mm
+    assert s["truth_mesh_raw"]["completeness_5mm"] >= 0.8
+    # a rerun finds every map and runs nothing
+    ran.clear()
+    again = dense.run(out / "frames", out / "sfm", tmp_path / "dense", cfg)
+    assert again["depth_maps_computed"] == 0 and ran == []
+
+
 def test_mesh_keeps_the_largest_component_and_drops_long_edges():
     import trimesh
 

@@ -217,7 +217,7 @@ properties:
       backend:
         type: string
         default: auto
-        description: auto is cpu in this version; cuda (COLMAP PatchMatch) is not wired in yet
+        description: "auto: COLMAP's PatchMatch (cuda) when pycolmap has CUDA (pycolmap-cuda12), else the CPU plane sweep (cpu)"
         enum:
         - auto
         - cpu
