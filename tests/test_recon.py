@@ -24,11 +24,8 @@ SFM = sfm.SfmConfig(max_image_size=960, threads=2)
 DENSE = dense.DenseConfig(work_max_side=480, n_refs=30, threads=2)
 
 
-@pytest.fixture(scope="module")
-def video(tmp_path_factory) -> dict[str, Path]:
-    """60 frames at 960x540 around a synthetic head, framed, with SfM run once."""
-    root = tmp_path_factory.mktemp("recon")
-    cfg = synth.SynthConfig(seed=7, n_frames=60, width=960, height=540, workers=2)
+def _framed_video(root: Path, cfg: synth.SynthConfig) -> Path:
+    """Render `cfg` into root/synth and frame every frame into root/video."""
     synth.run(cfg, root / "synth")
     out = root / "video"
     r = run_cli(
@@ -38,9 +35,18 @@ def video(tmp_path_factory) -> dict[str, Path]:
         "--out-dir",
         str(out),
         "--n-frames",
-        "60",
+        str(cfg.n_frames),
     )
     assert r.returncode == 0, r.stderr
+    return out
+
+
+@pytest.fixture(scope="module")
+def video(tmp_path_factory) -> dict[str, Path]:
+    """60 frames at 960x540 around a synthetic head, framed, with SfM run once."""
+    root = tmp_path_factory.mktemp("recon")
+    cfg = synth.SynthConfig(seed=7, n_frames=60, width=960, height=540, workers=2)
+    out = _framed_video(root, cfg)
     sfm.run(out / "frames", out / "sfm", SFM, ground_truth=root / "synth")
     return {"root": root, "synth": root / "synth", "out": out}
 
@@ -91,18 +97,7 @@ def test_sfm_registers_the_frames_between_keyframes_by_tracking(tmp_path):
     cfg = synth.SynthConfig(
         seed=7, n_frames=40, width=640, height=360, azimuth_span_deg=60.0, workers=2
     )
-    synth.run(cfg, tmp_path / "synth")
-    out = tmp_path / "video"
-    r = run_cli(
-        "frames",
-        "--input",
-        str(tmp_path / "synth" / "video.mp4"),
-        "--out-dir",
-        str(out),
-        "--n-frames",
-        "40",
-    )
-    assert r.returncode == 0, r.stderr
+    out = _framed_video(tmp_path, cfg)
     scfg = sfm.SfmConfig(max_image_size=640, threads=2, max_keyframes=20)
     s = sfm.run(out / "frames", out / "sfm", scfg, ground_truth=tmp_path / "synth")
     assert s["keyframes"] == 20 and s["registered_by_tracking"] == 20
