@@ -48,6 +48,12 @@ class LandmarksConfig:
     # Frames the detector misses between two of the subject's detections at most
     # this many frames apart get the predictor on the interpolated box (0: off).
     track_gap: int = 3
+    # A detection scored below `weak_score`, of a face within `refine_max_yaw` degrees
+    # of frontal, gets its box redrawn twice around its own points (as the detector
+    # draws boxes on this video's strong detections) and the predictor run again:
+    # weak HOG boxes, in views from above, sit too high or too large on the face.
+    weak_score: float = 0.35
+    refine_max_yaw: float = 25.0
     # Landmark backend: dlib's 68-point predictor, or a user-supplied FAN-style ONNX
     # model (input (1, 3, S, S) RGB, output (1, 68, h, w) heatmaps).
     backend: str = "dlib"
@@ -371,18 +377,36 @@ def run(
             fh.write(json.dumps({"key": key, "candidates": cands}) + "\n")
             fh.flush()
     choice = choose_subject(candidates, cfg.jump_weight)
+    model_lm = load_model("open").landmarks()
     tracked = {}
     gaps = gap_boxes(candidates, choice, cfg.track_gap)
-    if gaps:
-        to_box = box_from_points([candidates[i][j] for i, j in enumerate(choice) if j is not None])
-    for i, box in gaps.items():
-        rgb = cv2.cvtColor(cv2.imread(str(files[i]), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
-        pts = predict_in_box(rgb, box, predictor)
+    chosen = [candidates[i][j] for i, j in enumerate(choice) if j is not None]
+    strong = [c for c in chosen if c["score"] is not None and c["score"] >= cfg.weak_score]
+    # the boxes of strong detections teach where the detector puts a box
+    to_box = box_from_points(strong if len(strong) >= 5 else chosen) if chosen else None
+
+    def redraw(rgb: np.ndarray, pts: np.ndarray) -> tuple[list[int], np.ndarray]:
         for _ in range(2):  # the box the detector would have drawn around these points
             box = to_box(pts)
             pts = predict_in_box(rgb, box, predictor)
+        return box, pts
+
+    for i, box in gaps.items():
+        rgb = cv2.cvtColor(cv2.imread(str(files[i]), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        box, pts = redraw(rgb, predict_in_box(rgb, box, predictor))
         tracked[i] = {"box": box, "score": None, "points": np.round(pts, 2).tolist()}
-    model_lm = load_model("open").landmarks()
+    refined = {}
+    if len(strong) >= 5:
+        for i, j in enumerate(choice):
+            c = candidates[i][j] if j is not None else None
+            if c is None or c["score"] is None or c["score"] >= cfg.weak_score:
+                continue
+            yaw, _ = pnp_yaw(np.array(c["points"]), model_lm, *sizes[i])
+            if not abs(yaw) <= cfg.refine_max_yaw:
+                continue
+            rgb = cv2.cvtColor(cv2.imread(str(files[i]), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+            box, pts = redraw(rgb, np.array(c["points"]))
+            refined[i] = {**c, "box": box, "points": np.round(pts, 2).tolist(), "refined": True}
     records, frontal = [], []
     for i, (f, cands, j) in enumerate(zip(files, candidates, choice, strict=True)):
         rec: dict[str, Any] = {
@@ -392,7 +416,7 @@ def run(
             "face": None,
             "frontal": False,
         }
-        face = dict(cands[j]) if j is not None else tracked.get(i)
+        face = dict(refined.get(i, cands[j])) if j is not None else tracked.get(i)
         if face is not None:
             yaw, err = pnp_yaw(np.array(face["points"]), model_lm, *sizes[i])
             good = bool(np.isfinite(err) and err <= cfg.max_pnp_error)
@@ -444,7 +468,14 @@ def run(
 def _cache_key(cfg: LandmarksConfig) -> dict[str, Any]:
     """The settings that change detections (JSON-normalised)."""
     key = dataclasses.asdict(cfg)
-    for later in ("min_frontal", "max_pnp_error", "jump_weight", "track_gap"):
+    for later in (
+        "min_frontal",
+        "max_pnp_error",
+        "jump_weight",
+        "track_gap",
+        "weak_score",
+        "refine_max_yaw",
+    ):
         key.pop(later)  # used after detection: changing them keeps the cache
     return json.loads(json.dumps(key))
 

@@ -172,6 +172,48 @@ def test_missed_frames_between_detections_are_tracked(video: Path, tmp_path: Pat
     assert all(rec["frames"][k]["face"] is None for k in miss)
 
 
+def test_weak_detections_get_their_box_redrawn(video: Path, tmp_path: Path, monkeypatch):
+    """A weak detection whose box sits too high and too large (as HOG's do in views
+    from above) gets the box the video's strong detections teach, and with it the
+    subject's landmarks; with `weak_score` 0 it keeps its poor points."""
+    first = json.loads(landmarks.run(video / "frames", tmp_path / "a.json").read_text())
+    faces = [r for r in first["frames"] if r["face"] and abs(r["face"]["yaw_deg"]) < 15]
+    i = faces[len(faces) // 2]["index"]
+    truth = synth.load_truth(video / "synth")
+    gt = np.array(truth["landmarks"][i]["points"])
+    iod = np.linalg.norm(gt[36] - gt[45])
+
+    def rms(points) -> float:
+        e = np.linalg.norm(np.array(points) - gt, axis=1)[NON_JAWLINE] / iod
+        return float(np.sqrt(np.mean(e**2)))
+
+    real = landmarks.detect_candidates
+    calls = iter(range(1000))
+
+    def detect(rgb, cfg, detector, predictor):
+        cands = real(rgb, cfg, detector, predictor)
+        if next(calls) != i or not cands:
+            return cands
+        b = np.array(cands[0]["box"], float)
+        size = b[2] - b[0]
+        bad = [int(b[0] - 0.2 * size), int(b[1] - 0.5 * size), int(b[2] + 0.2 * size), int(b[3])]
+        pts = landmarks.predict_in_box(rgb, bad, predictor)
+        return [{"box": bad, "score": 0.05, "points": np.round(pts, 2).tolist()}]
+
+    monkeypatch.setattr(landmarks, "detect_candidates", detect)
+    rec = json.loads(landmarks.run(video / "frames", tmp_path / "b.json").read_text())
+    got = rec["frames"][i]["face"]
+    assert got["refined"] and got["score"] == 0.05
+    assert rms(got["points"]) < 0.06
+    calls = iter(range(1000))
+    cfg = landmarks.LandmarksConfig(weak_score=0.0)
+    rec = json.loads(landmarks.run(video / "frames", tmp_path / "c.json", cfg).read_text())
+    kept = rec["frames"][i]["face"]
+    print(f"weak box: {rms(kept['points']):.3f} IOD, redrawn: {rms(got['points']):.3f}")
+    assert "refined" not in kept
+    assert rms(kept["points"]) > rms(got["points"]) + 0.02  # the redrawn box mattered
+
+
 def test_gap_boxes_interpolate_only_between_detections():
     def face(x):
         return [{"box": [x, 100, x + 200, 300], "score": 1.0, "points": []}]

@@ -70,6 +70,15 @@ properties:
         maximum: 30
         default: 3
         description: frames the detector misses between two detections at most this far apart get the predictor on the interpolated box (0 off)
+      weak_score:
+        type: number
+        default: 0.35
+        description: a detection scored below this, of a face within refine_max_yaw of frontal, gets its box redrawn around its own points and the predictor again
+      refine_max_yaw:
+        type: number
+        minimum: 0
+        default: 25.0
+        description: weak detections of faces turned further than this (degrees) keep their box
       backend:
         type: string
         enum: [dlib, onnx]
