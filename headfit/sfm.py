@@ -452,7 +452,12 @@ def run(
                 frames_dir,
                 names,
                 keys,
-                TrackConfig(work_max_side=cfg.max_image_size, seed=cfg.seed),
+                TrackConfig(
+                    work_max_side=cfg.max_image_size,
+                    seed=cfg.seed,
+                    # every frame has a keyframe within half a step; look a step away
+                    max_keyframe_gap=max(4, math.ceil(len(names) / len(keys))),
+                ),
             )
             timings["tracking_s"] = round(time.perf_counter() - t0, 2)
             log.info(
