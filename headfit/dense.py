@@ -206,12 +206,7 @@ def depth_range(
     if len(pts):
         pts = pts[np.linalg.norm(pts - roi.centre, axis=1) < roi.radius]
     if len(pts) < 20 and roi_points is not None and len(roi_points):
-        cam = roi_points @ view.R.T + view.t
-        z = np.maximum(cam[:, 2], 1e-9)
-        u = view.K[0, 0] * cam[:, 0] / z + view.K[0, 2]
-        v = view.K[1, 1] * cam[:, 1] / z + view.K[1, 2]
-        inside = (cam[:, 2] > 0) & (u >= 0) & (u < view.width) & (v >= 0) & (v < view.height)
-        pts = roi_points[inside]
+        pts = roi_points[project(roi_points, view)[2]]
     if len(pts) >= 20:
         z = (pts @ view.R.T + view.t)[:, 2]
         near, far = np.percentile(z, [1, 99])
@@ -312,6 +307,18 @@ def mask_roi(depth: np.ndarray, view: View, roi: Roi) -> np.ndarray:
     return out
 
 
+def project(points: np.ndarray, view: View) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """SfM-space points (N, 3) in `view`: pixel coordinates (N, 2, centres at +0.5),
+    depth (N,) and whether they land inside the frame in front of the camera."""
+    pc = points @ view.R.T + view.t
+    z = pc[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = pc[:, :2] / z[:, None] * [view.K[0, 0], view.K[1, 1]] + [view.K[0, 2], view.K[1, 2]]
+    inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < view.width)
+    inside &= (uv[:, 1] >= 0) & (uv[:, 1] < view.height)
+    return uv, z, inside
+
+
 def backproject(depth: np.ndarray, view: View) -> np.ndarray:
     """(H, W, 3) SfM-space points of a depth map (zeros where depth is 0)."""
     u, v = np.meshgrid(np.arange(view.width) + 0.5, np.arange(view.height) + 0.5)
@@ -342,14 +349,9 @@ def consistency_filter(
             ang = np.degrees(np.arccos(np.clip(d_dirs[r] @ d_dirs[o], -1, 1)))
             if ang > 2 * cfg.max_angle_deg:
                 continue
-            vo = views[o]
-            pc = pts[has] @ vo.R.T + vo.t
-            z = pc[:, 2]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                uv = pc[:, :2] / z[:, None] * [vo.K[0, 0], vo.K[1, 1]] + [vo.K[0, 2], vo.K[1, 2]]
-            ui = np.floor(uv[:, 0]).astype(np.int64)
-            vi = np.floor(uv[:, 1]).astype(np.int64)
-            inside = (z > 0) & (ui >= 0) & (ui < vo.width) & (vi >= 0) & (vi < vo.height)
+            uv, z, inside = project(pts[has], views[o])
+            ui = np.floor(np.where(inside, uv[:, 0], 0)).astype(np.int64)
+            vi = np.floor(np.where(inside, uv[:, 1], 0)).astype(np.int64)
             zo = np.zeros_like(z)
             zo[inside] = depths[o][vi[inside], ui[inside]]
             ok = inside & (zo > 0) & (np.abs(zo - z) <= cfg.consistency_rel * z)
