@@ -34,9 +34,10 @@ def read_colmap_array(path: Path) -> np.ndarray:
         w, h, c = (int(x) for x in raw[: amps[2]].decode("ascii").split("&"))
     except ValueError as exc:
         raise InputError(path, "not a COLMAP dense array (bad header)") from exc
+    n_bytes = len(raw) - amps[2] - 1
+    if n_bytes != 4 * w * h * c:
+        raise InputError(path, f"holds {n_bytes} bytes of data, its header says {w}x{h}x{c}")
     data = np.frombuffer(raw, np.float32, offset=amps[2] + 1)
-    if data.size != w * h * c:
-        raise InputError(path, f"holds {data.size} values, its header says {w}x{h}x{c}")
     arr = data.reshape((w, h, c), order="F").transpose(1, 0, 2)
     return arr[:, :, 0] if c == 1 else arr
 
@@ -95,7 +96,14 @@ def patch_match_depth_maps(frames_dir: Path, sfm_dir: Path, out_dir: Path, cfg):
     def map_path(name: str) -> Path:
         return depth_dir / f"{name}.geometric.bin"
 
-    missing = [n for n in sources if not map_path(n).is_file()]
+    def complete(name: str) -> bool:  # a killed PatchMatch can leave a short file
+        try:
+            read_colmap_array(map_path(name))
+        except (OSError, InputError):
+            return False
+        return True
+
+    missing = [n for n in sources if not complete(n)]
     if missing:
         write_patch_match_config(ws / "stereo" / "patch-match.cfg", sources)
         pm = pycolmap.PatchMatchOptions()
@@ -124,4 +132,5 @@ def patch_match_depth_maps(frames_dir: Path, sfm_dir: Path, out_dir: Path, cfg):
         if grey is None:
             raise InputError(ws / "images" / v.name, "cannot be read as an image")
         images[r] = grey.astype(np.float32)
-    return views, roi, depths, images, len(missing)
+    # PatchMatch recomputes every reference of its config, not only the missing ones
+    return views, roi, depths, images, len(sources) if missing else 0

@@ -23,6 +23,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from headfit.errors import InputError
 from headfit.log import get_logger
 
 log = get_logger()
@@ -54,7 +55,7 @@ class _Frames:
         if name not in self.cache:
             grey = cv2.imread(str(self.dir / name), cv2.IMREAD_GRAYSCALE)
             if grey is None:
-                raise OSError(f"{self.dir / name}: cannot be read as an image")
+                raise InputError(self.dir / name, "cannot be read as an image")
             h, w = grey.shape
             s = min(1.0, self.max_side / max(h, w))
             if s < 1.0:

@@ -133,6 +133,14 @@ def test_sfm_registers_the_frames_between_keyframes_by_tracking(tmp_path):
     db.close()
 
 
+def test_tracking_names_an_unreadable_frame(tmp_path):
+    from headfit.sfm_track import _Frames
+
+    (tmp_path / "0001.jpg").write_bytes(b"not a jpeg")
+    with pytest.raises(HeadfitError, match="0001.jpg.*cannot be read as an image"):
+        _Frames(tmp_path, 640).get("0001.jpg")
+
+
 def test_opencv_sift_follows_colmaps_pixel_convention(tmp_path):
     """Keypoints in frame pixels with centres at +0.5: the same texture at twice the
     size, shrunk back for SIFT, gives keypoints at twice the coordinates; descriptors
@@ -262,7 +270,7 @@ def test_colmap_dense_arrays_and_patch_match_config(tmp_path):
     _write_colmap_array(tmp_path / "n.bin", normals)
     np.testing.assert_array_equal(read_colmap_array(tmp_path / "n.bin"), normals)
     (tmp_path / "bad.bin").write_bytes(b"5&3&1&" + b"\0" * 8)
-    with pytest.raises(HeadfitError, match="holds 2 values, its header says 5x3x1"):
+    with pytest.raises(HeadfitError, match="holds 8 bytes of data, its header says 5x3x1"):
         read_colmap_array(tmp_path / "bad.bin")
     write_patch_match_config(tmp_path / "pm.cfg", {"a.jpg": ["b.jpg", "c.jpg"], "b.jpg": ["a.jpg"]})
     assert (tmp_path / "pm.cfg").read_text() == "a.jpg\nb.jpg, c.jpg\nb.jpg\na.jpg\n"
@@ -328,6 +336,11 @@ def test_dense_cuda_backend_around_patch_match(video, tmp_path, monkeypatch):
     ran.clear()
     again = dense.run(out / "frames", out / "sfm", tmp_path / "dense", cfg)
     assert again["depth_maps_computed"] == 0 and ran == []
+    # a map cut short (a killed PatchMatch) is computed again
+    one = next((tmp_path / "dense" / "patchmatch" / "stereo" / "depth_maps").glob("*.bin"))
+    one.write_bytes(one.read_bytes()[:1000])
+    again = dense.run(out / "frames", out / "sfm", tmp_path / "dense", cfg)
+    assert again["depth_maps_computed"] == len(ran) == 30
 
 
 def test_mesh_keeps_the_largest_component_and_drops_long_edges():
