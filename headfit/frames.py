@@ -2,7 +2,8 @@
 
 Writes `frames/NNNN.jpg` (NNNN = position in the sample, from 0000) and
 `frames.json` (source, fps, total frame count, chosen source indices, timestamps,
-sizes). Videos are decoded once, sequentially: every frame is grabbed, only the
+each frame's size and, for photos, its EXIF camera: make, model, focal length;
+see `headfit.exif`). Videos are decoded once, sequentially: every frame is grabbed, only the
 chosen ones are retrieved and converted (seeking per frame is slow and inexact on
 long-GOP phone videos).
 """
@@ -22,6 +23,7 @@ from PIL import Image, ImageOps, UnidentifiedImageError
 
 from headfit import atomic
 from headfit.errors import ConfigError, InputError
+from headfit.exif import read_exif_camera
 from headfit.log import get_logger
 
 SCHEMA_VERSION = 1
@@ -29,8 +31,6 @@ VIDEO_SUFFIXES = {".mp4", ".mov", ".avi", ".m4v", ".mkv"}
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp"}
 # EXIF tag 0x0112; phone photos taken in portrait carry 6 (rotate 90 degrees clockwise).
 EXIF_ORIENTATION = 0x0112
-EXIF_IFD = 0x8769
-EXIF_FOCAL_35MM = 0xA405  # FocalLengthIn35mmFilm
 
 log = get_logger()
 
@@ -156,16 +156,6 @@ def read_upright_image(path: Path) -> tuple[np.ndarray, int]:
     return np.ascontiguousarray(rgb[:, :, ::-1]), orientation
 
 
-def exif_focal_35mm(path: Path) -> float | None:
-    """The photo's 35 mm-equivalent focal length (EXIF), or None; SfM starts from it."""
-    try:
-        with Image.open(path) as im:
-            value = im.getexif().get_ifd(EXIF_IFD).get(EXIF_FOCAL_35MM)
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError):
-        return None
-    return float(value) if value else None
-
-
 def _sample_folder(folder: Path, cfg: FramesConfig, out_dir: Path) -> dict[str, Any]:
     images = list_images(folder)
     if not images:
@@ -179,7 +169,8 @@ def _sample_folder(folder: Path, cfg: FramesConfig, out_dir: Path) -> dict[str, 
     source_size = None
     for k, idx in enumerate(chosen):
         image, orientation = read_upright_image(images[idx])
-        source_size = source_size or [int(image.shape[1]), int(image.shape[0])]
+        upright_size = [int(image.shape[1]), int(image.shape[0])]
+        source_size = source_size or upright_size
         image = _resize(image, cfg.max_side)
         name = f"{k:04d}.jpg"
         _write_jpeg(out_dir / name, image, cfg.jpeg_quality)
@@ -190,9 +181,12 @@ def _sample_folder(folder: Path, cfg: FramesConfig, out_dir: Path) -> dict[str, 
                 "source_index": int(idx),
                 "source_file": images[idx].name,
                 "exif_orientation": orientation,
+                "source_size": upright_size,  # upright, before max_side
                 "timestamp_s": None,
                 "width": int(image.shape[1]),
                 "height": int(image.shape[0]),
+                # a photo set may mix cameras, zoom settings and orientations
+                "camera": read_exif_camera(images[idx]).record(),
             }
         )
     return {
@@ -202,7 +196,6 @@ def _sample_folder(folder: Path, cfg: FramesConfig, out_dir: Path) -> dict[str, 
         "rotation_deg": None,
         "truncated": False,
         "source_size": source_size,
-        "focal_35mm": exif_focal_35mm(images[chosen[0]]),
         "frames": records,
     }
 

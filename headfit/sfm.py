@@ -17,7 +17,7 @@ import itertools
 import math
 import tempfile
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +49,18 @@ class SfmConfig:
     loop_every: int = 10  # loop closing: exhaustive among every k-th frame (0: off)
     mapper: str = "incremental"  # or "global" (GLOMAP in COLMAP); see the README
     ba_global_ratio: float = 1.6  # incremental: global BA when the model grew by 60%
+    # A frame joins the model with at least this many PnP inliers, and this share of
+    # its matches (COLMAP's defaults)
+    min_pose_inliers: int = 30
+    min_pose_inlier_ratio: float = 0.25
+    # Photo sets (a folder of images): views metres apart need finer, more numerous
+    # features (Livia: 26 of 39 photos registered with the video settings, 38 with
+    # these), and a photo seen from few others has fewer inliers to join with.
+    photo_max_image_size: int = 1920
+    photo_max_num_features: int = 8192
+    photo_first_octave: int = -1
+    photo_min_pose_inliers: int = 15
+    photo_min_pose_inlier_ratio: float = 0.1
     min_registered_fraction: float = 0.5
     seed: int = 0
     # Map (bundle adjustment) on one thread: Ceres sums over threads in a
@@ -77,6 +89,22 @@ class SfmConfig:
             raise HeadfitError("sfm: min_registered_fraction must be in (0, 1]")
         if self.overlap < 1 or self.max_image_size < 64 or self.focal_factor <= 0:
             raise HeadfitError("sfm: overlap >= 1, max_image_size >= 64, focal_factor > 0")
+        if self.min_pose_inliers < 4 or self.photo_min_pose_inliers < 4:
+            raise HeadfitError("sfm: min_pose_inliers and photo_min_pose_inliers must be >= 4")
+
+    def for_source(self, source_type: str | None) -> SfmConfig:
+        """The settings that apply to a capture: a photo set's `photo_*` values in place
+        of the video ones."""
+        if source_type != "images":
+            return self
+        return replace(
+            self,
+            max_image_size=self.photo_max_image_size,
+            max_num_features=self.photo_max_num_features,
+            first_octave=self.photo_first_octave,
+            min_pose_inliers=self.photo_min_pose_inliers,
+            min_pose_inlier_ratio=self.photo_min_pose_inlier_ratio,
+        )
 
 
 def _device():
@@ -93,20 +121,49 @@ def frame_names(frames_dir: Path, meta: dict[str, Any]) -> list[str]:
     return names
 
 
-def _initial_camera(meta: dict[str, Any], cfg: SfmConfig) -> str:
-    """SIMPLE_RADIAL parameters "f,cx,cy,k" for the one camera of the video."""
-    w, h = meta["frames"][0]["width"], meta["frames"][0]["height"]
-    f = None
-    f35 = meta.get("focal_35mm")  # EXIF FocalLengthIn35mmFilm when the frames have it
-    if f35:
-        f = float(f35) / 36.0 * max(w, h)
-    if f is None:
-        f = cfg.focal_factor * max(w, h)
-    return f"{f:.3f},{w / 2:.3f},{h / 2:.3f},0"
+@dataclass(frozen=True)
+class CameraGroup:
+    """Frames that share one SfM camera: the same size and the same EXIF camera
+    (make, model, focal length). A portrait and a landscape photo of one lens are
+    two groups: COLMAP's camera has one width and height."""
+
+    width: int
+    height: int
+    exif: dict[str, Any]
+    names: tuple[str, ...]
+
+    def initial_params(self, cfg: SfmConfig) -> tuple[str, float, str]:
+        """SIMPLE_RADIAL parameters "f,cx,cy,k", the focal length (px) and its source."""
+        from headfit.exif import focal_prior_px
+
+        f, source = focal_prior_px(self.exif, self.width, self.height)
+        if f <= 0:
+            f, source = cfg.focal_factor * max(self.width, self.height), "focal_factor"
+        return f"{f:.3f},{self.width / 2:.3f},{self.height / 2:.3f},0", f, source
+
+
+def camera_groups(meta: dict[str, Any]) -> list[CameraGroup]:
+    """The frames of `frames.json` grouped by camera, in order of first appearance."""
+    groups: dict[tuple, list[str]] = {}
+    exif: dict[tuple, dict[str, Any]] = {}
+    for f in meta["frames"]:
+        cam = f.get("camera") or {}
+        key = (int(f["width"]), int(f["height"]), *(str(cam.get(k)) for k in sorted(cam)))
+        groups.setdefault(key, []).append(f["file"])
+        exif.setdefault(key, cam)
+    return [CameraGroup(k[0], k[1], exif[k], tuple(v)) for k, v in groups.items()]
+
+
+def _db_cameras(db) -> dict[str, int]:
+    """Image name -> camera id of the images already in a database."""
+    return {im.name: im.camera_id for im in db.read_all_images()}
 
 
 def extract(db_path: Path, frames_dir: Path, names: list[str], meta: dict, cfg: SfmConfig) -> int:
-    """SIFT for every frame not yet in the database; returns how many were extracted now."""
+    """SIFT for every frame not yet in the database; returns how many were extracted now.
+
+    Each camera group of `frames.json` gets its own COLMAP camera, started from its
+    EXIF focal length (or `focal_factor`); a resumed run keeps the cameras it made."""
     import pycolmap
 
     db = pycolmap.Database.open(str(db_path))
@@ -116,34 +173,66 @@ def extract(db_path: Path, frames_dir: Path, names: list[str], meta: dict, cfg: 
             for im in db.read_all_images()
             if db.exists_keypoints(im.image_id) and db.exists_descriptors(im.image_id)
         }
-        camera_ids = [c.camera_id for c in db.read_all_cameras()]
+        in_db = _db_cameras(db)
     finally:
         db.close()
     todo = [n for n in names if n not in done]
     if not todo:
         log.info("features: all %d frames already in %s", len(names), db_path)
         return 0
-    reader = pycolmap.ImageReaderOptions()
-    reader.camera_model = "SIMPLE_RADIAL"
-    reader.camera_params = _initial_camera(meta, cfg)
-    if camera_ids:  # a resumed run: keep the one shared camera
-        reader.existing_camera_id = camera_ids[0]
+    wanted = set(todo)
     backend = feature_backend(cfg)
     log.info("features: extracting %d of %d frames (%s SIFT)", len(todo), len(names), backend)
+    ext = None
+    if backend != "opencv":
+        ext = pycolmap.FeatureExtractionOptions()
+        ext.max_image_size = cfg.max_image_size
+        ext.num_threads = cfg.threads
+        ext.use_gpu = bool(pycolmap.has_cuda)
+        ext.sift.max_num_features = cfg.max_num_features
+        ext.sift.first_octave = cfg.first_octave
+    for group in camera_groups(meta):
+        new = [n for n in group.names if n in wanted]
+        if not new:
+            continue
+        reader = pycolmap.ImageReaderOptions()
+        reader.camera_model = "SIMPLE_RADIAL"
+        reader.camera_params, f, source = group.initial_params(cfg)
+        known = [in_db[n] for n in group.names if n in in_db]
+        if known:  # a resumed run: keep the group's camera
+            reader.existing_camera_id = known[0]
+        log.info(
+            "features: %d frames of %dx%d, focal %.0f px (%s)",
+            len(new),
+            group.width,
+            group.height,
+            f,
+            source,
+        )
+        if backend == "opencv":
+            new = [n for n in new if n not in in_db]
+            if new:
+                pycolmap.import_images(
+                    str(db_path),
+                    str(frames_dir),
+                    camera_mode=pycolmap.CameraMode.SINGLE,
+                    image_names=new,
+                    options=reader,
+                )
+        else:
+            pycolmap.extract_features(
+                str(db_path),
+                str(frames_dir),
+                image_names=new,
+                camera_mode=pycolmap.CameraMode.SINGLE,
+                reader_options=reader,
+                extraction_options=ext,
+                device=_device(),
+            )
+    renumber_images(db_path)
     if backend == "opencv":
         from headfit.sift import write_features
 
-        imported = {im.name for im in _read_images(db_path)}
-        new = [n for n in todo if n not in imported]
-        if new:
-            pycolmap.import_images(
-                str(db_path),
-                str(frames_dir),
-                camera_mode=pycolmap.CameraMode.SINGLE,
-                image_names=new,
-                options=reader,
-            )
-        renumber_images(db_path)
         write_features(
             db_path,
             frames_dir,
@@ -153,23 +242,6 @@ def extract(db_path: Path, frames_dir: Path, names: list[str], meta: dict, cfg: 
             cfg.first_octave,
             cfg.threads,
         )
-        return len(todo)
-    ext = pycolmap.FeatureExtractionOptions()
-    ext.max_image_size = cfg.max_image_size
-    ext.num_threads = cfg.threads
-    ext.use_gpu = bool(pycolmap.has_cuda)
-    ext.sift.max_num_features = cfg.max_num_features
-    ext.sift.first_octave = cfg.first_octave
-    pycolmap.extract_features(
-        str(db_path),
-        str(frames_dir),
-        image_names=todo,
-        camera_mode=pycolmap.CameraMode.SINGLE,
-        reader_options=reader,
-        extraction_options=ext,
-        device=_device(),
-    )
-    renumber_images(db_path)
     return len(todo)
 
 
@@ -191,9 +263,15 @@ def _read_images(db_path: Path) -> list:
         db.close()
 
 
-def keyframes(names: list[str], cfg: SfmConfig, mode: str) -> list[str]:
-    """The frames the mapper sees: every k-th of a long video (photos: all)."""
-    if mode != "sequential" or cfg.max_keyframes <= 0 or len(names) <= cfg.max_keyframes:
+def keyframes(names: list[str], cfg: SfmConfig, mode: str, video: bool = True) -> list[str]:
+    """The frames the mapper sees: every k-th of a long video; every photo of a photo
+    set (photos are far apart: nothing to track between them)."""
+    if (
+        not video
+        or mode != "sequential"
+        or cfg.max_keyframes <= 0
+        or len(names) <= cfg.max_keyframes
+    ):
         return list(names)
     step = math.ceil(len(names) / cfg.max_keyframes)
     return names[::step]
@@ -343,6 +421,8 @@ def _map(db_path: Path, frames_dir: Path, out: Path, cfg: SfmConfig, mapper: str
     opt.ba_global_points_ratio = cfg.ba_global_ratio
     opt.ba_global_max_refinements = 2
     opt.mapper.ba_global_ignore_redundant_points3D = True
+    opt.mapper.abs_pose_min_num_inliers = cfg.min_pose_inliers
+    opt.mapper.abs_pose_min_inlier_ratio = cfg.min_pose_inlier_ratio
     return pycolmap.incremental_mapping(str(db_path), str(frames_dir), str(out), opt)
 
 
@@ -398,6 +478,7 @@ def run(
     frames_dir, out_dir = Path(frames_dir), Path(out_dir)
     name = video or str(frames_dir)
     meta = read_json(frames_dir.parent / "frames.json")
+    cfg = cfg.for_source(meta.get("source_type"))
     names = frame_names(frames_dir, meta)
     if len(names) < 3:
         raise InputError(frames_dir, f"{len(names)} frames: SfM needs at least 3")
@@ -407,7 +488,7 @@ def run(
     timings: dict[str, float] = {}
 
     mode = matching_mode(cfg, meta)
-    keys = keyframes(names, cfg, mode)
+    keys = keyframes(names, cfg, mode, video=meta.get("source_type") != "images")
     if len(keys) < len(names):
         log.info(
             "keyframes: %d of %d frames (every %d-th)",
@@ -489,7 +570,7 @@ def run(
             rec.write_binary(str(model_tmp))
 
     errs = reprojection_errors(rec)
-    cam = next(iter(rec.cameras.values()))
+    cameras = camera_records(rec, meta, cfg)
     summary: dict[str, Any] = {
         "video": name,
         "n_frames": len(names),
@@ -505,12 +586,8 @@ def run(
         "mapping_attempts": tried,
         "points3d": rec.num_points3D(),
         "reprojection_error_px": round(float(errs.mean()), 4) if len(errs) else None,
-        "camera": {
-            "model": cam.model.name,
-            "width": cam.width,
-            "height": cam.height,
-            "params": [round(float(p), 6) for p in cam.params],
-        },
+        "camera": cameras[0],  # the one of most registered frames
+        "cameras": cameras,
         "features_extracted": n_new,
         "median_features": int(np.median(n_kp)),
         "timings": timings,
@@ -531,6 +608,38 @@ def run(
         summary["reprojection_error_px"] or math.nan,
     )
     return summary
+
+
+def camera_records(rec, meta: dict[str, Any], cfg: SfmConfig) -> list[dict[str, Any]]:
+    """The model's cameras, most registered frames first: refined parameters, the
+    focal length they started from and how many frames each registered."""
+    count: dict[int, int] = {}
+    first: dict[int, str] = {}
+    for im in rec.images.values():
+        if im.has_pose:
+            count[im.camera_id] = count.get(im.camera_id, 0) + 1
+            first.setdefault(im.camera_id, im.name)
+    group_of = {n: g for g in camera_groups(meta) for n in g.names}
+    out = []
+    for cid, cam in rec.cameras.items():
+        if cid not in count:
+            continue
+        g = group_of.get(first[cid])
+        prior = g.initial_params(cfg)[1:] if g else (None, None)
+        out.append(
+            {
+                "camera_id": int(cid),
+                "model": cam.model.name,
+                "width": cam.width,
+                "height": cam.height,
+                "params": [round(float(p), 6) for p in cam.params],
+                "registered": count[cid],
+                "focal_prior_px": round(prior[0], 3) if prior[0] else None,
+                "focal_prior_source": prior[1],
+                "exif": g.exif if g else None,
+            }
+        )
+    return sorted(out, key=lambda c: (-c["registered"], c["camera_id"]))
 
 
 def _keypoint_counts(db_path: Path) -> np.ndarray:

@@ -113,8 +113,6 @@ def register_between(
     key_pos = sorted(pos[k] for k in keyframes if k in registered)
     if not key_pos:
         return {"tracked": 0, "not_tracked": []}
-    camera_id = registered[names[key_pos[0]]].camera_id
-    camera = rec.cameras[camera_id]
     next_id = max(rec.images) + 1
     est = pycolmap.AbsolutePoseEstimationOptions()
     est.ransac.max_error = cfg.max_error_px
@@ -149,6 +147,14 @@ def register_between(
             xyz_all.append(xyz[ok])
             seen.update(ids[ok].tolist())
         n = len(seen)
+        # a video's frames share one camera; take the nearest keyframe's if it fits
+        camera_id = registered[names[near[0]]].camera_id if near else -1
+        camera = rec.cameras[camera_id] if near else None
+        size = (round(grey.shape[1] / sx), round(grey.shape[0] / sy))
+        if camera is None or (camera.width, camera.height) != size:
+            failed.append(name)
+            log.info("tracking: %s: no registered keyframe of its size nearby", name)
+            continue
         if n < cfg.min_inliers:
             failed.append(name)
             log.info("tracking: %s: %d points tracked from keyframes %s", name, n, near)

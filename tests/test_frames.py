@@ -231,21 +231,77 @@ def test_config_ranges_are_checked():
         frames.FramesConfig.from_dict({"n_frame": 3})
 
 
-def test_exif_focal_reaches_the_sfm_initial_camera(tmp_path: Path):
+def _exif_photo(path: Path, size=(400, 300), seed=0, **tags) -> None:
+    """A random picture with EXIF tags: make, model, focal_mm, f35, plane_res, pixel_x."""
     from PIL import Image
 
-    from headfit.sfm import SfmConfig, _initial_camera
+    rng = np.random.default_rng(seed)
+    im = Image.fromarray(rng.integers(0, 255, (size[1], size[0], 3), dtype=np.uint8))
+    exif = Image.Exif()
+    if "make" in tags:
+        exif[0x010F] = tags["make"]
+        exif[0x0110] = tags["model"]
+    sub = exif.get_ifd(0x8769)
+    if "f35" in tags:
+        sub[0xA405] = tags["f35"]  # FocalLengthIn35mmFilm
+    if "focal_mm" in tags:
+        sub[0x920A] = tags["focal_mm"]  # FocalLength
+    if "plane_res" in tags:
+        sub[0xA20E] = tags["plane_res"]  # FocalPlaneXResolution, px per inch
+        sub[0xA210] = 2
+        sub[0xA002] = tags["pixel_x"]  # PixelXDimension (the camera's own width)
+    im.save(path, exif=exif)
+
+
+def test_exif_focal_reaches_the_sfm_initial_camera(tmp_path: Path):
+    """Phones: FocalLengthIn35mmFilm. DSLRs: FocalLength with the sensor width of the
+    make and model (the table), or from FocalPlaneXResolution; each frame's camera is
+    recorded and becomes its SfM camera group's starting focal length."""
+    from headfit.sfm import SfmConfig, camera_groups
 
     photos = tmp_path / "photos"
     photos.mkdir()
-    rng = np.random.default_rng(0)
-    for i in range(3):
-        im = Image.fromarray(rng.integers(0, 255, (300, 400, 3), dtype=np.uint8))
-        exif = Image.Exif()
-        exif.get_ifd(0x8769)[0xA405] = 27  # FocalLengthIn35mmFilm
-        im.save(photos / f"p{i}.jpg", exif=exif)
-    frames.run(photos, tmp_path / "out", frames.FramesConfig(n_frames=3, min_frames=1))
+    _exif_photo(photos / "a0.jpg", f35=27)
+    _exif_photo(photos / "a1.jpg", f35=27, seed=1)
+    # a Canon APS-C body at 18 mm (22.3 mm sensor in the table), a portrait photo
+    _exif_photo(photos / "b0.jpg", (300, 400), make="Canon", model="Canon EOS 700D", focal_mm=18)
+    # a body missing from the table: sensor width from the focal plane resolution
+    # (5184 px at 5800 px/inch: 22.70 mm), the photo downscaled from 5184 to 400 px
+    _exif_photo(
+        photos / "c0.jpg", make="Acme", model="X1", focal_mm=20, plane_res=5800, pixel_x=5184
+    )
+    _exif_photo(photos / "d0.jpg")  # no EXIF at all
+    frames.run(photos, tmp_path / "out", frames.FramesConfig(n_frames=10, min_frames=1))
     meta = json.loads((tmp_path / "out" / "frames.json").read_text())
-    assert meta["focal_35mm"] == 27.0
-    # f = 27 mm / 36 mm film width x the long side
-    assert _initial_camera(meta, SfmConfig()).startswith("300.000,200.000,150.000")
+    cams = {f["source_file"]: f["camera"] for f in meta["frames"]}
+    assert cams["a0.jpg"]["focal_35mm"] == 27.0
+    assert cams["b0.jpg"]["make"] == "Canon" and cams["b0.jpg"]["sensor_width_mm"] == 22.3
+    assert cams["b0.jpg"]["sensor_source"] == "table"
+    assert cams["c0.jpg"]["sensor_width_mm"] == pytest.approx(5184 / 5800 * 25.4, abs=1e-3)
+    assert cams["c0.jpg"]["sensor_source"] == "focal_plane"
+    groups = {g.names[0]: g for g in camera_groups(meta)}
+    by_file = {f["source_file"]: f["file"] for f in meta["frames"]}
+    assert len(groups) == 4  # the two phone photos share a camera
+    assert set(groups[by_file["a0.jpg"]].names) == {by_file["a0.jpg"], by_file["a1.jpg"]}
+    want = {
+        "a0.jpg": (27 / 36 * 400, "focal_35mm"),
+        "b0.jpg": (18 / 22.3 * 400, "focal_mm_table"),
+        "c0.jpg": (20 / (5184 / 5800 * 25.4) * 400, "focal_mm_focal_plane"),
+        "d0.jpg": (0.8 * 400, "focal_factor"),
+    }
+    for src, (f, source) in want.items():
+        params, got, got_source = groups[by_file[src]].initial_params(SfmConfig())
+        assert got == pytest.approx(f, rel=1e-4) and got_source == source  # width to 1 um
+        g = groups[by_file[src]]
+        assert params == f"{got:.3f},{g.width / 2:.3f},{g.height / 2:.3f},0"
+
+
+def test_sensor_table_matches_exif_spellings():
+    from headfit.exif import sensor_width_mm
+
+    assert sensor_width_mm("Canon", "Canon EOS 700D") == 22.3
+    assert sensor_width_mm("NIKON CORPORATION", "NIKON D750") == 35.9
+    assert sensor_width_mm("NIKON CORPORATION", "NIKON Z 6_2") == 35.9
+    assert sensor_width_mm("SONY", "ILCE-6000") == 23.5
+    assert sensor_width_mm("Canon", "Canon EOS 9999D") is None
+    assert sensor_width_mm(None, "EOS 700D") is None
