@@ -65,9 +65,16 @@ class DenseConfig:
     roi_radius: float = 0.6  # ROI radius as a fraction of the median camera distance
     consistency_rel: float = 0.004
     min_consistent: int = 2
-    voxel_rel: float = 1.0 / 300.0  # TSDF voxel as a fraction of the camera distance
-    trunc_voxels: float = 4.0
-    min_weight: float = 3.0  # TSDF weight a surface needs to be extracted
+    voxel_rel: float = 1.0 / 300.0  # fusion voxel as a fraction of the camera distance
+    # poisson: a watertight surface through the consistent samples (screened Poisson,
+    # trimmed where no sample is near); tsdf: Open3D's TSDF, which leaves a hole
+    # wherever fewer than `min_weight` maps agreed (Livia: G's silhouettes 0.67 IoU
+    # with the photographer's masks against 0.96 with poisson)
+    fusion: str = "poisson"
+    poisson_depth: int = 8  # octree depth over the samples' bounding box
+    trim_voxels: float = 4.0  # drop Poisson surface further than this from any sample
+    trunc_voxels: float = 4.0  # tsdf
+    min_weight: float = 3.0  # tsdf: the weight a surface needs to be extracted
     threads: int = 1
 
     def __post_init__(self) -> None:
@@ -77,6 +84,10 @@ class DenseConfig:
             raise HeadfitError("dense: window must be odd and >= 3")
         if self.n_src < 1 or self.n_refs < 2 or self.work_max_side < 64:
             raise HeadfitError("dense: n_src >= 1, n_refs >= 2, work_max_side >= 64")
+        if self.fusion not in ("poisson", "tsdf"):
+            raise HeadfitError(f"dense: fusion must be poisson or tsdf, not {self.fusion!r}")
+        if not 5 <= self.poisson_depth <= 12 or self.trim_voxels <= 0:
+            raise HeadfitError("dense: poisson_depth in 5..12, trim_voxels > 0")
 
 
 # -- cameras ----------------------------------------------------------------------------
@@ -91,6 +102,7 @@ class View:
     width: int
     height: int
     point_ids: np.ndarray  # 3D point ids this frame observes
+    camera_id: int = 0  # the SfM camera (frames of several sizes have several)
 
     @property
     def centre(self) -> np.ndarray:
@@ -101,24 +113,25 @@ class View:
         return self.R[2]
 
 
-def views_from_model(rec, work_max_side: int) -> tuple[list[View], Any]:
-    """Working-resolution pinhole views of every registered image, sorted by name."""
-    cam = next(iter(rec.cameras.values()))
-    scale = min(1.0, work_max_side / max(cam.width, cam.height))
-    w, h = round(cam.width * scale), round(cam.height * scale)
+def views_from_model(rec, work_max_side: int) -> tuple[list[View], dict[int, Any]]:
+    """Working-resolution pinhole views of every registered image, sorted by name, and
+    the SfM cameras by id. Each camera is shrunk so its long side is at most
+    `work_max_side`: a portrait and a landscape frame of one lens get the same scale."""
     views = []
     for im in sorted(rec.images.values(), key=lambda i: i.name):
         if not im.has_pose:
             continue
         c = rec.cameras[im.camera_id]
+        scale = min(1.0, work_max_side / max(c.width, c.height))
+        w, h = round(c.width * scale), round(c.height * scale)
         f = c.mean_focal_length() * scale
         K = np.array(
             [[f, 0, c.principal_point_x * scale], [0, f, c.principal_point_y * scale], [0, 0, 1.0]]
         )
         m = im.cam_from_world().matrix()
         pids = np.array([p.point3D_id for p in im.points2D if p.has_point3D()], dtype=np.int64)
-        views.append(View(im.name, K, m[:, :3].copy(), m[:, 3].copy(), w, h, pids))
-    return views, cam
+        views.append(View(im.name, K, m[:, :3].copy(), m[:, 3].copy(), w, h, pids, im.camera_id))
+    return views, dict(rec.cameras)
 
 
 def undistort_maps(cam, view: View) -> tuple[np.ndarray, np.ndarray]:
@@ -391,6 +404,78 @@ def fuse_tsdf(
     )
 
 
+def oriented_samples(
+    depths: dict[int, np.ndarray], views: list[View]
+) -> tuple[np.ndarray, np.ndarray, dict[int, np.ndarray]]:
+    """SfM-space points (N, 3) of the depth maps' samples with unit normals (N, 3)
+    from each map's own gradients (central differences), turned towards the frame's
+    camera, and per map the mask of the samples used (those with four neighbours)."""
+    pts, nrm, used = [], [], {}
+    for r in sorted(depths):
+        d, v = depths[r], views[r]
+        P = backproject(d, v)
+        ok = d > 0
+        inner = np.zeros_like(ok)
+        inner[1:-1, 1:-1] = ok[1:-1, 1:-1] & ok[1:-1, 2:] & ok[1:-1, :-2] & ok[2:, 1:-1]
+        inner[1:-1, 1:-1] &= ok[:-2, 1:-1]
+        dx = P[1:-1, 2:] - P[1:-1, :-2]
+        dy = P[2:, 1:-1] - P[:-2, 1:-1]
+        n = np.zeros_like(P)
+        n[1:-1, 1:-1] = np.cross(dx, dy)
+        n /= np.linalg.norm(n, axis=-1, keepdims=True) + 1e-30
+        flip = ((v.centre - P) * n).sum(-1) < 0
+        n[flip] *= -1
+        pts.append(P[inner])
+        nrm.append(n[inner])
+        used[r] = inner
+    if not pts:
+        return np.zeros((0, 3)), np.zeros((0, 3)), used
+    return np.concatenate(pts), np.concatenate(nrm), used
+
+
+def voxel_average(
+    points: np.ndarray, normals: np.ndarray, values: np.ndarray, voxel: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One sample per occupied voxel: the mean point, the normalised mean normal and
+    the mean value (N,), in voxel order (deterministic, unlike a hash map's)."""
+    keys = np.floor(points / voxel).astype(np.int64)
+    _, inv, count = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    p = np.zeros((len(count), 3))
+    n = np.zeros((len(count), 3))
+    np.add.at(p, inv, points)
+    np.add.at(n, inv, normals)
+    n /= np.linalg.norm(n, axis=1, keepdims=True) + 1e-30
+    return p / count[:, None], n, np.bincount(inv, weights=values) / count
+
+
+def fuse_poisson(
+    points: np.ndarray, normals: np.ndarray, voxel: float, cfg: DenseConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Screened Poisson surface (Open3D, one thread: several change the result from
+    run to run) through oriented samples (SfM space), with the faces further than
+    `trim_voxels` voxels from every sample removed: holes narrower than about twice
+    that are closed, open regions (the room, the cut below the torso) stay open.
+    (vertices, faces) in SfM space, in canonical order."""
+    import open3d as o3d
+    from scipy.spatial import cKDTree
+
+    from headfit.tsdf import canonical_order
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    pc.normals = o3d.utility.Vector3dVector(normals)
+    mesh, _ = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
+        pc, depth=cfg.poisson_depth, n_threads=1
+    )
+    V, F = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+    if not len(F):
+        return V, F
+    dist, _ = cKDTree(points).query(V, distance_upper_bound=cfg.trim_voxels * voxel)
+    F = F[np.isfinite(dist)[F].all(axis=1)]
+    used, inv = np.unique(F, return_inverse=True)
+    return canonical_order(V[used], inv.reshape(-1, 3))
+
+
 def _depth_file(out_dir: Path, name: str) -> Path:
     return out_dir / "depth" / (Path(name).stem + ".npz")
 
@@ -407,7 +492,7 @@ def compute_depth_maps(
     frames_dir: Path, out_dir: Path, rec, cfg: DenseConfig
 ) -> tuple[list[View], Roi, dict[int, np.ndarray], dict[int, np.ndarray], int]:
     """Plane-sweep depth maps for the reference frames (resuming finished ones)."""
-    views, cam = views_from_model(rec, cfg.work_max_side)
+    views, cams = views_from_model(rec, cfg.work_max_side)
     if len(views) < 3:
         raise HeadfitError(f"{frames_dir}: {len(views)} registered frames, dense needs 3")
     roi = region_of_interest(views, cfg.roi_radius)
@@ -415,12 +500,15 @@ def compute_depth_maps(
     xyz = np.array(list(points3d.values())).reshape(-1, 3)
     roi_points = xyz[np.linalg.norm(xyz - roi.centre, axis=1) < roi.radius]
     refs = pick_references(len(views), cfg.n_refs)
-    maps = undistort_maps(cam, views[0])  # one camera for the whole video
+    maps: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # per camera
     cache: dict[int, np.ndarray] = {}
 
     def image(i: int) -> np.ndarray:
         if i not in cache:
-            cache[i] = load_view_image(frames_dir, cam, views[i], maps)
+            cam = cams[views[i].camera_id]
+            if views[i].camera_id not in maps:
+                maps[views[i].camera_id] = undistort_maps(cam, views[i])
+            cache[i] = load_view_image(frames_dir, cam, views[i], maps[views[i].camera_id])
         return cache[i]
 
     plan = {r: pick_sources(views, r, roi, cfg) for r in refs}
@@ -462,11 +550,13 @@ def compute_depth_maps(
     return views, roi, depths, images, computed
 
 
-def _write_points(path: Path, pts: np.ndarray, grey: np.ndarray) -> None:
+def _write_points(
+    path: Path, pts: np.ndarray, grey: np.ndarray, normals: np.ndarray | None = None
+) -> None:
     from headfit.meshio import write_ply
 
     col = np.repeat(np.clip(grey, 0, 255).astype(np.uint8)[:, None], 3, axis=1)
-    write_ply(path, pts, np.zeros((0, 3), np.int32), colors=col)
+    write_ply(path, pts, np.zeros((0, 3), np.int32), colors=col, normals=normals)
 
 
 def run(
@@ -509,11 +599,21 @@ def run(
             f"{frames_dir}: only {n_kept} consistent depth samples in {len(depths)} depth maps: "
             "the frames lack texture or the camera poses are wrong"
         )
-    pts = np.concatenate([backproject(filtered[r], views[r])[filtered[r] > 0] for r in filtered])
-    grey = np.concatenate([images[r][filtered[r] > 0] for r in filtered])
-    _write_points(out_dir / "fused.ply", pts, grey)
     t0 = time.perf_counter()
-    verts, faces = fuse_tsdf(filtered, images, views, roi, cfg)
+    voxel = cfg.voxel_rel * roi.camera_distance
+    if cfg.fusion == "poisson":
+        pts, nrm, used = oriented_samples(filtered, views)
+        grey = np.concatenate([images[r][used[r]] for r in sorted(used)])
+        pts, nrm, grey = voxel_average(pts, nrm, grey, voxel)
+        _write_points(out_dir / "fused.ply", pts, grey, normals=nrm)
+        verts, faces = fuse_poisson(pts, nrm, voxel, cfg)
+    else:
+        pts = np.concatenate(
+            [backproject(filtered[r], views[r])[filtered[r] > 0] for r in filtered]
+        )
+        grey = np.concatenate([images[r][filtered[r] > 0] for r in filtered])
+        _write_points(out_dir / "fused.ply", pts, grey)
+        verts, faces = fuse_tsdf(filtered, images, views, roi, cfg)
     t_fuse = time.perf_counter() - t0
     if len(faces) == 0:
         raise HeadfitError(f"{frames_dir}: TSDF fusion produced an empty mesh")
@@ -527,7 +627,9 @@ def run(
         "consistent_fraction": round(n_kept / max(n_raw, 1), 4),
         "roi_centre": [round(float(x), 6) for x in roi.centre],
         "roi_radius": round(roi.radius, 6),
-        "voxel_size": round(cfg.voxel_rel * roi.camera_distance, 8),
+        "voxel_size": round(voxel, 8),
+        "fusion": cfg.fusion,
+        "fused_points": int(len(pts)),
         "mesh_raw_vertices": len(verts),
         "mesh_raw_faces": len(faces),
         "timings": {

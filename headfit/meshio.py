@@ -11,10 +11,14 @@ from headfit.errors import InputError
 
 
 def write_ply(
-    path: Path | str, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray | None = None
+    path: Path | str,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    colors: np.ndarray | None = None,
+    normals: np.ndarray | None = None,
 ) -> Path:
     """Vertices (N, 3) float (the caller's frame and unit), faces (F, 3), optional
-    uint8 colours (N, 3)."""
+    uint8 colours (N, 3) and unit normals (N, 3)."""
     path = Path(path)
     v = np.asarray(vertices, dtype="<f4")
     f = np.asarray(faces, dtype="<i4")
@@ -27,12 +31,18 @@ def write_ply(
         "property float z",
     ]
     vdtype = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    if normals is not None:
+        header += ["property float nx", "property float ny", "property float nz"]
+        vdtype += [("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4")]
     if colors is not None:
         header += ["property uchar red", "property uchar green", "property uchar blue"]
         vdtype += [("r", "u1"), ("g", "u1"), ("b", "u1")]
     header += [f"element face {len(f)}", "property list uchar int vertex_indices", "end_header"]
     vrec = np.zeros(len(v), dtype=vdtype)
     vrec["x"], vrec["y"], vrec["z"] = v[:, 0], v[:, 1], v[:, 2]
+    if normals is not None:
+        n = np.asarray(normals, dtype="<f4")
+        vrec["nx"], vrec["ny"], vrec["nz"] = n[:, 0], n[:, 1], n[:, 2]
     if colors is not None:
         c = np.asarray(colors, dtype=np.uint8)
         vrec["r"], vrec["g"], vrec["b"] = c[:, 0], c[:, 1], c[:, 2]
