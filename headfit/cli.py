@@ -124,19 +124,7 @@ def cmd_model_convert(args: argparse.Namespace) -> None:
 def cmd_landmarks(args: argparse.Namespace) -> None:
     from headfit.landmarks import LandmarksConfig, run
 
-    cfg = LandmarksConfig(
-        detector=args.detector,
-        detect_max_side=args.detect_max_side,
-        upsample=args.upsample,
-        min_frontal=args.min_frontal,
-        backend=args.backend,
-        onnx_model=args.onnx_model,
-        onnx_input_size=args.onnx_input_size,
-        onnx_mean=tuple(float(x) for x in args.onnx_mean.split(",")),
-        onnx_std=tuple(float(x) for x in args.onnx_std.split(",")),
-        onnx_crop_scale=args.onnx_crop_scale,
-    )
-    run(args.frames, args.out, cfg, video=args.video)
+    run(args.frames, args.out, _options(LandmarksConfig, args), video=args.video)
 
 
 def cmd_synth(args: argparse.Namespace) -> None:
@@ -177,6 +165,14 @@ def _add_options(p: argparse.ArgumentParser, cls: type) -> None:
                 type=lambda x: x.lower() in ("1", "true", "yes"),
                 default=f.default,
                 metavar="BOOL",
+            )
+        elif kind is tuple:  # numbers, comma-separated
+            p.add_argument(
+                flag,
+                type=lambda x: tuple(float(v) for v in x.split(",")),
+                default=f.default,
+                metavar="A,B,C",
+                help=f"default {','.join(map(str, f.default))}",
             )
         else:
             p.add_argument(flag, type=kind, default=f.default, help=f"default {f.default}")
@@ -422,16 +418,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=Path, required=True, help="the frames/ folder")
     p.add_argument("--out", type=Path, required=True, help="landmarks.json")
     p.add_argument("--video", default="", help="name used in messages (subject/video)")
-    p.add_argument("--detector", choices=["hog", "cnn"], default="hog")
-    p.add_argument("--detect-max-side", type=int, default=960)
-    p.add_argument("--upsample", type=int, default=0)
-    p.add_argument("--min-frontal", type=int, default=6)
-    p.add_argument("--backend", choices=["dlib", "onnx"], default="dlib")
-    p.add_argument("--onnx-model", default="", help="FAN-style heatmap model (.onnx)")
-    p.add_argument("--onnx-input-size", type=int, default=256)
-    p.add_argument("--onnx-mean", default="0,0,0", help="per channel, RGB in [0, 1]")
-    p.add_argument("--onnx-std", default="1,1,1")
-    p.add_argument("--onnx-crop-scale", type=float, default=1.25)
+    from headfit.landmarks import LandmarksConfig
+
+    _add_options(p, LandmarksConfig)
     p.set_defaults(func=cmd_landmarks)
 
     p = sub.add_parser("samples", help="check a sample sheet")

@@ -100,12 +100,13 @@ def landmark_rms(
 ) -> dict[str, float | None]:
     """RMS (px) of projected model landmarks against 2D landmarks (68, 2) per frame."""
     lm = model.landmarks(vertices)
-    err = []
+    err, iod = [], []
     for view, pts in frames:
         px = view.project(T.apply(lm))
         err.append(np.linalg.norm(px - pts, axis=1))
+        iod.append(max(float(np.linalg.norm(pts[36] - pts[45])), 1.0))
     if not err:
-        return {"all": None, "no_jawline": None, "jawline": None}
+        return {"all": None, "no_jawline": None, "jawline": None, "no_jawline_iod": None}
     E = np.array(err)  # (frames, 68)
     valid = model.landmark_valid
     inner = NON_JAWLINE[valid[NON_JAWLINE]]
@@ -114,6 +115,8 @@ def landmark_rms(
         "all": rms(E[:, valid].ravel()),
         "no_jawline": rms(E[:, inner].ravel()),
         "jawline": rms(E[:, jaw].ravel()),
+        # each frame's errors in units of its inter-ocular distance (points 36, 45)
+        "no_jawline_iod": rms((E[:, inner] / np.array(iod)[:, None]).ravel()),
     }
 
 
@@ -193,7 +196,9 @@ def evaluate(
     stage2 = atomic.read_json(fit_dir / "stage2.json")
     views = load_views(sfm_dir)
     meta = atomic.read_json(frames_meta_path)
-    lm = atomic.read_json(landmarks_path)
+    # the subject's faces as the fit checked them against G (older results: as detected)
+    faces_path = fit_dir / "faces.json"
+    lm = atomic.read_json(faces_path if faces_path.is_file() else landmarks_path)
     gv, gf = read_mesh(g_path)
     if stage1 is None:  # a reused reference head: only S_final exists
         fitted = {

@@ -40,6 +40,7 @@ from headfit.log import get_logger
 from headfit.meshio import read_mesh, write_ply
 from headfit.model import JAWLINE, NON_JAWLINE, MorphableModel, load_model
 from headfit.scalp import features as scalp_features
+from headfit.subject import SubjectConfig, cast_on_g, verify
 
 log = get_logger()
 SCHEMA_VERSION = 1
@@ -72,6 +73,19 @@ class FitConfig:
     pose_scale: bool = True
     min_fit_frames: int = 2
     outlier_factor: float = 3.0  # drop keypoints beyond this times the median error
+    # The subject's faces, checked against G and the cameras (`headfit.subject`): a
+    # face is the subject's when its landmarks lie within `subject_tau` (RMS / the
+    # inter-ocular distance) of the consensus of the frames, which must hold at least
+    # `subject_min_share` of the frames with a near-frontal face.
+    subject_tau: float = 0.15
+    subject_min_share: float = 0.5
+    # Stage 1 fits on the largest set of fit frames that one head explains within
+    # this (landmark RMS / IOD, no jawline; RANSAC over pairs of frames), which must
+    # be a majority of them; the others are dropped.
+    max_frame_rms_iod: float = 0.12
+    # A stage 1 whose fit frames' landmark RMS (no jawline) stays above this share of
+    # the inter-ocular distance stops the video: its head would be wrong.
+    max_landmark_rms_iod: float = 0.1
     overlay_max_side: int = 960  # overlays are written at this long side (px)
 
     def __post_init__(self) -> None:
@@ -87,6 +101,12 @@ class FitConfig:
             raise HeadfitError("fit: iterations >= 1, lam >= 0, azimuth_step_deg > 0")
         if self.min_fit_frames < 2:
             raise HeadfitError("fit: min_fit_frames must be at least 2 (one view has no depth)")
+        if min(self.subject_tau, self.max_frame_rms_iod, self.max_landmark_rms_iod) <= 0:
+            raise HeadfitError(
+                "fit: subject_tau, max_frame_rms_iod and max_landmark_rms_iod must be > 0"
+            )
+        if not 0 < self.subject_min_share <= 1:
+            raise HeadfitError("fit: subject_min_share must be in (0, 1]")
 
     def components(self, model: MorphableModel) -> int:
         k = self.n_components or model.n_components
@@ -104,17 +124,9 @@ def landmarks_on_g(
     rest averaged. Returns (68, 3) points (NaN where fewer than `min_share` of the
     frames hit) and (68,) hit counts.
     """
-    import open3d as o3d
-
-    hits = []
-    for view, pts in zip(views, points_px, strict=True):
-        rays = view.rays(pts)
-        ans = scene.cast_rays(o3d.core.Tensor(rays))
-        th = ans["t_hit"].numpy().astype(np.float64)
-        p = rays[:, :3] + th[:, None] * rays[:, 3:]
-        p[~np.isfinite(th)] = np.nan
-        hits.append(p)
-    H = np.stack(hits, axis=1)  # (68, n_frames, 3)
+    H = np.stack(
+        [cast_on_g(scene, v, pts) for v, pts in zip(views, points_px, strict=True)], axis=1
+    )  # (68, n_frames, 3)
     out = np.full((H.shape[0], 3), np.nan)
     count = np.zeros(H.shape[0], dtype=int)
     need = max(2, math.ceil(min_share * len(views)))
@@ -366,20 +378,106 @@ def _load_inputs(g_path: Path, sfm_dir: Path, landmarks_path: Path, cfg: FitConf
     return model, views, lm, scene
 
 
+def subject_faces(
+    model: MorphableModel,
+    lm: dict[str, Any],
+    views: dict[str, View],
+    scene,
+    cfg: FitConfig,
+    out_dir: Path,
+    name: str,
+) -> dict[str, Any]:
+    """The subject's faces checked against G and the cameras, written to
+    `out_dir/faces.json` (the landmarks the fit and the evaluation use)."""
+    sub = SubjectConfig(tau=cfg.subject_tau, min_share=cfg.subject_min_share)
+    faces = verify(lm, views, scene, model.landmarks(), sub, name)
+    atomic.write_json(out_dir / "faces.json", faces)
+    return faces
+
+
 def _frames_on_g(
-    lm: dict[str, Any], views: dict[str, View], scene, key: str, cfg: FitConfig, name: str
+    lm: dict[str, Any], views: dict[str, View], scene, names: list[str], cfg: FitConfig, name: str
 ) -> tuple[list[FrameLandmarks], np.ndarray, np.ndarray]:
-    """The registered frames of `landmarks.json`'s list `key` (fit or frontal) with
-    their landmarks, checked against `min_fit_frames`, and the landmarks cast on G."""
-    frames = _fit_frames(lm, views, lm[key])
+    """The registered frames among `names` with their landmarks, checked against
+    `min_fit_frames`, and the landmarks cast on G."""
+    frames = _fit_frames(lm, views, names)
     if len(frames) < cfg.min_fit_frames:
         raise HeadfitError(
-            f"{name}: {len(frames)} registered {key} frames with landmarks "
-            f"({len(lm[key])} in landmarks.json), "
-            f"fewer than fit.min_fit_frames={cfg.min_fit_frames}"
+            f"{name}: {len(frames)} registered fit frames with landmarks "
+            f"({len(names)} chosen), fewer than fit.min_fit_frames={cfg.min_fit_frames}"
         )
     g_lm, hits = landmarks_on_g(scene, [f.view for f in frames], [f.points_px for f in frames])
     return frames, g_lm, hits
+
+
+def _frame_rms(model: MorphableModel, verts: np.ndarray, T: Similarity, f: FrameLandmarks):
+    """RMS (px) between a head's landmarks (no jawline) projected into a frame and the
+    detected ones, and as a share of the frame's inter-ocular distance (points 36, 45)."""
+    inner = NON_JAWLINE[model.landmark_valid[NON_JAWLINE]]
+    X = T.apply(model.landmarks(verts)[inner])
+    e = np.linalg.norm(f.view.project(X) - f.points_px[inner], axis=1)
+    e = e[np.isfinite(e)]
+    rms = float(np.sqrt((e**2).mean())) if len(e) else float("inf")
+    iod = max(float(np.linalg.norm(f.points_px[36] - f.points_px[45])), 1.0)
+    return rms, rms / iod
+
+
+def frame_residuals(
+    model: MorphableModel, res: dict[str, Any], frames: list[FrameLandmarks]
+) -> list[dict[str, Any]]:
+    """Per frame: its landmark RMS (px, and / its IOD) under a fitted head."""
+    verts = model.shape(res["alpha"])
+    out = []
+    for f in frames:
+        rms, rel = _frame_rms(model, verts, res["T"], f)
+        out.append({"file": f.view.name, "rms_px": round(rms, 3), "rms_iod": round(rel, 4)})
+    return out
+
+
+def frame_consensus(
+    model: MorphableModel,
+    cfg: FitConfig,
+    g_lm: np.ndarray,
+    frames: list[FrameLandmarks],
+    max_pairs: int = 45,
+) -> tuple[list[int], list[float]]:
+    """RANSAC over frames: the largest set of frames whose landmarks one head explains.
+
+    Each hypothesis is the head (pose and shape, two iterations) fitted to a pair of
+    frames; a frame agrees with it when its landmark RMS under it is at most
+    `max_frame_rms_iod` of its IOD. Returns the agreeing frames' positions in
+    `frames` (the best hypothesis: most frames, then the smallest truncated sum) and
+    every frame's residual under it."""
+    n = len(frames)
+    pairs = [(a, b) for a in range(n) for b in range(a + 1, n)]
+    if len(pairs) > max_pairs:  # evenly spread, deterministic
+        pairs = [pairs[int(i)] for i in np.round(np.linspace(0, len(pairs) - 1, max_pairs))]
+    quick = dataclasses.replace(cfg, iterations=2)
+    best_key, best = None, (list(range(n)), [0.0] * n)
+    for a, b in pairs:
+        sub = [dataclasses.replace(frames[a], index=0), dataclasses.replace(frames[b], index=1)]
+        try:
+            res = align_and_fit(
+                model,
+                quick,
+                g_lm,
+                stage1_observations(model, quick, sub),
+                np.zeros(model.n_components),
+            )
+        except HeadfitError:
+            continue
+        verts = model.shape(res["alpha"])
+        rel = [_frame_rms(model, verts, res["T"], f)[1] for f in frames]
+        inl = [i for i, r in enumerate(rel) if r <= cfg.max_frame_rms_iod]
+        key = (len(inl), -float(np.minimum(rel, cfg.max_frame_rms_iod).sum()))
+        if best_key is None or key > best_key:
+            best_key, best = key, (inl, rel)
+    return best
+
+
+def _fit_rms_iod(rows: list[dict[str, Any]]) -> float:
+    """RMS over the fit frames, each frame's errors in units of its own IOD."""
+    return float(np.sqrt(np.mean([r["rms_iod"] ** 2 for r in rows])))
 
 
 # -- stage 1 -----------------------------------------------------------------------------
@@ -392,8 +490,15 @@ def stage1(
     video: str = "",
     threads: int = 1,
 ) -> dict[str, Any]:
-    """Fit pose and shape to the fit-half frontal landmarks: `fit/stage1.json`,
-    `fit/S_front.ply` (model space, mm), `fit/S_front_sfm.ply`, `fit/S_mean_sfm.ply`."""
+    """Fit pose and shape to the fit-half frontal landmarks of the subject's checked
+    faces: `fit/faces.json`, `fit/stage1.json`, `fit/S_front.ply` (model space, mm),
+    `fit/S_front_sfm.ply`, `fit/S_mean_sfm.ply`.
+
+    Frames whose faces disagree with the consensus of the frames on G are left out
+    (`faces.json`); of the fit frames, stage 1 fits on the largest set that one head
+    explains within `max_frame_rms_iod` (`frame_consensus`), which must be a
+    majority, and lists the others. A fit whose landmark RMS stays above
+    `max_landmark_rms_iod` stops the video."""
     cfg = cfg or FitConfig()
     out_dir = Path(out_dir)
     t0 = time.perf_counter()
@@ -401,11 +506,50 @@ def stage1(
         Path(g_path), Path(sfm_dir), Path(landmarks_path), cfg, threads
     )
     name = video or str(landmarks_path)
-    frames, g_lm, hits = _frames_on_g(lm, views, scene, "fit", cfg, name)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic.remove(out_dir / "stage1.json")  # a stopped fit leaves no result behind
+    faces = subject_faces(model, lm, views, scene, cfg, out_dir, name)
+    frames, g_lm, hits = _frames_on_g(faces, views, scene, list(faces["fit"]), cfg, name)
+    dropped: list[dict[str, Any]] = []
+    if len(frames) >= 3:
+        agree, rel = frame_consensus(model, cfg, g_lm, frames)
+        if len(agree) <= len(frames) / 2:  # never fit on a minority
+            raise HeadfitError(
+                f"{name}: stage 1's fit frames do not agree: the largest set that one head "
+                f"explains holds {len(agree)} of {len(frames)} (fit.max_frame_rms_iod="
+                f"{cfg.max_frame_rms_iod}): the landmarks or the cameras are wrong"
+            )
+        if len(agree) < len(frames):
+            for i, f in enumerate(frames):
+                if i not in agree:
+                    log.info(
+                        "%s: stage 1 drops %s: its landmarks are %.1f%% of its IOD from the "
+                        "head that the other fit frames agree on",
+                        name,
+                        f.view.name,
+                        100 * rel[i],
+                    )
+                    dropped.append(
+                        {
+                            "file": f.view.name,
+                            "rms_iod": round(rel[i], 4),
+                            "reason": "landmarks disagree with the other fit frames' head",
+                        }
+                    )
+            keep = [frames[i].view.name for i in agree]
+            frames, g_lm, hits = _frames_on_g(faces, views, scene, keep, cfg, name)
     build = stage1_observations(model, cfg, frames)
     res = align_and_fit(model, cfg, g_lm, build, np.zeros(model.n_components))
+    rows = frame_residuals(model, res, frames)
+    rms_iod = _fit_rms_iod(rows)
+    if rms_iod > cfg.max_landmark_rms_iod:
+        raise HeadfitError(
+            f"{name}: stage 1's landmark RMS on its {len(rows)} fit frames is "
+            f"{100 * rms_iod:.1f}% of the inter-ocular distance, above "
+            f"fit.max_landmark_rms_iod={100 * cfg.max_landmark_rms_iod:.0f}%: the landmarks "
+            "and the reconstruction disagree, so the fitted head would be wrong"
+        )
     S_front = model.shape(res["alpha"])
-    out_dir.mkdir(parents=True, exist_ok=True)
     write_ply(out_dir / "S_front.ply", S_front, model.faces)
     write_ply(out_dir / "S_front_sfm.ply", res["T"].apply(S_front), model.faces)
     write_ply(out_dir / "S_mean_sfm.ply", res["first"]["T"].apply(model.mean), model.faces)
@@ -420,6 +564,13 @@ def stage1(
         "T_mean": _sim_record(res["first"]["T"]),
         "residuals": res["history"],
         "frames": [f.view.name for f in frames],
+        "frame_residuals": rows,
+        "landmarks_rms_iod": round(rms_iod, 4),
+        "dropped_frames": dropped,
+        "rejected_frames": faces["consensus"]["rejected"],
+        "consensus": {
+            k: faces["consensus"][k] for k in ("frames_with_faces", "frames_agreeing", "changed")
+        },
         "landmarks_on_G": [None if not np.isfinite(p).all() else p.tolist() for p in g_lm],
         "landmark_hits": hits.tolist(),
         "config": dataclasses.asdict(cfg),
@@ -429,11 +580,12 @@ def stage1(
     atomic.write_json(out_dir / "stage1.json", record)
     h = res["history"]
     log.info(
-        "%s: stage 1 on %d frames, landmark RMS %.2f px -> %.2f px in %.1f s",
+        "%s: stage 1 on %d frames, landmark RMS %.2f px -> %.2f px (%.1f%% IOD) in %.1f s",
         name,
         len(frames),
         h[0]["landmarks_rms_px"],
         h[-1]["landmarks_rms_px"],
+        100 * rms_iod,
         record["seconds"],
     )
     return record
@@ -743,7 +895,10 @@ def reuse(
         raise InputError(
             reference, f"alpha has {alpha.shape[0]} entries, the model {model.n_components}"
         )
-    frames, g_lm, _ = _frames_on_g(lm, views, scene, "frontal", cfg, video or str(landmarks_path))
+    name = video or str(landmarks_path)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    faces = subject_faces(model, lm, views, scene, cfg, out_dir, name)
+    frames, g_lm, _ = _frames_on_g(faces, views, scene, faces["frontal"], cfg, name)
     res = align_and_fit(
         model, cfg, g_lm, stage1_observations(model, cfg, frames), alpha, fit_shape=False
     )

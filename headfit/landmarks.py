@@ -39,10 +39,17 @@ SCHEMA_VERSION = 1
 
 @dataclass(frozen=True)
 class LandmarksConfig:
-    detector: str = "hog"  # "hog" (dlib frontal HOG) or "cnn" (dlib MMOD)
-    detect_max_side: int = 960  # detection on frames shrunk to this longest side
+    # "hog" (dlib's frontal HOG), "cnn" (dlib's MMOD CNN) or "auto": the CNN on photo
+    # sets, HOG on videos. On Livia the CNN finds the subject's face in 16 and 13 of
+    # the passes' photos, HOG in 6 and 5; at 2.5 s a photo (480 px) against 1.1 s, too
+    # slow for a 250-frame video, whose neighbouring frames make up for HOG's misses.
+    detector: str = "auto"
+    detect_max_side: int = 960  # HOG detection on frames shrunk to this longest side
+    cnn_max_side: int = 480  # CNN detection on frames shrunk to this longest side
     upsample: int = 0  # dlib detector upsampling on the shrunk frame
-    min_frontal: int = 6  # fewer frontal frames than this is an error
+    min_frontal: int = 6  # fewer frontal frames than this is an error (videos)
+    # A photo set of a few dozen shots all around a head has few frontal photos
+    min_frontal_photos: int = 3
     max_pnp_error: float = 0.12  # PnP reprojection RMS / inter-ocular distance
     jump_weight: float = 2.0  # subject tracking: cost per face-size of centre jump
     # Frames the detector misses between two of the subject's detections at most
@@ -64,16 +71,20 @@ class LandmarksConfig:
     onnx_crop_scale: float = 1.25  # square crop: this times the detector box's longer side
 
     def __post_init__(self) -> None:
-        if self.detector not in ("hog", "cnn"):
-            raise ConfigError(f"landmarks.detector must be 'hog' or 'cnn', got {self.detector!r}")
+        if self.detector not in ("auto", "hog", "cnn"):
+            raise ConfigError(
+                f"landmarks.detector must be 'auto', 'hog' or 'cnn', got {self.detector!r}"
+            )
+        if self.cnn_max_side < 64:
+            raise ConfigError("landmarks.cnn_max_side must be at least 64")
         if self.backend not in ("dlib", "onnx"):
             raise ConfigError(f"landmarks.backend must be 'dlib' or 'onnx', got {self.backend!r}")
         if self.backend == "onnx" and not Path(self.onnx_model).is_file():
             raise ConfigError(f"landmarks.onnx_model {self.onnx_model!r} is not a file")
         if self.detect_max_side < 64:
             raise ConfigError("landmarks.detect_max_side must be at least 64")
-        if self.min_frontal < 1:
-            raise ConfigError("landmarks.min_frontal must be at least 1")
+        if self.min_frontal < 1 or self.min_frontal_photos < 1:
+            raise ConfigError("landmarks.min_frontal and min_frontal_photos must be at least 1")
         if not 0 <= self.track_gap <= 30:
             raise ConfigError("landmarks.track_gap must be in [0, 30]")
 
@@ -164,15 +175,39 @@ class OnnxLandmarks:
         return np.c_[x0 + peaks[:, 0] * side / w, y0 + peaks[:, 1] * side / h]
 
 
+# The box dlib's HOG detector draws around a face, relative to the bounding box of
+# its non-jawline points (left, top, right, bottom offsets from the centre, in units
+# of the points' width): the median over the 26 HOG detections of a synthetic
+# orbit (seed 1). dlib's 68-point predictor was trained on such boxes.
+HOG_BOX_FROM_POINTS = np.array([-0.694, -0.679, 0.678, 0.705])
+# dlib's CNN (MMOD) box is smaller and higher than the HOG box of the same face: on
+# the same orbit the HOG box is 1.13 times as large, its centre 0.07 of the size
+# lower. The predictor on the raw CNN box missed by 12% of the inter-ocular distance
+# (faces within 20 degrees of frontal), on the converted and redrawn box by 3.5%,
+# as on HOG's own (3.5%).
+CNN_TO_HOG_SCALE, CNN_TO_HOG_DY = 1.13, 0.07
+
+
+def cnn_to_hog_box(box: list[int]) -> list[int]:
+    """The HOG-like box (full-frame px) of a face found by the CNN in `box`."""
+    b = np.asarray(box, float)
+    size = b[2:] - b[:2]
+    c = (b[:2] + b[2:]) / 2 + [0.0, CNN_TO_HOG_DY * size[1]]
+    half = CNN_TO_HOG_SCALE * size / 2
+    return [int(round(v)) for v in np.r_[c - half, c + half]]
+
+
 def detect_candidates(
     rgb: np.ndarray, cfg: LandmarksConfig, detector, predictor
 ) -> list[dict[str, Any]]:
     """All faces in one frame: box (full-frame px), score, 68 points (+0.5 pixel
-    centre convention)."""
+    centre convention). A CNN detection's box is made HOG-like and redrawn twice
+    around its own points, as the predictor expects."""
     import dlib
 
     h, w = rgb.shape[:2]
-    s = max(1.0, max(h, w) / cfg.detect_max_side)
+    side = cfg.cnn_max_side if cfg.detector == "cnn" else cfg.detect_max_side
+    s = max(1.0, max(h, w) / side)
     small = (
         rgb
         if s == 1.0
@@ -187,7 +222,12 @@ def detect_candidates(
             int(round(rect.bottom() * s)),
         )
         box = [full.left(), full.top(), full.right(), full.bottom()]
-        pts = predict_in_box(rgb, box, predictor)
+        if cfg.detector == "cnn":
+            box, pts = redraw_box(
+                rgb, predict_in_box(rgb, cnn_to_hog_box(box), predictor), HOG_BOX, predictor
+            )
+        else:
+            pts = predict_in_box(rgb, box, predictor)
         out.append(
             {
                 "box": box,
@@ -198,9 +238,14 @@ def detect_candidates(
     return out
 
 
-def choose_subject(candidates: list[list[dict[str, Any]]], jump_weight: float) -> list[int | None]:
-    """Index of the subject's face in each frame (None: no face), by dynamic
-    programming over frames that have candidates."""
+def choose_subject(
+    candidates: list[list[dict[str, Any]]], jump_weight: float, video: bool = True
+) -> list[int | None]:
+    """Index of the subject's face in each frame (None: no face). In a video, by
+    dynamic programming over frames that have candidates (the subject moves little
+    between frames); in a photo set, where nothing ties one photo to the next, the
+    largest and most confident face of each photo. Either is checked later against
+    the reconstruction (`headfit.subject`)."""
     sizes = [
         np.sqrt((c["box"][2] - c["box"][0]) * (c["box"][3] - c["box"][1]))
         for frame in candidates
@@ -220,6 +265,8 @@ def choose_subject(candidates: list[list[dict[str, Any]]], jump_weight: float) -
             (b[2] - b[0]) * (b[3] - b[1])
         )
 
+    if not video:
+        return [int(np.argmin([unary(c) for c in f])) if f else None for f in candidates]
     frames = [i for i, f in enumerate(candidates) if f]
     cost: list[np.ndarray] = []
     back: list[np.ndarray] = []
@@ -279,6 +326,20 @@ def _points_frame(points: np.ndarray) -> tuple[np.ndarray, float]:
     return (lo + hi) / 2, max(hi[0] - lo[0], 1.0)
 
 
+def box_model(rel: np.ndarray):
+    """A function from 68 points to a box: offsets `rel` (4,) from the centre of the
+    points' non-jawline bounding box, in units of its width."""
+
+    def to_box(points: np.ndarray) -> list[int]:
+        c, size = _points_frame(points)
+        return [int(round(v)) for v in np.r_[c + rel[:2] * size, c + rel[2:] * size]]
+
+    return to_box
+
+
+HOG_BOX = box_model(HOG_BOX_FROM_POINTS)
+
+
 def box_from_points(faces: list[dict[str, Any]]):
     """A function from 68 points to the box the detector draws around such a face,
     learnt from this video's detections (median offset and scale of the box
@@ -288,13 +349,16 @@ def box_from_points(faces: list[dict[str, Any]]):
         c, size = _points_frame(f["points"])
         b = np.asarray(f["box"], float)
         rel.append(np.r_[(b[:2] - c) / size, (b[2:] - c) / size])
-    r = np.median(np.array(rel), axis=0)
+    return box_model(np.median(np.array(rel), axis=0))
 
-    def to_box(points: np.ndarray) -> list[int]:
-        c, size = _points_frame(points)
-        return [int(round(v)) for v in np.r_[c + r[:2] * size, c + r[2:] * size]]
 
-    return to_box
+def redraw_box(rgb: np.ndarray, pts: np.ndarray, to_box, predictor):
+    """Twice: the box the detector would have drawn around these points, and the
+    predictor's points in it. Returns (box, points)."""
+    for _ in range(2):
+        box = to_box(pts)
+        pts = predict_in_box(rgb, box, predictor)
+    return box, pts
 
 
 def predict_in_box(rgb: np.ndarray, box: list[int], predictor) -> np.ndarray:
@@ -350,6 +414,12 @@ def run(
     if not files:
         raise InputError(frames_dir, "no frames (*.jpg)")
     t0 = time.perf_counter()
+    meta_path = frames_dir.parent / "frames.json"
+    source_type = atomic.read_json(meta_path).get("source_type") if meta_path.is_file() else None
+    video = source_type != "images"
+    min_frontal = cfg.min_frontal if video else cfg.min_frontal_photos
+    if cfg.detector == "auto":
+        cfg = dataclasses.replace(cfg, detector="hog" if video else "cnn")
     cache_path = out_path.with_name(out_path.stem + "_cache.jsonl")
     cache = _read_cache(cache_path, cfg)
     if cache:
@@ -376,27 +446,25 @@ def run(
             candidates.append(cands)
             fh.write(json.dumps({"key": key, "candidates": cands}) + "\n")
             fh.flush()
-    choice = choose_subject(candidates, cfg.jump_weight)
+    choice = choose_subject(candidates, cfg.jump_weight, video)
     model_lm = load_model("open").landmarks()
     tracked = {}
-    gaps = gap_boxes(candidates, choice, cfg.track_gap)
+    # Photos are metres of camera travel apart: a box between two of them is invented
+    gaps = gap_boxes(candidates, choice, cfg.track_gap) if video else {}
     chosen = [candidates[i][j] for i, j in enumerate(choice) if j is not None]
     strong = [c for c in chosen if c["score"] is not None and c["score"] >= cfg.weak_score]
     # the boxes of strong detections teach where the detector puts a box
     to_box = box_from_points(strong if len(strong) >= 5 else chosen) if chosen else None
 
     def redraw(rgb: np.ndarray, pts: np.ndarray) -> tuple[list[int], np.ndarray]:
-        for _ in range(2):  # the box the detector would have drawn around these points
-            box = to_box(pts)
-            pts = predict_in_box(rgb, box, predictor)
-        return box, pts
+        return redraw_box(rgb, pts, to_box, predictor)
 
     for i, box in gaps.items():
         rgb = cv2.cvtColor(cv2.imread(str(files[i]), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
         box, pts = redraw(rgb, predict_in_box(rgb, box, predictor))
         tracked[i] = {"box": box, "score": None, "points": np.round(pts, 2).tolist()}
     refined = {}
-    if len(strong) >= 5:
+    if len(strong) >= 5 and cfg.detector == "hog":  # CNN boxes are redrawn already
         for i, j in enumerate(choice):
             c = candidates[i][j] if j is not None else None
             if c is None or c["score"] is None or c["score"] >= cfg.weak_score:
@@ -415,7 +483,11 @@ def run(
             "n_faces": len(cands),
             "face": None,
             "frontal": False,
+            # every face found, for the check against the reconstruction
+            "candidates": [_with_pose(c, model_lm, sizes[i], cfg) for c in cands],
         }
+        if i in refined:
+            rec["candidates"][j] = _with_pose(refined[i], model_lm, sizes[i], cfg)
         face = dict(refined.get(i, cands[j])) if j is not None else tracked.get(i)
         if face is not None:
             yaw, err = pnp_yaw(np.array(face["points"]), model_lm, *sizes[i])
@@ -426,24 +498,31 @@ def run(
             face["yaw_deg"] = round(yaw, 2) if np.isfinite(yaw) else None
             face["pnp_error"] = round(err, 4) if np.isfinite(err) else None
             face["tracked"] = j is None
+            face["frontal"] = good
             rec["face"] = face
             rec["frontal"] = good
+            if j is None:
+                rec["candidates"].append(dict(face))
             if rec["frontal"]:
                 frontal.append(f.name)
         records.append(rec)
     with_face = sum(r["face"] is not None for r in records)
     if with_face == 0:
         raise HeadfitError(f"{name}: no face found in any of {len(files)} frames")
-    if len(frontal) < cfg.min_frontal:
+    if len(frontal) < min_frontal:
+        key = "min_frontal" if video else "min_frontal_photos"
         raise HeadfitError(
             f"{name}: only {len(frontal)} frontal frames (faces in {with_face} of {len(files)}), "
-            f"fewer than landmarks.min_frontal={cfg.min_frontal}"
+            f"fewer than landmarks.{key}={min_frontal}"
         )
-    fit, withheld = frontal[0::2], frontal[1::2]
+    from headfit.subject import split_fit_withheld
+
+    fit, withheld = split_fit_withheld(frontal)
     atomic.write_json(
         out_path,
         {
             "schema_version": SCHEMA_VERSION,
+            "source_type": source_type,
             "frames": records,
             "frontal": frontal,
             "fit": fit,
@@ -465,11 +544,25 @@ def run(
     return out_path
 
 
+def _with_pose(
+    c: dict[str, Any], model_lm: np.ndarray, size: tuple[int, int], cfg: LandmarksConfig
+) -> dict[str, Any]:
+    """A candidate face with its PnP yaw and error, and whether it fits a face."""
+    yaw, err = pnp_yaw(np.array(c["points"]), model_lm, *size)
+    return {
+        **c,
+        "yaw_deg": round(yaw, 2) if np.isfinite(yaw) else None,
+        "pnp_error": round(err, 4) if np.isfinite(err) else None,
+        "frontal": bool(np.isfinite(err) and err <= cfg.max_pnp_error),
+    }
+
+
 def _cache_key(cfg: LandmarksConfig) -> dict[str, Any]:
     """The settings that change detections (JSON-normalised)."""
     key = dataclasses.asdict(cfg)
     for later in (
         "min_frontal",
+        "min_frontal_photos",
         "max_pnp_error",
         "jump_weight",
         "track_gap",

@@ -161,8 +161,19 @@ def test_camera_angles_in_the_head_frame(model):
     np.testing.assert_allclose(np.diff(np.unwrap(np.radians(az))), np.radians(45), atol=0.05)
 
 
-def _tiny_inputs(tmp_path: Path, model, n_fit: int):
-    """A G (the true head in SfM space), an SfM model and landmarks.json."""
+def _tiny_inputs(
+    tmp_path: Path,
+    model,
+    n_fit: int,
+    n_faces: int | None = None,
+    extra: dict[int, list[np.ndarray]] | None = None,
+    subject_in: set[int] | None = None,
+    noise_px: float = 0.0,
+):
+    """A G (the true head in SfM space), an SfM model of 6 views and landmarks.json:
+    the subject's true landmarks in the first `n_faces` frames (those in
+    `subject_in`, if given), `extra` faces (68, 2) per frame as further candidates,
+    listed first (so the landmarks stage would have taken them)."""
     from headfit.meshio import write_ply
 
     views = _views(n=6)
@@ -172,21 +183,45 @@ def _tiny_inputs(tmp_path: Path, model, n_fit: int):
     rec.add_camera_with_trivial_rig(cam)
     frames = []
     lm = model.landmarks()
+    rng = np.random.default_rng(0)
+    n_faces = len(views) if n_faces is None else n_faces
+    subject_in = set(range(n_faces)) if subject_in is None else subject_in
     for i, v in enumerate(views):
         im = pycolmap.Image(name=v.name, camera_id=cam.camera_id, image_id=i + 1)
         rec.add_image_with_trivial_frame(im, pycolmap.Rigid3d(pycolmap.Rotation3d(v.R), v.t))
-        px = v.project(T.apply(lm))
-        frames.append({"file": v.name, "index": i, "face": {"points": px.tolist(), "yaw_deg": 0.0}})
+        px = v.project(T.apply(lm)) + rng.normal(scale=noise_px, size=(68, 2))
+        cands = [
+            {"points": p.tolist(), "box": [0, 0, 1, 1], "yaw_deg": 0.0}
+            for p in (extra or {}).get(i, [])
+        ]
+        if i in subject_in:
+            cands.append({"points": px.tolist(), "box": [0, 0, 2, 2], "yaw_deg": 0.0})
+        frames.append(
+            {
+                "file": v.name,
+                "index": i,
+                "face": cands[0] if cands else None,
+                "frontal": bool(cands),
+                "candidates": cands,
+            }
+        )
     (tmp_path / "sfm" / "model").mkdir(parents=True)
     rec.write(str(tmp_path / "sfm" / "model"))
     write_ply(tmp_path / "G.ply", T.apply(model.mean), model.faces)
-    names = [f["file"] for f in frames]
+    names = [f["file"] for f in frames if f["face"]]
     (tmp_path / "landmarks.json").write_text(
         json.dumps(
             {"frames": frames, "frontal": names, "fit": names[:n_fit], "withheld": names[n_fit:]}
         )
     )
     return T
+
+
+def _other_face(model, views, scale: float = 1.3, shift=(0.9, 0.2, -1.5)) -> list[np.ndarray]:
+    """A larger face behind the subject, seen by each of `views` (a bust, a poster)."""
+    T = _true_T()
+    other = Similarity(T.s * scale, T.R, T.t + np.array(shift))
+    return [v.project(other.apply(model.landmarks())) for v in views]
 
 
 def test_stage1_recovers_the_pose_of_a_known_head(tmp_path, model):
@@ -199,16 +234,94 @@ def test_stage1_recovers_the_pose_of_a_known_head(tmp_path, model):
     assert rotation_angle_deg(got.R @ T.R.T) < 0.5
     assert got.s == pytest.approx(T.s, rel=0.02)
     assert rec["residuals"][-1]["landmarks_rms_px"] < 1.0
+    assert rec["landmarks_rms_iod"] < 0.01 and rec["dropped_frames"] == []
     assert np.isfinite(rec["alpha_front"]).all()
-    for name in ("S_front.ply", "S_front_sfm.ply", "S_mean_sfm.ply", "stage1.json"):
+    for name in ("S_front.ply", "S_front_sfm.ply", "S_mean_sfm.ply", "stage1.json", "faces.json"):
         assert (tmp_path / "fit" / name).is_file()
 
 
 def test_a_single_frontal_frame_is_a_clear_error(tmp_path, model):
-    _tiny_inputs(tmp_path, model, n_fit=1)
-    with pytest.raises(HeadfitError, match="1 registered fit frames.*min_fit_frames=2"):
+    _tiny_inputs(tmp_path, model, n_fit=1, n_faces=1)
+    with pytest.raises(HeadfitError, match="1 registered frames hold a near-frontal face"):
         fit.stage1(
             tmp_path / "G.ply", tmp_path / "sfm", tmp_path / "landmarks.json", tmp_path / "fit"
+        )
+    assert not (tmp_path / "fit" / "stage1.json").exists()
+
+
+def test_the_subject_is_chosen_over_another_face_in_every_frame(tmp_path, model):
+    """Another, larger face in frames 0, 2 and 4, listed first (a photo set's
+    chooser takes the largest); in frame 4 the subject was not detected at all."""
+    views = _views(n=6)
+    other = _other_face(model, views)
+    extra = {i: [other[i]] for i in (0, 2, 4)}
+    _tiny_inputs(tmp_path, model, n_fit=3, extra=extra, subject_in={0, 1, 2, 3, 5})
+    rec = fit.stage1(
+        tmp_path / "G.ply",
+        tmp_path / "sfm",
+        tmp_path / "landmarks.json",
+        tmp_path / "fit",
+        fit.FitConfig(iterations=2),
+    )
+    faces = json.loads((tmp_path / "fit" / "faces.json").read_text())
+    by = {r["file"]: r for r in faces["frames"]}
+    assert faces["frontal"] == ["0000.jpg", "0001.jpg", "0002.jpg", "0003.jpg", "0005.jpg"]
+    for name in faces["frontal"]:  # the subject's candidate (box [0, 0, 2, 2]) every time
+        assert by[name]["face"]["box"] == [0, 0, 2, 2]
+    assert by["0004.jpg"]["face"] is None and not by["0004.jpg"]["frontal"]
+    assert sorted(faces["consensus"]["changed"]) == ["0000.jpg", "0002.jpg"]
+    rejected = {r["file"]: r for r in faces["consensus"]["rejected"]}
+    assert set(rejected) == {"0004.jpg"} and rejected["0004.jpg"]["residual_iod"] > 1.0
+    assert rejected["0004.jpg"]["reason"] == "another face"
+    assert faces["consensus"]["frames_on_other_faces"] == 1  # frame 4: the other face only
+    assert rec["rejected_frames"] == faces["consensus"]["rejected"]
+    assert rec["landmarks_rms_iod"] < 0.01
+    assert set(faces["fit"]) | set(faces["withheld"]) == set(faces["frontal"])
+
+
+def test_another_face_seen_more_often_than_the_subject_stops_the_fit(tmp_path, model):
+    views = _views(n=6)
+    other = _other_face(model, views)
+    extra = {i: [other[i]] for i in range(6)}
+    _tiny_inputs(tmp_path, model, n_fit=3, extra=extra, subject_in={0, 5})
+    with pytest.raises(HeadfitError, match=r"do not agree on one head: .* [1-9] on another face"):
+        fit.stage1(
+            tmp_path / "G.ply", tmp_path / "sfm", tmp_path / "landmarks.json", tmp_path / "fit"
+        )
+    assert not (tmp_path / "fit" / "stage1.json").exists()
+
+
+def test_stage1_drops_a_fit_frame_whose_points_stay_off(tmp_path, model):
+    """The subject's points shifted by 14% of the inter-ocular distance in one fit
+    frame: within the subject check's tolerance, but not the fit's."""
+    _tiny_inputs(tmp_path, model, n_fit=3)
+    lm = json.loads((tmp_path / "landmarks.json").read_text())
+    f = lm["frames"][2]
+    pts = np.array(f["candidates"][0]["points"])
+    iod = np.linalg.norm(pts[36] - pts[45])
+    pts[17:] += [0.14 * iod, 0.0]
+    f["candidates"][0]["points"] = f["face"]["points"] = pts.tolist()
+    (tmp_path / "landmarks.json").write_text(json.dumps(lm))
+    rec = fit.stage1(
+        tmp_path / "G.ply",
+        tmp_path / "sfm",
+        tmp_path / "landmarks.json",
+        tmp_path / "fit",
+        fit.FitConfig(iterations=2),
+    )
+    assert [d["file"] for d in rec["dropped_frames"]] == ["0002.jpg"]
+    assert rec["dropped_frames"][0]["rms_iod"] > 0.12
+    assert "0002.jpg" not in rec["frames"] and rec["landmarks_rms_iod"] < 0.02
+
+
+def test_stage1_stops_when_its_landmarks_stay_far_from_the_head(tmp_path, model):
+    """Landmarks 14% of the inter-ocular distance off in every frame (a wrong head):
+    stage 1 stops with one line, and leaves no result."""
+    _tiny_inputs(tmp_path, model, n_fit=3, noise_px=9.0)
+    cfg = fit.FitConfig(iterations=2, subject_tau=0.5, max_frame_rms_iod=0.5)
+    with pytest.raises(HeadfitError, match=r"stage 1's landmark RMS .* above fit.max_landmark"):
+        fit.stage1(
+            tmp_path / "G.ply", tmp_path / "sfm", tmp_path / "landmarks.json", tmp_path / "fit", cfg
         )
     assert not (tmp_path / "fit" / "stage1.json").exists()
 
@@ -260,6 +373,7 @@ def test_a_reference_head_is_mapped_onto_a_new_video(tmp_path, model):
     assert rotation_angle_deg(got.R @ T.R.T) < 1.0
     poses = json.loads((tmp_path / "fit" / "poses.json").read_text())["frames"]
     assert len(poses) == 6
+    assert (tmp_path / "fit" / "faces.json").is_file()
     m2c = np.array(poses["0000.jpg"]["model_to_camera"])
     assert m2c.shape == (4, 4) and np.isfinite(m2c).all()
     bad = tmp_path / "bad"

@@ -72,8 +72,13 @@ def cli_options(section, exclude=()):
     the options of a headfit stage (the schema fills in the defaults)."""
     import shlex
 
+    def text(value):
+        if isinstance(value, (list, tuple)):  # numbers, comma-separated
+            return ",".join(map(str, value))
+        return str(value)
+
     return " ".join(
-        f"--{key.replace('_', '-')} {shlex.quote(str(value))}"
+        f"--{key.replace('_', '-')} {shlex.quote(text(value))}"
         for key, value in sorted(config[section].items())
         if key not in exclude
     )

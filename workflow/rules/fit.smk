@@ -3,12 +3,13 @@
 
 
 rule stage1:
-    """Stage 1: pose and shape from the fit-half frontal landmarks."""
+    """The subject's faces checked against G; stage 1: pose and shape from the fit half."""
     input:
         G=f"{VIDEO_DIR}/mesh/G.ply",
         sfm=f"{VIDEO_DIR}/sfm/summary.json",
         landmarks=f"{VIDEO_DIR}/landmarks.json",
     output:
+        faces=f"{VIDEO_DIR}/fit/faces.json",
         json=f"{VIDEO_DIR}/fit/stage1.json",
         S_front=f"{VIDEO_DIR}/fit/S_front.ply",
         S_front_sfm=f"{VIDEO_DIR}/fit/S_front_sfm.ply",

@@ -16,23 +16,9 @@ rule landmarks:
         mem_mb=1500,
         runtime=30,
     params:
-        detector=config["landmarks"]["detector"],
-        max_side=config["landmarks"]["detect_max_side"],
-        upsample=config["landmarks"]["upsample"],
-        min_frontal=config["landmarks"]["min_frontal"],
-        backend=config["landmarks"]["backend"],
-        onnx=config["landmarks"]["onnx_model"],
-        onnx_size=config["landmarks"]["onnx_input_size"],
-        onnx_mean=",".join(map(str, config["landmarks"]["onnx_mean"])),
-        onnx_std=",".join(map(str, config["landmarks"]["onnx_std"])),
-        onnx_crop=config["landmarks"]["onnx_crop_scale"],
+        options=cli_options("landmarks"),
     message:
         "landmarks: {wildcards.subject}/{wildcards.video}"
     shell:
         "headfit landmarks --frames {input.frames:q} --out {output:q}"
-        " --video {wildcards.subject}/{wildcards.video} --detector {params.detector}"
-        " --detect-max-side {params.max_side} --upsample {params.upsample}"
-        " --min-frontal {params.min_frontal} --backend {params.backend}"
-        " --onnx-model={params.onnx:q} --onnx-input-size {params.onnx_size}"
-        " --onnx-mean {params.onnx_mean} --onnx-std {params.onnx_std}"
-        " --onnx-crop-scale {params.onnx_crop} > {log:q} 2>&1"
+        " --video {wildcards.subject}/{wildcards.video} {params.options} > {log:q} 2>&1"

@@ -47,13 +47,19 @@ properties:
     properties:
       detector:
         type: string
-        enum: [hog, cnn]
-        default: hog
+        enum: [auto, hog, cnn]
+        default: auto
+        description: "dlib's HOG or CNN (MMOD) face detector; auto: the CNN on photo sets (finds 2-3 times more of their faces), HOG on videos (the CNN takes 2.5 s a frame)"
       detect_max_side:
         type: integer
         minimum: 64
         default: 960
-        description: faces are detected on frames shrunk to this longest side
+        description: HOG detects faces on frames shrunk to this longest side
+      cnn_max_side:
+        type: integer
+        minimum: 64
+        default: 480
+        description: the CNN detects faces on frames shrunk to this longest side
       upsample:
         type: integer
         minimum: 0
@@ -63,7 +69,12 @@ properties:
         type: integer
         minimum: 1
         default: 6
-        description: fewer frontal frames than this fails the video
+        description: fewer frontal frames than this fails a video
+      min_frontal_photos:
+        type: integer
+        minimum: 1
+        default: 3
+        description: fewer frontal photos than this fails a photo set (a few dozen shots all around a head hold few frontal ones)
       track_gap:
         type: integer
         minimum: 0
@@ -204,6 +215,42 @@ properties:
         default: 1.6
         description: 'incremental mapper: global bundle adjustment when the model grew by this factor'
         minimum: 0
+      min_pose_inliers:
+        type: integer
+        default: 30
+        minimum: 4
+        description: a frame joins the model with at least this many PnP inliers (COLMAP's default)
+      min_pose_inlier_ratio:
+        type: number
+        default: 0.25
+        minimum: 0
+        maximum: 1
+        description: and at least this share of its 2D-3D matches
+      photo_max_image_size:
+        type: integer
+        default: 1920
+        minimum: 64
+        description: max_image_size for photo sets (image folders), whose views are far apart
+      photo_max_num_features:
+        type: integer
+        default: 8192
+        minimum: 1
+        description: max_num_features for photo sets
+      photo_first_octave:
+        type: integer
+        default: -1
+        description: first_octave for photo sets (-1 finds the finer features wide baselines need)
+      photo_min_pose_inliers:
+        type: integer
+        default: 15
+        minimum: 4
+        description: min_pose_inliers for photo sets (a photo seen from few others has few inliers)
+      photo_min_pose_inlier_ratio:
+        type: number
+        default: 0.1
+        minimum: 0
+        maximum: 1
+        description: min_pose_inlier_ratio for photo sets
       min_registered_fraction:
         type: number
         default: 0.5
@@ -304,8 +351,24 @@ properties:
       voxel_rel:
         type: number
         default: 0.0033333333333333335
-        description: TSDF voxel / median camera distance
+        description: fusion voxel / median camera distance
         minimum: 0
+      fusion:
+        type: string
+        enum: [poisson, tsdf]
+        default: poisson
+        description: "poisson: a watertight surface through the consistent samples, trimmed where none is near (closes the holes of smooth, weakly textured skin); tsdf: Open3D's TSDF (holes where fewer than min_weight maps agreed)"
+      poisson_depth:
+        type: integer
+        minimum: 5
+        maximum: 12
+        default: 8
+        description: octree depth of the Poisson surface over the samples' bounding box
+      trim_voxels:
+        type: number
+        exclusiveMinimum: 0
+        default: 4.0
+        description: Poisson surface further than this many voxels from every sample is removed
       trunc_voxels:
         type: number
         default: 4.0
@@ -436,6 +499,28 @@ properties:
         type: number
         exclusiveMinimum: 0
         default: 3.0
+      subject_tau:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 2
+        default: 0.15
+        description: a face is the subject's when its landmarks lie within this (RMS / inter-ocular distance) of the frames' consensus on G (headfit/subject.py)
+      subject_min_share:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 1
+        default: 0.5
+        description: the consensus must hold this share of the frames whose faces agree with it or with another face
+      max_frame_rms_iod:
+        type: number
+        exclusiveMinimum: 0
+        default: 0.12
+        description: stage 1 fits on the largest set of fit frames that one head explains within this (landmark RMS / inter-ocular distance, no jawline), which must be a majority
+      max_landmark_rms_iod:
+        type: number
+        exclusiveMinimum: 0
+        default: 0.1
+        description: a stage 1 whose fit-frame landmark RMS (no jawline) stays above this share of the inter-ocular distance stops the video
       overlay_max_side:
         type: integer
         minimum: 64
