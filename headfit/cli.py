@@ -354,6 +354,7 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
         model_spec=args.model,
         video=args.video,
         lidar=args.lidar or None,
+        masks=args.masks or None,
     )
 
 
@@ -634,6 +635,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--annotations", default="", help="anthropometric annotation JSON")
     p.add_argument("--ground-truth", default="", help="synthetic truth folder")
     p.add_argument("--lidar", default="", help="a RealSense recording (.bag/.db3): Table 4")
+    p.add_argument("--masks", default="", help="a folder of reference head masks: silhouette IoU")
     p.add_argument("--model", default="open")
     p.add_argument("--video", default="")
     p.set_defaults(func=cmd_evaluate)

@@ -9,6 +9,8 @@
   frame's image, against the clinician's points; percent error.
 - Withheld-landmark RMS (px): the fitted landmarks projected into the withheld
   frontal frames against the detected ones: all 68, without the jawline, jawline.
+- With reference masks of the head (`headfit.masks`): each fitted mesh's silhouette
+  IoU against them, cut below S_final's chin, mean over the registered frames.
 - With a LiDAR recording (`headfit.lidar`): each fitted mesh registered to G_lidar
   (landmarks, then ICP with scale) and its scalp's Chamfer distance to G_lidar,
   normalised the same way (Table 4).
@@ -181,6 +183,7 @@ def evaluate(
     model_spec: str = "open",
     video: str = "",
     lidar: Path | str | None = None,
+    masks: Path | str | None = None,
 ) -> dict[str, Any]:
     """Write `eval/metrics.json` for one video (see the module docstring); with a LiDAR
     recording also `eval/G_lidar.ply` (metres, the recording's first camera)."""
@@ -251,6 +254,11 @@ def evaluate(
         surface = lidar_surface(lidar)
         lidar_lm = lidar_landmarks(surface)
         write_ply(Path(out_path).parent / "G_lidar.ply", surface.vertices, surface.faces)
+    mask_frames = _reference_masks(Path(masks), meta, views) if masks else []
+    chin_up = None
+    if mask_frames:  # every silhouette is cut below S_final's chin
+        chin = T_final.apply(model.landmarks(v_final)[8][None])[0]
+        chin_up = (chin, chin + T_final.s * 50.0 * T_final.R[:, 1])
     out: dict[str, Any] = {}
     for name, (verts, T) in fitted.items():
         sfm_v = T.apply(verts)
@@ -286,6 +294,8 @@ def evaluate(
                     true_frames.append((view, np.asarray(t_rec["points"], float)))
             tr["landmarks_withheld_rms_px"] = landmark_rms(model, verts, T, true_frames)
             rec["truth"] = tr
+        if chin_up is not None:
+            rec["mask_iou"] = _mask_iou(sfm_v, model.faces, mask_frames, chin_up)
         if surface is not None:
             from headfit.lidar import lidar_metrics, register
 
@@ -310,8 +320,44 @@ def evaluate(
     }
     if truth is not None:
         record["truth_ratios"] = true_ratios or None
+    if masks:
+        record["masks"] = {
+            "folder": str(masks),
+            "n_frames": len(mask_frames),
+            "G_iou": _mask_iou(gv, gf, mask_frames, chin_up) if chin_up is not None else None,
+            "cut": "below S_final's chin (the line through its projected menton, across "
+            "its projected up axis)",
+        }
     atomic.write_json(out_path, record)
     return record
+
+
+def _reference_masks(folder: Path, meta: dict, views: dict[str, View]) -> list[tuple]:
+    """(view, mask) of every registered frame that has a reference mask."""
+    from headfit.masks import find_mask, load_mask
+
+    if not folder.is_dir():
+        raise InputError(folder, "masks folder not found")
+    out = []
+    for f in meta["frames"]:
+        if f["file"] not in views:
+            continue
+        path = find_mask(folder, f.get("source_file") or f["file"])
+        if path is not None:
+            out.append((views[f["file"]], load_mask(path, f)))
+    if not out:
+        raise InputError(folder, "no mask matches a registered frame (NAME_mask.png or NAME.png)")
+    return out
+
+
+def _mask_iou(vertices: np.ndarray, faces: np.ndarray, frames: list[tuple], chin_up) -> float:
+    """Mean silhouette IoU of a mesh (SfM space) against the reference masks."""
+    from headfit.masks import silhouette_iou
+    from headfit.silhouettes import make_scene
+
+    scene = make_scene(vertices, faces)
+    ious = [silhouette_iou(scene, view, mask, *chin_up) for view, mask in frames]
+    return float(np.nanmean(ious))
 
 
 def load_metrics(path: Path | str) -> dict[str, Any]:

@@ -68,6 +68,9 @@ class FitConfig:
     # there, or is a fragment).
     scalp_min_coverage: float = 0.6
     stage2_start: str = "front"  # front (alpha_front) or mean (the paper's figure 5)
+    # S_front's projected landmarks in stage 2: in every sampled frame (the paper) or
+    # only where they face the camera
+    stage2_landmarks: str = "all"
     # T_opt refines the scale too: Umeyama's scale from landmarks cast onto a jagged
     # G is biased, and the cameras see the true size (the paper's T_opt is rigid).
     pose_scale: bool = True
@@ -93,6 +96,8 @@ class FitConfig:
             raise HeadfitError(f"fit: jawline must be one of {JAWLINES}, not {self.jawline!r}")
         if self.scalp_residual not in ("normal", "point"):
             raise HeadfitError("fit: scalp_residual must be 'normal' or 'point'")
+        if self.stage2_landmarks not in ("all", "visible"):
+            raise HeadfitError("fit: stage2_landmarks must be 'all' or 'visible'")
         if self.stage2_start not in ("front", "mean"):
             raise HeadfitError("fit: stage2_start must be 'front' or 'mean'")
         if self.scalp_points < 3 or self.scalp_points % 2 == 0:
@@ -685,10 +690,17 @@ def stage2_observations(
     valid = np.nonzero(model.landmark_valid)[0]
     vids, bary = _landmark_vertices(model, valid)
     X_front = model.landmarks(S_front)[valid]
+    normals = vertex_normals(S_front, model.faces)
+    n_lm = np.einsum("lk,lkc->lc", bary, normals[vids])  # (L, 3) model space
     fixed = []
     for i, v in enumerate(views):
         P = v.to_camera(T_front.apply(X_front))
         front = P[:, 2] > 0
+        if cfg.stage2_landmarks == "visible":
+            # only where the face turns towards the camera: behind the head, S_front's
+            # landmarks say nothing of the image and would only hold the fit to S_front
+            n_cam = n_lm @ T_front.R.T @ v.R.T
+            front &= (n_cam * P).sum(axis=1) < 0
         xy = P[front, :2] / P[front, 2:3]
         fixed.append(_obs(v, i, vids[front], bary[front], xy, 1.0, 0))
     base = Observations.concat(fixed)

@@ -10,7 +10,9 @@ Columns (tab-separated, header required):
   head to reuse: a `fit/` folder or its `stage2.json`, or `sample:SUBJECT/VIDEO`
   for another row of the sheet), `reconstruction` (`compute`, `colmap:PATH` or `meshroom:PATH`),
   `synth` (a `headfit synth` spec such as `seed=1;session=2`: the workflow renders
-  the video itself, so `path` and the truth files need not exist yet).
+  the video itself, so `path` and the truth files need not exist yet), `masks` (a
+  folder of reference masks of the head, one per photo: the evaluation measures the
+  fitted head's silhouette against them; see `headfit.masks`).
 
 Relative paths are resolved against the folder the workflow runs in (the project
 root). Empty cells mean "not given".
@@ -26,7 +28,15 @@ import pandas as pd
 from headfit.errors import ConfigError, InputError
 
 REQUIRED = ("subject", "video", "path")
-OPTIONAL = ("annotations", "lidar", "ground_truth", "reference", "reconstruction", "synth")
+OPTIONAL = (
+    "annotations",
+    "lidar",
+    "ground_truth",
+    "reference",
+    "reconstruction",
+    "synth",
+    "masks",
+)
 ID_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 RECONSTRUCTION_KINDS = ("colmap", "meshroom")
 # `reference` naming another sample of the sheet (its fitted head is reused).
@@ -67,7 +77,7 @@ def _check_row(row: pd.Series, line: int, sheet: Path, base: Path) -> None:
             parse_synth_spec(synth)
         except ConfigError as exc:
             raise ConfigError(f"{where}: {exc}") from exc
-    for col in ("path", "annotations", "lidar", "ground_truth", "reference"):
+    for col in ("path", "annotations", "lidar", "ground_truth", "reference", "masks"):
         value = row.get(col, "")
         if not value or (synth and col in SYNTH_PRODUCED):
             continue

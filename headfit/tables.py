@@ -58,16 +58,18 @@ def _cell(values: list[float]) -> dict[str, Any]:
 
 
 def summary_table(
-    metrics: dict[str, dict[str, Any]], rows: list[tuple[str, tuple[str, ...]]]
+    metrics: dict[str, dict[str, Any]],
+    rows: list[tuple[str, tuple[str, ...]]],
+    scale: float = 1.0,
 ) -> dict[str, dict[str, dict[str, Any]]]:
     """row label -> mesh -> {mean, std, n} over the videos, for metric paths under
-    `meshes/<mesh>/`."""
+    `meshes/<mesh>/` (times `scale`)."""
     out: dict[str, dict[str, dict[str, Any]]] = {}
     for label, path in rows:
         out[label] = {}
         for mesh in MESHES:
             vals = [
-                v
+                scale * v
                 for m in metrics.values()
                 if (v := _get(m.get("meshes", {}).get(mesh, {}), path)) is not None
             ]
@@ -205,8 +207,14 @@ def run(
     md: list[str] = []
     record: dict[str, Any] = {"videos": sorted(metrics), "failures": failures, "tables": {}}
 
-    def emit(stem: str, caption: str, rows: list[tuple[str, tuple[str, ...]]], digits: int = 2):
-        t = summary_table(metrics, rows)
+    def emit(
+        stem: str,
+        caption: str,
+        rows: list[tuple[str, tuple[str, ...]]],
+        digits: int = 2,
+        scale: float = 1.0,
+    ):
+        t = summary_table(metrics, rows, scale)
         if all(c["n"] == 0 for r in t.values() for c in r.values()):
             return
         body = [[label] + [_fmt(t[label][m], digits=digits) for m in MESHES] for label in t]
@@ -229,6 +237,13 @@ def run(
             ("without jawline", ("landmarks_withheld_rms_px", "no_jawline")),
             ("jawline", ("landmarks_withheld_rms_px", "jawline")),
         ],
+    )
+    emit(
+        "table2_landmarks_iod",
+        "Table 2, relative: landmark RMS without the jawline on the withheld frontal frames "
+        "(% of each frame's inter-ocular distance)",
+        [("without jawline (% IOD)", ("landmarks_withheld_rms_px", "no_jawline_iod"))],
+        scale=100.0,
     )
     emit(
         "table3_chamfer_G",
@@ -265,6 +280,12 @@ def run(
             ("vertex to vertex", ("lidar", "chamfer_mm")),
             ("point to surface", ("lidar", "surface_mm")),
         ],
+    )
+    emit(
+        "silhouette_iou",
+        "Silhouette IoU against the reference masks, cut below S_final's chin",
+        [("mean over the registered frames", ("mask_iou",))],
+        digits=3,
     )
     emit(
         "truth",

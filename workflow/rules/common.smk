@@ -158,6 +158,11 @@ def annotations(wildcards):
     return sample(wildcards)["annotations"] or ""
 
 
+def masks(wildcards):
+    """The sample's folder of reference head masks, or ""."""
+    return sample(wildcards).get("masks", "") or ""
+
+
 def lidar(wildcards):
     """The sample's LiDAR recording, or "" without one."""
     return sample(wildcards)["lidar"] or ""

@@ -29,6 +29,7 @@ rule evaluate:
         truth=ground_truth,
         annotations=annotations,
         lidar=lidar,
+        masks=masks,
         model=config["fit"]["model"],
     message:
         "evaluate: {wildcards.subject}/{wildcards.video}"
@@ -36,7 +37,7 @@ rule evaluate:
         "headfit evaluate --fit-dir {params.fit_dir:q} --mesh {input.G:q} --sfm {params.sfm_dir:q}"
         " --landmarks {input.landmarks:q} --frames-meta {input.meta:q} --out {output:q}"
         " --annotations={params.annotations:q} --ground-truth={params.truth:q}"
-        " --lidar={params.lidar:q}"
+        " --lidar={params.lidar:q} --masks={params.masks:q}"
         " --model {params.model:q} --video {wildcards.subject}/{wildcards.video} > {log:q} 2>&1"
 
 

@@ -483,6 +483,11 @@ properties:
         maximum: 1
         default: 0.6
         description: use a frame's scalp features only where G's silhouette (grown by 10% of the head width) holds this share of the projected upper head
+      stage2_landmarks:
+        type: string
+        enum: [all, visible]
+        default: all
+        description: "S_front's projected landmarks in stage 2: in every sampled frame (the paper) or only where they face the camera"
       stage2_start:
         type: string
         enum: [front, mean]

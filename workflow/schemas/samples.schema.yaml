@@ -25,6 +25,9 @@ properties:
     pattern: "^$|^compute$|^(colmap|meshroom):.+"
   synth:
     type: string
+  masks:
+    type: string
+    description: folder of reference head masks, one per photo (NAME_mask.png or NAME.png)
 required:
   - subject
   - video

@@ -1,0 +1,141 @@
+"""Real photographs ([real]): both Livia passes (`../shared/data/livia`, two passes of
+photos around a marble head, portrait and landscape mixed, other busts in the
+background) through the whole workflow with the real-capture defaults and
+`frames.max_side: 1920`, as one two-row sample sheet.
+
+Figures per pass: photos registered; stage 1's landmark RMS on its fit frames (% of
+the inter-ocular distance); Table 2 without the jawline on the withheld frames (% of
+the IOD); S_final's silhouette IoU against the photographer's masks (both cut below
+S_final's chin); Table 3 (scalp Chamfer to G, vertex to vertex, head width 160 mm)
+for S_mean, S_front and S_final; and the reproducibility of S_final between the two
+passes (whole head, % of head width). Targets (the [real] issue): >= 90% registered,
+<= 6% and <= 8% IOD, IoU >= 0.90, Table 3 <= 4.8 mm and S_final best, reproducibility
+<= 1.3%.
+
+The workflow runs from nothing into `<cache>/livia` (its results are reused with
+`--reuse`); the per-rule wall seconds come from Snakemake's benchmark files.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from common import BIN, parser, run_timed, write  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+LIVIA = ROOT.parent / "shared" / "data" / "livia"
+PASSES = ("pass1", "pass2")
+
+
+def workflow(work: Path, reuse: bool) -> dict:
+    """Run the workflow on both passes in `work`; its wall seconds and peak memory."""
+    if not reuse:
+        shutil.rmtree(work, ignore_errors=True)
+    (work / "config").mkdir(parents=True, exist_ok=True)
+    rows = ["subject\tvideo\tpath\tmasks"]
+    rows += [f"livia\t{p}\t{LIVIA / p}\t{LIVIA / 'masks'}" for p in PASSES]
+    (work / "config" / "samples.tsv").write_text("\n".join(rows) + "\n")
+    (work / "config" / "config.yaml").write_text(
+        "samples: config/samples.tsv\nresults: results\nframes:\n  max_side: 1920\n"
+    )
+    cmd = [
+        str(BIN / "snakemake"),
+        "-s",
+        str(ROOT / "Snakefile"),
+        "-d",
+        str(work),
+        "--cores",
+        "2",
+        "--keep-going",
+        "--rerun-incomplete",
+    ]
+    return run_timed(cmd)
+
+
+def rule_seconds(video_dir: Path) -> dict[str, float]:
+    out = {}
+    for tsv in sorted((video_dir / "benchmarks").glob("*.tsv")):
+        with tsv.open() as fh:
+            row = next(csv.DictReader(fh, delimiter="\t"))
+        out[tsv.stem] = round(float(row["s"]), 1)
+    return out
+
+
+def pass_figures(video_dir: Path) -> dict:
+    sfm = json.loads((video_dir / "sfm" / "summary.json").read_text())
+    s1 = json.loads((video_dir / "fit" / "stage1.json").read_text())
+    m = json.loads((video_dir / "eval" / "metrics.json").read_text())
+    meshes = m["meshes"]
+    t3 = {k: round(v["chamfer_G_mm"], 3) for k, v in meshes.items()}
+    return {
+        "photos": sfm["n_frames"],
+        "registered": sfm["registered"],
+        "registered_fraction": sfm["registered_fraction"],
+        "stage1_fit_frames": len(s1["frames"]),
+        "stage1_landmarks_rms_iod": s1["landmarks_rms_iod"],
+        "stage1_dropped": [d["file"] for d in s1["dropped_frames"]],
+        "faces_rejected": {r["file"]: r["reason"] for r in s1["rejected_frames"]},
+        "n_withheld": m["n_withheld"],
+        "table2_withheld_no_jawline_iod": {
+            k: v["landmarks_withheld_rms_px"]["no_jawline_iod"] for k, v in meshes.items()
+        },
+        "mask_iou": {k: round(v["mask_iou"], 4) for k, v in meshes.items()},
+        "g_mask_iou": round(m["masks"]["G_iou"], 4),
+        "table3_chamfer_G_mm": t3,
+        "final_best_table3": t3["S_final"] < min(t3["S_mean"], t3["S_front"]),
+        "rule_seconds": rule_seconds(video_dir),
+    }
+
+
+def main() -> None:
+    p = parser(__doc__.splitlines()[0])
+    p.add_argument("--reuse", action="store_true", help="keep an earlier run's results")
+    args = p.parse_args()
+    if not LIVIA.is_dir():
+        print(f"real: skipped, {LIVIA} is not here (the benchmark needs ../shared/data/livia)")
+        return
+    work = args.cache / "livia"
+    timing = workflow(work, args.reuse)
+    results = work / "results"
+    passes = {}
+    for name in PASSES:
+        if not (results / "livia" / name / "eval" / "metrics.json").is_file():
+            passes[name] = {"failed": (results / "tables" / "failures.csv").read_text()}
+            continue
+        passes[name] = pass_figures(results / "livia" / name)
+    summary = json.loads((results / "tables" / "summary.json").read_text())
+    repro = summary.get("reproducibility", {}).get("subjects", {}).get("livia", {})
+    ok = [v for v in passes.values() if "failed" not in v]
+    rec = {
+        **timing,
+        "passes": passes,
+        "reproducibility_head_pct": round(repro["head"], 3) if repro else None,
+        "registered_fraction": min((v["registered_fraction"] for v in ok), default=0.0),
+        "stage1_landmarks_rms_iod": max((v["stage1_landmarks_rms_iod"] for v in ok), default=None),
+        "table2_withheld_no_jawline_iod": max(
+            (v["table2_withheld_no_jawline_iod"]["S_final"] for v in ok), default=None
+        ),
+        "mask_iou_final": min((v["mask_iou"]["S_final"] for v in ok), default=None),
+        "chamfer_final_mm": max((v["table3_chamfer_G_mm"]["S_final"] for v in ok), default=None),
+    }
+    rec["meets_target"] = bool(
+        len(ok) == 2
+        and rec["registered_fraction"] >= 0.9
+        and rec["stage1_landmarks_rms_iod"] <= 0.06
+        and rec["table2_withheld_no_jawline_iod"] <= 0.08
+        and rec["mask_iou_final"] >= 0.90
+        and rec["chamfer_final_mm"] <= 4.8
+        and all(v["final_best_table3"] for v in ok)
+        and rec["reproducibility_head_pct"] is not None
+        and rec["reproducibility_head_pct"] <= 1.3
+    )
+    write(args.out, "real", rec)
+
+
+if __name__ == "__main__":
+    main()
