@@ -54,6 +54,7 @@ def load_mask(path: Path, frame: dict[str, Any]) -> np.ndarray:
     except OSError as exc:
         raise InputError(path, f"not a readable mask ({exc})") from exc
     w, h = int(frame["width"]), int(frame["height"])
+    stored = f"{mask.width}x{mask.height}"
     upright = tuple(frame.get("source_size") or (w, h))
     orientation = int(frame.get("exif_orientation") or 1)
     same_aspect = abs(mask.width * upright[1] - mask.height * upright[0]) <= 0.01 * mask.width * h
@@ -61,7 +62,7 @@ def load_mask(path: Path, frame: dict[str, Any]) -> np.ndarray:
         mask = mask.transpose(_EXIF_TRANSPOSE[orientation])
     if abs(mask.width * h - mask.height * w) > 0.01 * mask.width * h:
         raise InputError(
-            path, f"a {mask.width}x{mask.height} mask for a {w}x{h} frame (another photo's?)"
+            path, f"a {stored} mask for a {w}x{h} frame (another photo's?)"
         )
     m = np.asarray(mask) > 127
     return cv2.resize(m.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0

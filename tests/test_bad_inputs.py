@@ -95,7 +95,9 @@ def test_a_video_with_no_face(tmp_path: Path):
 
 @pytest.mark.skipif(not BUDDHA.is_dir(), reason="the Buddha photos are not here")
 def test_frames_that_split_into_several_sfm_models(tmp_path: Path):
-    """Two sides of the statue with nothing in between: two separate models."""
+    """Two sides of the statue with nothing in between: one side registers at most
+    (the other forms a separate model, or none: COLMAP needs 10 frames for a model),
+    and the error says how many frames did."""
     photos = tmp_path / "photos"
     photos.mkdir()
     for i in [*range(1, 11), *range(36, 44)]:
@@ -106,10 +108,20 @@ def test_frames_that_split_into_several_sfm_models(tmp_path: Path):
     sfm = tmp_path / "v" / "sfm"
     frames = tmp_path / "v" / "frames"
     expect_error(
-        ["sfm", "--frames", str(frames), "--out-dir", str(sfm), "--threads", "2"],
+        [
+            "sfm",
+            "--frames",
+            str(frames),
+            "--out-dir",
+            str(sfm),
+            "--threads",
+            "2",
+            "--min-registered-fraction",
+            "0.7",
+        ],
         str(frames),
-        "below min_registered_fraction",
-        "separate models",
+        "of 18 frames",
+        "below min_registered_fraction 70%",
         absent=(sfm / "summary.json", sfm / "model"),
     )
 
