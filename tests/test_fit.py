@@ -217,6 +217,17 @@ def _tiny_inputs(
     return T
 
 
+def _stage1(tmp_path: Path, cfg: fit.FitConfig | None = None) -> dict:
+    """Stage 1 on `_tiny_inputs`' files (two iterations unless told)."""
+    return fit.stage1(
+        tmp_path / "G.ply",
+        tmp_path / "sfm",
+        tmp_path / "landmarks.json",
+        tmp_path / "fit",
+        cfg or fit.FitConfig(iterations=2),
+    )
+
+
 def _other_face(model, views, scale: float = 1.3, shift=(0.9, 0.2, -1.5)) -> list[np.ndarray]:
     """A larger face behind the subject, seen by each of `views` (a bust, a poster)."""
     T = _true_T()
@@ -256,13 +267,7 @@ def test_the_subject_is_chosen_over_another_face_in_every_frame(tmp_path, model)
     other = _other_face(model, views)
     extra = {i: [other[i]] for i in (0, 2, 4)}
     _tiny_inputs(tmp_path, model, n_fit=3, extra=extra, subject_in={0, 1, 2, 3, 5})
-    rec = fit.stage1(
-        tmp_path / "G.ply",
-        tmp_path / "sfm",
-        tmp_path / "landmarks.json",
-        tmp_path / "fit",
-        fit.FitConfig(iterations=2),
-    )
+    rec = _stage1(tmp_path)
     faces = json.loads((tmp_path / "fit" / "faces.json").read_text())
     by = {r["file"]: r for r in faces["frames"]}
     assert faces["frontal"] == ["0000.jpg", "0001.jpg", "0002.jpg", "0003.jpg", "0005.jpg"]
@@ -302,13 +307,7 @@ def test_stage1_drops_a_fit_frame_whose_points_stay_off(tmp_path, model):
     pts[17:] += [0.14 * iod, 0.0]
     f["candidates"][0]["points"] = f["face"]["points"] = pts.tolist()
     (tmp_path / "landmarks.json").write_text(json.dumps(lm))
-    rec = fit.stage1(
-        tmp_path / "G.ply",
-        tmp_path / "sfm",
-        tmp_path / "landmarks.json",
-        tmp_path / "fit",
-        fit.FitConfig(iterations=2),
-    )
+    rec = _stage1(tmp_path)
     assert [d["file"] for d in rec["dropped_frames"]] == ["0002.jpg"]
     assert rec["dropped_frames"][0]["rms_iod"] > 0.12
     assert "0002.jpg" not in rec["frames"] and rec["landmarks_rms_iod"] < 0.02
