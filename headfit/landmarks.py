@@ -488,19 +488,19 @@ def run(
         }
         if i in refined:
             rec["candidates"][j] = _with_pose(refined[i], model_lm, sizes[i], cfg)
-        face = dict(refined.get(i, cands[j])) if j is not None else tracked.get(i)
-        if face is not None:
-            yaw, err = pnp_yaw(np.array(face["points"]), model_lm, *sizes[i])
-            good = bool(np.isfinite(err) and err <= cfg.max_pnp_error)
-            if j is None and not good:
+        # the chosen candidate carries its pose already; a tracked face gets one here
+        if j is not None:
+            face = dict(rec["candidates"][j])
+        elif i in tracked:
+            face = _with_pose(tracked[i], model_lm, sizes[i], cfg)
+            if not face["frontal"]:
                 face = None  # a tracked box must hold a face as well as a detection does
+        else:
+            face = None
         if face is not None:
-            face["yaw_deg"] = round(yaw, 2) if np.isfinite(yaw) else None
-            face["pnp_error"] = round(err, 4) if np.isfinite(err) else None
             face["tracked"] = j is None
-            face["frontal"] = good
             rec["face"] = face
-            rec["frontal"] = good
+            rec["frontal"] = face["frontal"]
             if j is None:
                 rec["candidates"].append(dict(face))
             if rec["frontal"]:
