@@ -61,9 +61,7 @@ def load_mask(path: Path, frame: dict[str, Any]) -> np.ndarray:
     if orientation in _EXIF_TRANSPOSE and not (orientation in (5, 6, 7, 8) and same_aspect):
         mask = mask.transpose(_EXIF_TRANSPOSE[orientation])
     if abs(mask.width * h - mask.height * w) > 0.01 * mask.width * h:
-        raise InputError(
-            path, f"a {stored} mask for a {w}x{h} frame (another photo's?)"
-        )
+        raise InputError(path, f"a {stored} mask for a {w}x{h} frame (another photo's?)")
     m = np.asarray(mask) > 127
     return cv2.resize(m.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
 
