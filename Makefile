@@ -11,7 +11,7 @@ export OPENBLAS_NUM_THREADS ?= 1
 export MKL_NUM_THREADS ?= 1
 export PATH := $(abspath $(BIN)):$(PATH)
 
-.PHONY: all venv sysdeps run report test test-slow test-slurm lint bench bench-cohort clean
+.PHONY: all venv viewer sysdeps run report test test-slow test-browser test-slurm lint bench bench-cohort clean
 
 all: run
 
@@ -30,7 +30,17 @@ $(STAMP): requirements.txt constraints.txt pyproject.toml
 
 venv: $(STAMP)
 
-run: $(STAMP)
+# The report's 3D viewer: three.js from the npm registry (versions pinned in
+# viewer/package-lock.json), bundled with esbuild into one script that each video's
+# page inlines, so the report opens offline.
+VIEWER_JS := headfit/data/viewer/viewer.js
+$(VIEWER_JS): viewer/package.json viewer/package-lock.json viewer/src/main.js
+	@bash scripts/node-deps.sh
+	cd viewer && npm ci --no-audit --no-fund --loglevel=error && npm run --silent build
+
+viewer: $(VIEWER_JS)
+
+run: $(STAMP) $(VIEWER_JS)
 	@bash scripts/system-deps.sh
 	@# The tables are built even when a video fails (the workflow's onerror handler);
 	@# print them either way, then exit with the workflow's status.
@@ -44,12 +54,18 @@ run: $(STAMP)
 	  if [ -f results/tables/tables.md ]; then echo; cat results/tables/tables.md; fi; \
 	  exit $$status
 
-report: $(STAMP)
+report: $(STAMP) $(VIEWER_JS)
 	$(BIN)/snakemake --report results/report.html
 
-test: $(STAMP)
+test: $(STAMP) $(VIEWER_JS)
 	@bash scripts/system-deps.sh
+	@bash scripts/browser-deps.sh
 	$(BIN)/python -m pytest -q
+
+# The report pages in headless Chromium (Debian's chromium, installed when missing).
+test-browser: $(STAMP) $(VIEWER_JS)
+	@bash scripts/browser-deps.sh
+	$(BIN)/python -m pytest -q -m browser
 
 test-slow: $(STAMP)
 	@# pytest exits 5 when no test carries the marker yet

@@ -28,5 +28,6 @@ rule all:
         per_video("{results}/{subject}/{video}/overlays"),
         per_video("{results}/{subject}/{video}/plots"),
         per_video("{results}/{subject}/{video}/texture"),
+        per_video("{results}/{subject}/{video}/page/index.html"),
         [f"{RESULTS}/{s}/compare" for s in compared_subjects()],
         f"{RESULTS}/tables",

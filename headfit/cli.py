@@ -358,6 +358,18 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     )
 
 
+def cmd_qc(args: argparse.Namespace) -> None:
+    from headfit.qc import QcConfig, run
+
+    run(args.video_dir, args.out, _options(QcConfig, args), model_spec=args.model, video=args.video)
+
+
+def cmd_page(args: argparse.Namespace) -> None:
+    from headfit.page import run
+
+    run(args.video_dir, args.out, args.glb, video=args.video)
+
+
 def cmd_plots(args: argparse.Namespace) -> None:
     from headfit.plots import run
 
@@ -373,6 +385,7 @@ def cmd_tables(args: argparse.Namespace) -> None:
         args.out_dir,
         print_tables=args.print,
         finished_sheet=args.finished_sheet,
+        include=args.include,
     )
 
 
@@ -640,6 +653,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--video", default="")
     p.set_defaults(func=cmd_evaluate)
 
+    from headfit.qc import QcConfig
+
+    p = sub.add_parser("qc", help="a verdict for one video (ok, check, failed): qc.json")
+    _add_common(p)
+    p.add_argument("--video-dir", type=Path, required=True, help="results/SUBJECT/VIDEO")
+    p.add_argument("--out", type=Path, required=True, help="qc.json")
+    p.add_argument("--model", default="open")
+    p.add_argument("--video", default="")
+    _add_options(p, QcConfig)
+    p.set_defaults(func=cmd_qc)
+
+    p = sub.add_parser("page", help="one video's report page (verdict, figures, 3D view)")
+    _add_common(p)
+    p.add_argument("--video-dir", type=Path, required=True, help="results/SUBJECT/VIDEO")
+    p.add_argument("--out", type=Path, required=True, help="page/index.html")
+    p.add_argument("--glb", type=Path, required=True, help="page/S_final.glb")
+    p.add_argument("--video", default="")
+    p.set_defaults(func=cmd_page)
+
     p = sub.add_parser("plots", help="the report's plots of one video (residuals, Chamfer)")
     _add_common(p)
     p.add_argument("--fit-dir", type=Path, required=True)
@@ -659,6 +691,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         default=None,
         help="also write the sheet of the videos whose every output exists (after a run)",
+    )
+    p.add_argument(
+        "--include",
+        choices=("ok", "check", "all"),
+        default="ok",
+        help="the QC verdicts whose videos the paper's tables average over (default ok)",
     )
     p.set_defaults(func=cmd_tables)
 

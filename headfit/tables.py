@@ -14,8 +14,13 @@ columns S_mean, S_front and S_final as in the paper:
 - `reproducibility`: for subjects with two or more fitted videos, the mean vertex
   displacement between their S_final meshes after a similarity alignment, as a
   percentage of the head width (whole head, face, scalp);
-- `failures`: every sample of the sheet without a metrics.json, with the error
-  line of its logs. A failed video is listed, never silently dropped.
+- `verdicts`: every sample's QC verdict (`headfit.qc`: ok, check, failed) with its
+  reasons; a sample without a metrics.json is `failed` with the error line of its
+  logs. A failed video is listed, never silently dropped.
+- `excluded`: the videos left out of the tables above by `qc.include` (default: only
+  `ok` videos are averaged), each with its verdict and reasons;
+- `failures`: every sample of the sheet that stopped (no metrics.json), with the
+  error line of its logs.
 
 `summary.json` records every number with the metrics files it came from.
 """
@@ -155,7 +160,27 @@ def failure_reason(video_dir: Path) -> str:
 
 
 # what `rule all` asks of every video (the report needs all of them)
-VIDEO_OUTPUTS = ("eval/metrics.json", "overlays", "plots", "texture")
+VIDEO_OUTPUTS = ("eval/metrics.json", "qc.json", "overlays", "plots", "texture", "page/index.html")
+
+
+def read_verdict(video_dir: Path) -> dict[str, Any]:
+    """A finished video's qc.json as {verdict, reasons (text)}; without one (an
+    older results folder) the video is `check`, never `ok`."""
+    path = video_dir / "qc.json"
+    if not path.is_file():
+        return {"verdict": "check", "reasons": ["qc.json missing (run the qc rule)"]}
+    q = atomic.read_json(path)
+    return {"verdict": q["verdict"], "reasons": [r["reason"] for r in q.get("reasons", [])]}
+
+
+def included(verdict: str, include: str) -> bool:
+    """Whether `qc.include` (ok, check or all) takes a video of this verdict."""
+    return verdict in INCLUDED_TEXT[include]
+
+
+VERDICT_ORDER = ("ok", "check", "failed")
+INCLUDED_TEXT = {"ok": ("ok",), "check": ("ok", "check"), "all": ("ok", "check", "failed")}
+INCLUDED_WORDS = {"ok": "the ok videos", "check": "the ok and check videos", "all": "every video"}
 
 
 def write_finished_sheet(samples_sheet: Path | str, results: Path, out: Path) -> int:
@@ -183,8 +208,10 @@ def run(
     out_dir: Path | str,
     print_tables: bool = False,
     finished_sheet: Path | str | None = None,
+    include: str = "ok",
 ) -> dict[str, Any]:
-    """The cohort's tables into `out_dir`; `finished_sheet` (given by the workflow's
+    """The cohort's tables into `out_dir`, averaged over the videos whose QC verdict
+    `include` takes (ok, check or all); `finished_sheet` (given by the workflow's
     error handler, when every job has ended) also writes the sheet of finished videos."""
     from headfit.meshio import read_mesh
     from headfit.model import load_model
@@ -192,20 +219,52 @@ def run(
 
     results, out_dir = Path(results), Path(out_dir)
     df = load_samples(samples_sheet)
+    if include not in ("ok", "check", "all"):
+        raise HeadfitError(f"qc.include={include!r}: one of ok, check, all")
     metrics: dict[str, dict[str, Any]] = {}
     failures = []
+    verdicts: dict[str, dict[str, Any]] = {}
+    excluded: dict[str, dict[str, Any]] = {}
+    finished: dict[str, dict[str, Any]] = {}  # every video with metrics, included or not
     for s, v in zip(df["subject"], df["video"], strict=True):
         path = results / s / v / "eval" / "metrics.json"
+        name = f"{s}/{v}"
         if path.is_file():
-            metrics[f"{s}/{v}"] = atomic.read_json(path)
+            verdicts[name] = read_verdict(results / s / v)
+            finished[name] = atomic.read_json(path)
+            if included(verdicts[name]["verdict"], include):
+                metrics[name] = finished[name]
+            else:
+                excluded[name] = verdicts[name]
         else:
-            failures.append([f"{s}/{v}", failure_reason(results / s / v)])
-    if not metrics and not failures:
+            reason = failure_reason(results / s / v)
+            failures.append([name, reason])
+            verdicts[name] = {"verdict": "failed", "reasons": [reason]}
+    if not verdicts:
         raise HeadfitError(f"{samples_sheet}: no samples")
     out_dir.mkdir(parents=True, exist_ok=True)
     header = ["", *MESHES]
     md: list[str] = []
-    record: dict[str, Any] = {"videos": sorted(metrics), "failures": failures, "tables": {}}
+    record: dict[str, Any] = {
+        "videos": sorted(metrics),
+        "include": include,
+        "verdicts": verdicts,
+        "excluded": excluded,
+        "failures": failures,
+        "tables": {},
+    }
+    counts = {k: sum(r["verdict"] == k for r in verdicts.values()) for k in VERDICT_ORDER}
+    md.append(
+        write_table(
+            out_dir,
+            "verdicts",
+            ["video", "verdict", "reasons"],
+            [[n, r["verdict"], "; ".join(r["reasons"]) or "-"] for n, r in verdicts.items()],
+            f"QC verdicts ({counts['ok']} ok, {counts['check']} check, {counts['failed']} "
+            f"failed of {len(verdicts)}); the tables below average over "
+            f"{INCLUDED_WORDS[include]} with metrics (qc.include={include})",
+        )
+    )
 
     def emit(
         stem: str,
@@ -253,22 +312,23 @@ def run(
             ("point to surface", ("chamfer_G_surface_mm",)),
         ],
     )
+    # per video: every finished video, with its verdict
     per_video = [
-        [name]
+        [name, verdicts[name]["verdict"]]
         + [
             f"{x:.2f}"
             if (x := _get(m["meshes"].get(mesh, {}), ("chamfer_G_mm",))) is not None
             else "-"
             for mesh in MESHES
         ]
-        for name, m in sorted(metrics.items())
+        for name, m in sorted(finished.items())
     ]
     if per_video:
         md.append(
             write_table(
                 out_dir,
                 "table3_chamfer_G_per_video",
-                ["video", *MESHES],
+                ["video", "verdict", *MESHES],
                 per_video,
                 "Table 3 per video: scalp Chamfer distance to G (mm, head width 160 mm)",
             )
@@ -344,6 +404,17 @@ def run(
     md.append(
         write_table(
             out_dir,
+            "excluded",
+            ["video", "verdict", "reasons"],
+            [[n, r["verdict"], "; ".join(r["reasons"]) or "-"] for n, r in excluded.items()]
+            or [["(none)", "", ""]],
+            f"Excluded from the tables by qc.include={include} ({len(excluded)} of "
+            f"{len(verdicts)}; the failed videos below stopped before any metric)",
+        )
+    )
+    md.append(
+        write_table(
+            out_dir,
             "failures",
             ["video", "reason"],
             failures or [["(none)", ""]],
@@ -356,5 +427,12 @@ def run(
         write_finished_sheet(samples_sheet, results, Path(finished_sheet))
     if print_tables:
         print("\n".join(md))
-    log.info("tables: %d videos, %d failed -> %s", len(metrics), len(failures), out_dir)
+    log.info(
+        "tables: %d videos in the tables, %d excluded by qc.include=%s, %d failed -> %s",
+        len(metrics),
+        len(excluded),
+        include,
+        len(failures),
+        out_dir,
+    )
     return record

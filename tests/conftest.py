@@ -68,6 +68,8 @@ def write_synth_chain(workdir: Path) -> Path:
     cfg["synth"].update(n_frames=32, width=800, height=450, azimuth_span=60)
     cfg["sfm"].update(max_image_size=800)
     cfg["dense"].update(work_max_side=320, n_refs=10)
+    # QC fails this partial orbit (its scalp is never seen); the tables still take it
+    cfg["qc"] = {"include": "all"}
     (workdir / "config" / "config.yaml").write_text(yaml.safe_dump(cfg))
     return workdir
 

@@ -11,6 +11,7 @@ import trimesh
 
 from headfit import evaluate, tables
 from headfit.annotations import ratios
+from headfit.errors import HeadfitError
 from headfit.model import load_model
 
 
@@ -115,6 +116,7 @@ def test_tables_trace_to_metrics_and_list_failed_videos(tmp_path: Path):
         d = res / f"s{i}" / "v1" / "eval"
         d.mkdir(parents=True)
         (d / "metrics.json").write_text(json.dumps(_metrics(ch)))
+        (d.parent / "qc.json").write_text(json.dumps({"verdict": "ok", "reasons": []}))
     logs = res / "s2" / "v1" / "logs"
     logs.mkdir(parents=True)
     (logs / "sfm.log").write_text("INFO x\nheadfit sfm: error: SfM registered 12 of 250 frames\n")
@@ -130,6 +132,48 @@ def test_tables_trace_to_metrics_and_list_failed_videos(tmp_path: Path):
     assert "s2/v1" in fails and "registered 12 of 250 frames" in fails
     assert "Failed videos (1 of 3)" in (res / "tables" / "tables.md").read_text()
     assert not (res / "tables" / "table4_chamfer_lidar.csv").exists()  # no LiDAR metrics
+    verdicts = (res / "tables" / "verdicts.csv").read_text().splitlines()
+    assert verdicts[1:] == ["s0/v1,ok,-", "s1/v1,ok,-", f"s2/v1,failed,{fails.splitlines()[1][6:]}"]
+
+
+def test_tables_average_over_the_videos_that_qc_includes(tmp_path: Path):
+    sheet = tmp_path / "samples.tsv"
+    (tmp_path / "a.mp4").write_bytes(b"")
+    rows = ["subject\tvideo\tpath"] + [f"s{i}\tv1\t{tmp_path / 'a.mp4'}" for i in range(3)]
+    sheet.write_text("\n".join(rows) + "\n")
+    res = tmp_path / "results"
+    qc = [
+        {"verdict": "ok", "reasons": []},
+        {"verdict": "check", "reasons": [{"reason": "S_final's scalp far from G: chamfer_G_mm 9"}]},
+        None,  # an older results folder: no qc.json
+    ]
+    for i, (ch, q) in enumerate(
+        zip([(4.0, 3.0, 2.0), (6.0, 5.0, 9.0), (5, 5, 5)], qc, strict=True)
+    ):
+        d = res / f"s{i}" / "v1"
+        (d / "eval").mkdir(parents=True)
+        (d / "eval" / "metrics.json").write_text(json.dumps(_metrics(ch)))
+        if q is not None:
+            (d / "qc.json").write_text(json.dumps(q))
+    rec = tables.run(sheet, res, res / "tables")
+    t3 = rec["tables"]["table3_chamfer_G"]["vertex to vertex (paper)"]["S_final"]
+    assert (t3["mean"], t3["n"]) == (2.0, 1)  # only the ok video
+    excluded = (res / "tables" / "excluded.csv").read_text()
+    assert "s1/v1,check,S_final's scalp far from G" in excluded
+    assert "s2/v1,check,qc.json missing" in excluded
+    per_video = (res / "tables" / "table3_chamfer_G_per_video.csv").read_text().splitlines()
+    assert per_video[1:] == [
+        "s0/v1,ok,4.00,3.00,2.00",
+        "s1/v1,check,6.00,5.00,9.00",
+        "s2/v1,check,5.00,5.00,5.00",
+    ]
+    md = (res / "tables" / "tables.md").read_text()
+    assert "QC verdicts (1 ok, 2 check, 0 failed of 3)" in md
+    rec = tables.run(sheet, res, res / "tables", include="check")
+    t3 = rec["tables"]["table3_chamfer_G"]["vertex to vertex (paper)"]["S_final"]
+    assert (t3["mean"], t3["n"]) == (pytest.approx(16 / 3), 3)
+    with pytest.raises(HeadfitError, match="qc.include='some'"):
+        tables.run(sheet, res, res / "tables", include="some")
 
 
 @pytest.fixture(scope="module")

@@ -144,6 +144,13 @@ def test_synth_rows_run_through_every_stage(synth_chain: Path):
     table = (workdir / "results/tables/table3_chamfer_G.csv").read_text().splitlines()
     assert table[0] == ",S_mean,S_front,S_final" and len(table) == 3
     assert "Failed videos (0 of 1)" in (workdir / "results/tables/tables.md").read_text()
+    # QC fails the 60-degree orbit, and the tables (qc.include=all here) say so
+    q = json.loads((out / "qc.json").read_text())
+    assert q["verdict"] == "failed" and "azimuth_coverage_deg" in {
+        r["figure"] for r in q["reasons"]
+    }
+    verdicts = (workdir / "results/tables/verdicts.csv").read_text().splitlines()
+    assert verdicts[1].startswith("syn1/s1,failed,") and "only part of the orbit" in verdicts[1]
     # the LiDAR recording, rendered by the synth rule, into a Table 4 row
     assert all(m["lidar"]["chamfer_mm"] > 0 for m in metrics["meshes"].values())
     t4 = (workdir / "results/tables/table4_chamfer_lidar.csv").read_text().splitlines()

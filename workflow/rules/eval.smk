@@ -41,6 +41,72 @@ rule evaluate:
         " --model {params.model:q} --video {wildcards.subject}/{wildcards.video} > {log:q} 2>&1"
 
 
+rule qc:
+    """The video's verdict (ok, check, failed) and its reasons, from the stages' figures."""
+    input:
+        metrics=f"{RESULTS}/{{subject}}/{{video}}/eval/metrics.json",
+        stage2=f"{RESULTS}/{{subject}}/{{video}}/fit/stage2.json",
+        G=f"{RESULTS}/{{subject}}/{{video}}/mesh/G.ply",
+        sfm=f"{RESULTS}/{{subject}}/{{video}}/sfm/summary.json",
+        meta=f"{RESULTS}/{{subject}}/{{video}}/frames.json",
+    output:
+        f"{RESULTS}/{{subject}}/{{video}}/qc.json",
+    log:
+        f"{RESULTS}/{{subject}}/{{video}}/logs/qc.log",
+    conda:
+        "../envs/headfit.yaml"
+    threads: 1
+    resources:
+        mem_mb=1000,
+        runtime=5,
+    params:
+        video_dir=lambda wildcards, output: os.path.dirname(output[0]),
+        options=cli_options("qc"),
+        model=config["fit"]["model"],
+    message:
+        "qc: {wildcards.subject}/{wildcards.video}"
+    shell:
+        "headfit qc --video-dir {params.video_dir:q} --out {output:q} --model {params.model:q}"
+        " --video {wildcards.subject}/{wildcards.video} {params.options} > {log:q} 2>&1"
+
+
+rule page:
+    """The video's report page: verdict and reasons first, figures, S_final and G in 3D
+    (three.js, inlined), plots and overlays; and S_final as GLB."""
+    input:
+        qc=f"{RESULTS}/{{subject}}/{{video}}/qc.json",
+        metrics=f"{RESULTS}/{{subject}}/{{video}}/eval/metrics.json",
+        stage2=f"{RESULTS}/{{subject}}/{{video}}/fit/stage2.json",
+        G=f"{RESULTS}/{{subject}}/{{video}}/mesh/G.ply",
+        plots=f"{RESULTS}/{{subject}}/{{video}}/plots",
+        overlays=f"{RESULTS}/{{subject}}/{{video}}/overlays",
+        texture=f"{RESULTS}/{{subject}}/{{video}}/texture",
+    output:
+        page=report(
+            f"{RESULTS}/{{subject}}/{{video}}/page/index.html",
+            caption="../report/page.rst",
+            category="Videos",
+            subcategory="{subject}/{video}",
+            labels={"video": "{subject}/{video}", "page": "verdict, figures, 3D view"},
+        ),
+        glb=f"{RESULTS}/{{subject}}/{{video}}/page/S_final.glb",
+    log:
+        f"{RESULTS}/{{subject}}/{{video}}/logs/page.log",
+    conda:
+        "../envs/headfit.yaml"
+    threads: 1
+    resources:
+        mem_mb=1500,
+        runtime=5,
+    params:
+        video_dir=lambda wildcards, input: os.path.dirname(input.qc),
+    message:
+        "page: {wildcards.subject}/{wildcards.video}"
+    shell:
+        "headfit page --video-dir {params.video_dir:q} --out {output.page:q} --glb {output.glb:q}"
+        " --video {wildcards.subject}/{wildcards.video} > {log:q} 2>&1"
+
+
 rule plots:
     """The report's plots of one video: residuals per iteration, Chamfer distances."""
     input:
@@ -75,6 +141,7 @@ rule tables:
     """The paper's tables over the cohort, from every metrics.json."""
     input:
         per_video("{results}/{subject}/{video}/eval/metrics.json"),
+        per_video("{results}/{subject}/{video}/qc.json"),
     output:
         report(
             directory(f"{RESULTS}/tables"),
@@ -93,11 +160,12 @@ rule tables:
     params:
         samples=config["samples"],
         results=lambda wildcards, output: os.path.dirname(output[0]),
+        include=config["qc"]["include"],
     message:
         "tables"
     shell:
         "headfit tables --samples {params.samples:q} --results {params.results:q} --out-dir {output:q}"
-        " > {log:q} 2>&1"
+        " --include {params.include} > {log:q} 2>&1"
 
 
 # With --keep-going, a failed video stops only its own chain; the tables are
@@ -108,6 +176,7 @@ onerror:
         f"mkdir -p {RESULTS}/logs; headfit tables --samples {config['samples']}"
         f" --results {RESULTS} --out-dir {RESULTS}/tables"
         f" --finished-sheet {RESULTS}/tables/finished_samples.tsv"
+        f" --include {config['qc']['include']}"
         f" > {RESULTS}/logs/tables.log 2>&1"
         " || true"
     )

@@ -649,6 +649,112 @@ properties:
         exclusiveMinimum: 0
         default: 5.0
         description: a comparison whose registration residual exceeds this is flagged unreliable
+  qc:
+    type: object
+    default: {}
+    additionalProperties: false
+    description: "the verdict of each video (ok, check, failed) and which verdicts the paper's tables use; docs/qc.md gives the figures and their measured distributions"
+    properties:
+      include:
+        type: string
+        enum: [ok, check, all]
+        default: ok
+        description: "which verdicts the paper's tables average over: ok, check or all"
+      min_registered_fraction:
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.8
+        description: "check below"
+      max_reprojection_px:
+        type: number
+        minimum: 0
+        default: 2.0
+        description: "check above"
+      min_azimuth_coverage_deg:
+        type: number
+        minimum: 0
+        default: 240.0
+        description: "check below"
+      fail_azimuth_coverage_deg:
+        type: number
+        minimum: 0
+        default: 120.0
+        description: "failed below"
+      max_face_disagreement:
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.34
+        description: "check above: share of frontal frames on another face"
+      max_stage1_rms_iod:
+        type: number
+        minimum: 0
+        default: 0.08
+        description: "check above (stage 1 stops above fit.max_landmark_rms_iod)"
+      max_stage2_rms_iod:
+        type: number
+        minimum: 0
+        default: 0.06
+        description: "check above"
+      fail_stage2_rms_iod:
+        type: number
+        minimum: 0
+        default: 0.15
+        description: "failed above"
+      g_coverage_mm:
+        type: number
+        minimum: 0
+        default: 10.0
+        description: "a vertex within this of G counts as covered"
+      min_g_coverage:
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.7
+        description: "check below"
+      fail_g_coverage:
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.4
+        description: "failed below"
+      max_g_scale_error:
+        type: number
+        minimum: 0
+        default: 0.06
+        description: "check when |g_scale - 1| is above"
+      fail_g_scale_error:
+        type: number
+        minimum: 0
+        default: 0.15
+        description: "failed above"
+      max_chamfer_g_mm:
+        type: number
+        minimum: 0
+        default: 8.0
+        description: "check above: S_final's scalp to G"
+      fail_chamfer_g_mm:
+        type: number
+        minimum: 0
+        default: 20.0
+        description: "failed above"
+      min_scalp_features:
+        type: integer
+        minimum: 0
+        default: 20
+        description: "check below"
+      min_sharpness:
+        type: number
+        minimum: 0
+        default: 4.0
+        description: "check below"
+      max_badly_exposed_share:
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.25
+        description: "check above"
 required:
   - samples
 additionalProperties: true
