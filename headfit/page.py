@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import base64
 import html
+import io
 import json
 from pathlib import Path
 from typing import Any
@@ -30,6 +31,9 @@ log = get_logger()
 VIEWER_JS = Path(__file__).parent / "data" / "viewer" / "viewer.js"
 SKIN = (205, 170, 150, 255)
 VERDICT_COLOURS = {"ok": "#1b7f3b", "check": "#b36b00", "failed": "#b00020"}
+# The Snakemake report shows a page in an iframe from a base64 data URL, and Chromium
+# refuses URLs over 2 MiB: the page must stay under about 1.5 MB.
+MAX_PAGE_BYTES = 1_450_000
 
 
 def viewer_script() -> str:
@@ -41,7 +45,7 @@ def viewer_script() -> str:
     return VIEWER_JS.read_text()
 
 
-def s_final_mesh(fit_dir: Path, texture_dir: Path | None, texture_max_side: int = 1024):
+def s_final_mesh(fit_dir: Path, texture_dir: Path | None, texture_max_side: int = 512):
     """S_final (model space, mm) as a trimesh, textured when `texture_dir` holds the
     texture stage's head.obj, else in one skin colour."""
     import trimesh
@@ -51,13 +55,18 @@ def s_final_mesh(fit_dir: Path, texture_dir: Path | None, texture_max_side: int 
     if obj is not None and obj.is_file():
         mesh = trimesh.load(obj, process=False, force="mesh")
         img = mesh.visual.material.image
-        if img is not None and max(img.size) > texture_max_side:
-            f = texture_max_side / max(img.size)
-            img = img.resize((round(img.size[0] * f), round(img.size[1] * f)), Image.LANCZOS)
+        if img is not None:
+            if max(img.size) > texture_max_side:
+                f = texture_max_side / max(img.size)
+                img = img.resize((round(img.size[0] * f), round(img.size[1] * f)), Image.LANCZOS)
+            # as JPEG inside the GLB (trimesh keeps a JPEG's encoding): a tenth of a PNG
+            buf = io.BytesIO()
+            img.convert("RGB").save(buf, format="JPEG", quality=88)
+            img = Image.open(io.BytesIO(buf.getvalue()))
         mesh.visual = trimesh.visual.TextureVisuals(
             uv=mesh.visual.uv,
             material=trimesh.visual.material.PBRMaterial(
-                baseColorTexture=img.convert("RGB") if img is not None else None,
+                baseColorTexture=img,
                 metallicFactor=0.0,
                 roughnessFactor=0.9,
             ),
@@ -180,7 +189,7 @@ def render_html(
     )
     plot_imgs = "".join(f'<img class="plot" src="{_png_data(p)}" alt="{e(p.stem)}">' for p in plots)
     overlay_imgs = "".join(
-        f'<figure><img src="{_img_data(p, 360)}" alt="{e(p.stem)}"><figcaption>{e(p.name)}'
+        f'<figure><img src="{_img_data(p, 320)}" alt="{e(p.stem)}"><figcaption>{e(p.name)}'
         "</figcaption></figure>"
         for p in overlays
     )
@@ -223,10 +232,11 @@ def run(
     out_html: Path | str,
     out_glb: Path | str,
     video: str = "",
-    g_max_faces: int = 30000,
-    max_overlays: int = 12,
+    g_max_faces: int = 8000,
+    max_overlays: int = 8,
 ) -> dict[str, Any]:
-    """Write the video's page and S_final.glb from its results folder."""
+    """Write the video's page and S_final.glb from its results folder. The page is
+    kept under `MAX_PAGE_BYTES` (G simplified further and fewer overlays if needed)."""
     d = Path(video_dir)
     for need in ("qc.json", "eval/metrics.json", "fit/stage2.json", "mesh/G.ply"):
         if not (d / need).exists():
@@ -237,17 +247,29 @@ def run(
     stage2 = atomic.read_json(d / "fit" / "stage2.json")
     tex = d / "texture"
     head = s_final_mesh(d / "fit", tex if tex.is_dir() else None)
-    g = g_in_model_space(d / "mesh" / "G.ply", stage2, head, g_max_faces)
     head_glb = glb_bytes(head)
-    glbs = {"S_final": head_glb, "G": glb_bytes(g)}
     plots = sorted((d / "plots").glob("*.png")) if (d / "plots").is_dir() else []
-    overlays = sorted((d / "overlays").glob("*.jpg")) if (d / "overlays").is_dir() else []
-    if len(overlays) > max_overlays:
-        idx = np.linspace(0, len(overlays) - 1, max_overlays).round().astype(int)
-        overlays = [overlays[i] for i in idx]
-    page = render_html(video or str(d), qc, metrics, glbs, plots, overlays, script)
+    all_overlays = sorted((d / "overlays").glob("*.jpg")) if (d / "overlays").is_dir() else []
+    for _ in range(4):
+        g = g_in_model_space(d / "mesh" / "G.ply", stage2, head, g_max_faces)
+        glbs = {"S_final": head_glb, "G": glb_bytes(g)}
+        overlays = all_overlays
+        if len(overlays) > max_overlays:
+            idx = np.linspace(0, len(overlays) - 1, max_overlays).round().astype(int)
+            overlays = [overlays[i] for i in idx]
+        page = render_html(video or str(d), qc, metrics, glbs, plots, overlays, script)
+        if len(page) <= MAX_PAGE_BYTES:
+            break
+        g_max_faces, max_overlays = g_max_faces // 2, max_overlays // 2
+    else:
+        log.warning(
+            "%s: the page is %.1f MB; the report may not show it (open it on its own)",
+            video or d,
+            len(page) / 1e6,
+        )
+    full = s_final_mesh(d / "fit", tex if tex.is_dir() else None, texture_max_side=4096)
     with atomic.atomic_file(out_glb, ".glb") as tmp:
-        tmp.write_bytes(head_glb)
+        tmp.write_bytes(glb_bytes(full))  # the texture at its own size
     with atomic.atomic_file(out_html, ".html") as tmp:
         tmp.write_text(page)
     log.info(

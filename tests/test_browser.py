@@ -53,7 +53,43 @@ def video_page(synth_chain: Path) -> Path:
     return p
 
 
-def test_the_page_shows_its_verdict_and_draws_the_head(browser, video_page: Path, tmp_path):
+@pytest.fixture(scope="module")
+def report(synth_chain: Path) -> Path:
+    from conftest import run_snakemake
+
+    proc = run_snakemake(synth_chain, "--report", "results/browser_report.html")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return synth_chain / "results/browser_report.html"
+
+
+def skin_share(png: Path) -> float:
+    """Share of head-coloured pixels: red above green above blue, far from the grey
+    background and from G's translucent blue."""
+    img = cv2.imread(str(png)).astype(int)  # BGR
+    b, g, r = img[..., 0], img[..., 1], img[..., 2]
+    return float(((r > g + 12) & (g > b) & (r > 90)).mean())
+
+
+def test_each_video_page_of_the_report_shows_its_verdict_and_head(browser, report, tmp_path):
+    """The Snakemake report, opened from its file offline: the Videos category lists
+    the video; its page (an iframe) shows the verdict and draws the head."""
+    pg = Page(browser, report)
+    page = pg.page
+    page.get_by_text("Videos", exact=True).first.click()
+    row = page.locator("tr", has_text="syn1/s1").first
+    row.locator("a[iconname=eye]").click()
+    frame = page.frame_locator("iframe")
+    assert frame.locator("#verdict").get_attribute("data-verdict") == "failed"
+    assert "only part of the orbit" in frame.locator("#reasons").inner_text()
+    frame.locator(".headfit-view[data-ready]").wait_for(timeout=60_000)
+    assert frame.locator(".headfit-view").get_attribute("data-ready") == "1"
+    shot = tmp_path / "report_view.png"
+    frame.locator(".headfit-view").screenshot(path=str(shot))
+    assert skin_share(shot) > 0.08
+    assert pg.errors == []
+
+
+def test_the_page_opens_on_its_own_and_draws_the_head(browser, video_page: Path, tmp_path):
     pg = Page(browser, video_page)
     page = pg.page
     verdict = page.locator("#verdict")
@@ -64,18 +100,14 @@ def test_the_page_shows_its_verdict_and_draws_the_head(browser, video_page: Path
     assert page.get_attribute(".headfit-view", "data-ready") == "1"
     shot = tmp_path / "view.png"
     page.locator(".headfit-view").screenshot(path=str(shot))
-    img = cv2.imread(str(shot)).astype(int)  # BGR
-    b, g, r = img[..., 0], img[..., 1], img[..., 2]
-    # head-coloured pixels: red above green above blue, far from the grey background
-    skin = (r > g + 12) & (g > b) & (r > 90)
-    assert skin.mean() > 0.08, skin.mean()
+    skin = skin_share(shot)
+    assert skin > 0.08, skin
     # S_final hidden: the head's pixels go (G alone is drawn in translucent blue)
     page.locator("input[data-toggle=S_final]").uncheck()
     page.locator(".headfit-view").screenshot(path=str(shot))
-    img = cv2.imread(str(shot)).astype(int)
-    b, g, r = img[..., 0], img[..., 1], img[..., 2]
-    assert ((r > g + 12) & (g > b) & (r > 90)).mean() < skin.mean() / 4
+    assert skin_share(shot) < skin / 4
     assert pg.errors == []
+    assert video_page.stat().st_size < 1_500_000  # the report's iframe takes it
 
 
 def test_console_errors_are_seen(browser, tmp_path: Path):
