@@ -1,8 +1,20 @@
 # headfit: full-head morphable model fitting over a cohort of videos.
 # Rules are thin: each calls one `headfit <stage>` subcommand.
+import os
+import shlex
+import sys
+
 from snakemake.utils import min_version
 
 min_version("9.0")
+
+# Every rule calls `headfit`: take it from the environment of the Python that runs
+# Snakemake (the venv's bin/), so `.venv/bin/snakemake` works without activating the
+# venv, locally and on cluster nodes (which run the same interpreter). Bash's strict
+# mode is kept (Snakemake's default prefix).
+shell.prefix(
+    f'set -euo pipefail; export PATH={shlex.quote(os.path.dirname(sys.executable))}:"$PATH"; '
+)
 
 
 configfile: "config/config.yaml"

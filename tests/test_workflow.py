@@ -90,6 +90,31 @@ def test_lint_is_clean():
     assert "Congratulations, your workflow is in a good condition" in proc.stdout + proc.stderr
 
 
+def test_the_readme_command_runs_without_the_venv_on_path(workdir: Path):
+    """README, "Running your own cohort", step 3: `.venv/bin/snakemake --cores 2`
+    from the project folder, in a shell whose PATH lacks the venv (nothing
+    activated); the sheet and results are this test's (`--config`)."""
+    import subprocess
+
+    _cohort(workdir, n_videos=1)
+    sheet = workdir / "config/samples.tsv"
+    sheet.write_text(sheet.read_text().replace("v0.mp4", str(workdir / "v0.mp4")))
+    target = workdir / "results/subj0/session1/frames.json"
+    cmd = (
+        f"cd {ROOT} && .venv/bin/snakemake --cores 2 --config"
+        f" samples={workdir / 'config/samples.tsv'} results={workdir / 'results'} -- {target}"
+    )
+    assert (ROOT / ".venv/bin/snakemake").exists()
+    proc = subprocess.run(
+        ["bash", "-c", cmd],
+        env={"PATH": "/usr/bin:/bin", "HOME": str(workdir)},
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert json.loads(target.read_text())["n_frames"] == 40  # every frame (n_frames: 80)
+
+
 def test_run_writes_frames_and_isolates_a_bad_video(workdir: Path):
     _cohort(workdir)
     (workdir / "broken.mp4").write_text("not a video")
