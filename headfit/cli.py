@@ -45,6 +45,21 @@ def cmd_frames(args: argparse.Namespace) -> None:
 def cmd_samples(args: argparse.Namespace) -> None:
     from headfit.samples import load_samples
 
+    if args.sheet[0] == "init":
+        from headfit.samples_init import run as init
+
+        if len(args.sheet) != 2:
+            raise HeadfitError("usage: headfit samples init DIR [--out SHEET]")
+        found = init(args.sheet[1], args.out)
+        df = load_samples(args.out)  # the sheet it wrote passes the checks
+        print(
+            f"{args.out}: {len(df)} samples, {df['subject'].nunique()} subjects; "
+            f"{len(found.skipped)} items skipped (named above)"
+        )
+        return
+    if len(args.sheet) != 1:
+        raise HeadfitError("usage: headfit samples SHEET, or headfit samples init DIR")
+    args.sheet = Path(args.sheet[0])
     df = load_samples(args.sheet, base=args.base)
     print(f"{args.sheet}: {len(df)} samples, {df['subject'].nunique()} subjects: OK")
 
@@ -437,10 +452,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_options(p, LandmarksConfig)
     p.set_defaults(func=cmd_landmarks)
 
-    p = sub.add_parser("samples", help="check a sample sheet")
+    p = sub.add_parser(
+        "samples", help="check a sample sheet (SHEET), or write one from a folder (init DIR)"
+    )
     _add_common(p)
-    p.add_argument("sheet", type=Path)
+    p.add_argument("sheet", nargs="+", metavar="SHEET | init DIR")
     p.add_argument("--base", type=Path, default=None, help="folder relative paths start from")
+    p.add_argument(
+        "--out", type=Path, default=Path("samples.tsv"), help="with init: the sheet to write"
+    )
     p.set_defaults(func=cmd_samples)
 
     p = sub.add_parser("model", help="morphable models: build, inspect, sample, convert")

@@ -109,3 +109,67 @@ def test_reference_to_another_sample_is_checked(videos: Path):
     )
     with pytest.raises(ConfigError, match="line 4: .* is itself fitted from a reference"):
         load_samples(chain, base=videos)
+
+
+# -- headfit samples init ---------------------------------------------------------------
+def _photos(folder: Path, names: list[str]) -> None:
+    import cv2
+    import numpy as np
+
+    folder.mkdir(parents=True)
+    for n in names:
+        cv2.imwrite(str(folder / n), np.full((40, 60, 3), 128, np.uint8))
+
+
+def test_samples_init_reads_the_folder_layout(tmp_path: Path):
+    from media import write_video
+
+    root = tmp_path / "cohort"
+    _photos(root / "p01" / "visit1", ["a.jpg", "b.jpg"])
+    (root / "p02").mkdir()
+    write_video(root / "p01" / "visit2.mp4", n=5)
+    write_video(root / "p02" / "visit1.mov", n=5)
+    _photos(root / "p03" / "bad name", ["a.jpg"])
+    (root / "p03" / "notes.txt").write_text("x")
+    (root / "p04").mkdir()
+    (root / "p02" / "broken.mp4").write_bytes(b"\x00" * 100)
+    _photos(root / "p01" / "masks", ["a_mask.png"])
+    out = tmp_path / "sheet.tsv"
+    r = run_cli("samples", "init", str(root), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    lines = out.read_text().splitlines()
+    assert lines[0] == "subject\tvideo\tpath\tmasks"
+    assert lines[1:] == [
+        f"p01\tvisit1\t{root / 'p01/visit1'}\t{root / 'p01/masks'}",
+        f"p01\tvisit2\t{root / 'p01/visit2.mp4'}\t",
+        f"p02\tvisit1\t{root / 'p02/visit1.mov'}\t",
+    ]
+    err = r.stderr
+    assert f"skipped {root / 'p02/broken.mp4'}: not a readable video" in err
+    assert f"skipped {root / 'p03/bad name'}: 'bad name' cannot be a video id" in err
+    assert f"skipped {root / 'p03/notes.txt'}: not a video or a folder of photos" in err
+    assert f"skipped {root / 'p04'}: no videos or photo folders in it" in err
+    assert "3 samples, 2 subjects" in r.stdout
+    assert len(load_samples(out)) == 3
+
+
+def test_samples_init_names_the_subject_after_a_folder_of_captures(tmp_path: Path):
+    """The Livia layout: photo folders (passes) directly in the subject's folder."""
+    root = tmp_path / "livia"
+    _photos(root / "pass1", ["IMG_1.JPG", "IMG_2.JPG"])
+    _photos(root / "pass2", ["IMG_3.JPG"])
+    (root / "pass2" / "IMG_4.JPG").write_bytes(b"not a jpeg")
+    out = tmp_path / "s.tsv"
+    r = run_cli("samples", "init", str(root), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    rows = [ln.split("\t")[:2] for ln in out.read_text().splitlines()[1:]]
+    assert rows == [["livia", "pass1"], ["livia", "pass2"]]
+    assert f"skipped {root / 'pass2/IMG_4.JPG'}: not a readable image" in r.stderr
+
+
+def test_samples_init_on_an_empty_folder_is_an_error(tmp_path: Path):
+    (tmp_path / "empty").mkdir()
+    r = run_cli("samples", "init", str(tmp_path / "empty"), "--out", str(tmp_path / "s.tsv"))
+    assert r.returncode != 0
+    assert "empty: no videos or photo folders found" in r.stderr
+    assert not (tmp_path / "s.tsv").exists()
