@@ -5,6 +5,8 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.headfit-installed
 CORES ?= 2
+# `make run` is the demo: its settings (config/demo/) go over config/config.yaml's
+DEMO := --configfile config/demo/config.yaml
 # Keep BLAS/OpenMP from oversubscribing the cores Snakemake hands out.
 export OMP_NUM_THREADS ?= 1
 export OPENBLAS_NUM_THREADS ?= 1
@@ -44,18 +46,18 @@ run: $(STAMP) $(VIEWER_JS)
 	@bash scripts/system-deps.sh
 	@# The tables are built even when a video fails (the workflow's onerror handler);
 	@# print them either way, then exit with the workflow's status.
-	$(BIN)/snakemake --profile profiles/default --cores $(CORES); status=$$?; \
-	  if [ $$status -eq 0 ]; then $(BIN)/snakemake --report results/report.html >/dev/null 2>&1 \
+	$(BIN)/snakemake --profile profiles/default --cores $(CORES) $(DEMO); status=$$?; \
+	  if [ $$status -eq 0 ]; then $(BIN)/snakemake $(DEMO) --report results/report.html >/dev/null 2>&1 \
 	    && echo "report: results/report.html"; \
 	  elif [ -f results/tables/finished_samples.tsv ]; then \
-	    $(BIN)/snakemake --report results/report.html \
+	    $(BIN)/snakemake $(DEMO) --report results/report.html \
 	      --config samples=results/tables/finished_samples.tsv >/dev/null 2>&1 \
 	    && echo "report (finished videos; the failed ones are in its tables): results/report.html"; fi; \
 	  if [ -f results/tables/tables.md ]; then echo; cat results/tables/tables.md; fi; \
 	  exit $$status
 
 report: $(STAMP) $(VIEWER_JS)
-	$(BIN)/snakemake --report results/report.html
+	$(BIN)/snakemake $(DEMO) --report results/report.html
 
 test: $(STAMP) $(VIEWER_JS)
 	@bash scripts/system-deps.sh
@@ -80,7 +82,7 @@ test-slurm: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check headfit tests benchmarks
 	$(BIN)/snakefmt --check Snakefile workflow/rules
-	$(BIN)/snakemake --lint --cores 1
+	$(BIN)/snakemake --lint --cores 1 $(DEMO)
 
 # The paper's tables on the benchmark cohort (config/bench/: 10 videos at 250 frames
 # and 1080p; about two hours here), into results/bench_cohort/.

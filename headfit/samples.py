@@ -123,7 +123,10 @@ def load_samples(sheet: Path | str, base: Path | str | None = None) -> pd.DataFr
             f"{sheet}: unknown columns {unknown} (known: {list(REQUIRED + OPTIONAL)})"
         )
     if df.empty:
-        raise ConfigError(f"{sheet}: no samples")
+        raise ConfigError(
+            f"{sheet}: no samples (one row per video; `headfit samples init DIR --out "
+            f"{sheet}` writes a sheet from a folder of captures)"
+        )
     for col in OPTIONAL:
         if col not in df.columns:
             df[col] = ""

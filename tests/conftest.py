@@ -1,7 +1,6 @@
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -42,11 +41,31 @@ def run_snakemake(workdir: Path, *args: str) -> subprocess.CompletedProcess:
     )
 
 
+def demo_config() -> dict:
+    """The demo's settings (config/demo/) over config/config.yaml's, as `make run`
+    has them, with the sample sheet at config/samples.tsv of the working folder."""
+    import yaml
+
+    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    for key, value in yaml.safe_load(
+        (ROOT / "config" / "demo" / "config.yaml").read_text()
+    ).items():
+        if isinstance(value, dict):
+            cfg.setdefault(key, {}).update(value)
+        else:
+            cfg[key] = value
+    cfg["samples"] = "config/samples.tsv"
+    return cfg
+
+
 @pytest.fixture
 def workdir(tmp_path: Path) -> Path:
-    """A project-like working folder with its own config/ for workflow tests."""
+    """A project-like working folder with its own config/ (the demo's settings) for
+    workflow tests."""
+    import yaml
+
     (tmp_path / "config").mkdir()
-    shutil.copy(ROOT / "config" / "config.yaml", tmp_path / "config" / "config.yaml")
+    (tmp_path / "config" / "config.yaml").write_text(yaml.safe_dump(demo_config()))
     return tmp_path
 
 
@@ -63,7 +82,7 @@ def write_synth_chain(workdir: Path) -> Path:
         "\tresults/synth/syn1/s1/truth/lidar.db3\tseed=4;session=1",
     ]
     (workdir / "config" / "samples.tsv").write_text("\n".join(rows) + "\n")
-    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg = demo_config()
     cfg["frames"]["n_frames"] = 30
     cfg["synth"].update(n_frames=32, width=800, height=450, azimuth_span=60)
     cfg["sfm"].update(max_image_size=800)

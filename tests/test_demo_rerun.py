@@ -20,7 +20,11 @@ def test_two_runs_of_the_demo_cohort_give_the_same_outputs(tmp_path: Path):
     for name in ("first", "second"):
         w = tmp_path / name
         shutil.copytree(ROOT / "config", w / "config")
-        proc = run_snakemake(w, "--profile", str(ROOT / "profiles/default"), "--cores", "2")
+        proc = run_snakemake(
+            w,
+            *("--profile", str(ROOT / "profiles/default"), "--cores", "2"),
+            *("--configfile", "config/demo/config.yaml"),
+        )
         assert proc.returncode == 0, proc.stdout[-5000:] + proc.stderr[-5000:]
         runs.append(w / "results")
     assert len(list(runs[0].glob("*/*/eval/metrics.json"))) == 4

@@ -80,7 +80,14 @@ def test_bad_sample_sheet_stops_the_workflow_naming_the_line(workdir: Path):
 
 def test_lint_is_clean():
     proc = subprocess.run(
-        [str(BIN / "snakemake"), "--lint", "--cores", "1"],
+        [
+            str(BIN / "snakemake"),
+            "--lint",
+            "--cores",
+            "1",
+            "--configfile",
+            "config/demo/config.yaml",
+        ],
         cwd=ROOT,
         capture_output=True,
         text=True,
