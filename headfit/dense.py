@@ -41,7 +41,7 @@ import numpy as np
 from headfit.atomic import atomic_file, read_json, write_json
 from headfit.errors import HeadfitError, InputError
 from headfit.geometry import axes_convergence
-from headfit.log import get_logger
+from headfit.log import Progress, get_logger
 
 log = get_logger()
 
@@ -522,6 +522,12 @@ def compute_depth_maps(
         if path.is_file():
             with np.load(path) as z:
                 return z["depth"]
+        try:
+            return _compute(r, path)
+        finally:
+            progress.step()
+
+    def _compute(r: int, path: Path) -> np.ndarray:
         srcs = plan[r]
         if not srcs:
             log.warning("dense: %s has no neighbour in range; skipped", views[r].name)
@@ -543,6 +549,7 @@ def compute_depth_maps(
         roi.radius,
     )
     (out_dir / "depth").mkdir(parents=True, exist_ok=True)
+    progress = Progress("dense: depth maps", computed)
     cv2.setNumThreads(1)  # parallel over frames instead
     with ThreadPoolExecutor(max_workers=max(1, cfg.threads)) as pool:
         depths = dict(zip(refs, pool.map(one, refs), strict=False))

@@ -31,7 +31,7 @@ import numpy as np
 
 from headfit import atomic
 from headfit.errors import ConfigError, HeadfitError, InputError
-from headfit.log import get_logger
+from headfit.log import Progress, get_logger
 
 log = get_logger()
 SCHEMA_VERSION = 1
@@ -428,10 +428,12 @@ def run(
     predictor = OnnxLandmarks(cfg) if cfg.backend == "onnx" else _predictor()
     candidates: list[list[dict[str, Any]]] = []
     sizes: list[tuple[int, int]] = []
+    progress = Progress("landmarks: frames", len(files))
     with cache_path.open("a") as fh:
         if cache_path.stat().st_size == 0:
             fh.write(json.dumps({"config": _cache_key(cfg)}) + "\n")
         for f in files:
+            progress.step()
             img = cv2.imread(str(f), cv2.IMREAD_COLOR)
             if img is None:
                 raise InputError(f, "not a readable frame")

@@ -28,3 +28,29 @@ def configure(verbosity: int = 0, log_file: Path | None = None) -> None:
         fh.setFormatter(fmt)
         logger.addHandler(fh)
     logger.propagate = False
+
+
+class Progress:
+    """`done/total` and the elapsed time of a long loop, logged at most every
+    `every_s` seconds (and at the end), so a long job's log shows where it is.
+    Thread-safe: `step()` may be called from worker threads."""
+
+    def __init__(self, what: str, total: int, every_s: float = 10.0) -> None:
+        import threading
+        import time
+
+        self.what, self.total, self.every_s = what, total, every_s
+        self.done = 0
+        self._clock = time.perf_counter
+        self._t0 = self._last = self._clock()
+        self._lock = threading.Lock()
+
+    def step(self, n: int = 1) -> None:
+        with self._lock:
+            self.done += n
+            now = self._clock()
+            if self.done >= self.total or now - self._last >= self.every_s:
+                self._last = now
+                get_logger().info(
+                    "%s: %d/%d, %.0f s", self.what, self.done, self.total, now - self._t0
+                )

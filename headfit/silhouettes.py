@@ -19,7 +19,7 @@ import numpy as np
 
 from headfit.atomic import atomic_dir, write_json
 from headfit.errors import HeadfitError
-from headfit.log import get_logger
+from headfit.log import Progress, get_logger
 from headfit.meshio import read_mesh
 
 log = get_logger()
@@ -74,16 +74,17 @@ def run(mesh_path: Path | str, sfm_dir: Path | str, out_dir: Path | str, threads
     scene = make_scene(verts, faces, threads)
     t0 = time.perf_counter()
     coverage: dict[str, Any] = {}
+    images = [im for im in sorted(rec.images.values(), key=lambda i: i.name) if im.has_pose]
+    progress = Progress("silhouettes", len(images))
     with atomic_dir(out_dir) as tmp:
-        for im in sorted(rec.images.values(), key=lambda i: i.name):
-            if not im.has_pose:
-                continue
+        for im in images:
             cam = rec.cameras[im.camera_id]
             m = im.cam_from_world().matrix()
             mask = silhouette(scene, cam, m[:, :3], m[:, 3])
             if not cv2.imwrite(str(tmp / (Path(im.name).stem + ".png")), mask):
                 raise HeadfitError(f"could not write the silhouette of {im.name}")
             coverage[im.name] = round(float((mask > 0).mean()), 5)
+            progress.step()
         write_json(
             tmp / "silhouettes.json",
             {
