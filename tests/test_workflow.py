@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -221,16 +222,24 @@ def test_a_failed_video_is_listed_in_the_tables(workdir: Path):
 
 
 def test_one_broken_video_does_not_stop_the_cohort(tmp_path: Path, synth_chain: Path):
-    """A good and a broken video: the good one goes through every stage, the tables
-    list the broken one with its reason, and the report (built from the finished
-    videos, as `make run` does after a failure) carries that table. The good video's
-    outputs are those of an earlier run of it (identical reruns)."""
-    w = write_synth_chain(tmp_path / "w")
+    """A good and a broken video: the good one's jobs go on after the broken one has
+    failed, the tables list the broken one with its reason, and the report (built
+    from the finished videos, as `make run` does after a failure) carries that table.
+    The good video starts from a copy of the chain's run up to its fit (the copy
+    keeps Snakemake's records), so its last stages run here; their outputs are those
+    of the earlier run (identical reruns)."""
+    w = tmp_path / "w"
+    shutil.copytree(synth_chain, w, symlinks=True)
+    for out in ("overlays", "texture", "plots", "qc.json", "page", "eval"):
+        target = w / "results/syn1/s1" / out
+        shutil.rmtree(target) if target.is_dir() else target.unlink()
+    shutil.rmtree(w / "results/tables")
     (w / "broken.mp4").write_bytes(b"\x00\x00\x00\x18ftypmp42" + b"\x00" * 500)
     sheet = w / "config" / "samples.tsv"
     sheet.write_text(sheet.read_text() + "bad1\tv1\tbroken.mp4\t\t\t\n")
     proc = run_snakemake(w, "--profile", str(ROOT / "profiles/default"), "--cores", "1")
     assert proc.returncode != 0
+    assert "Job " in proc.stdout + proc.stderr and "evaluate: syn1/s1" in proc.stdout + proc.stderr
     good = w / "results/syn1/s1"
     for out in ("eval/metrics.json", "overlays", "plots", "texture/summary.json"):
         assert (good / out).exists(), out
