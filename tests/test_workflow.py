@@ -10,7 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import yaml
-from conftest import BIN, ROOT, run_snakemake, write_synth_chain
+from conftest import BIN, ROOT, run_snakemake
 from media import decode_index, write_video
 
 from headfit.reruns import compare
