@@ -70,14 +70,22 @@ def skin_share(png: Path) -> float:
     return float(((r > g + 12) & (g > b) & (r > 90)).mean())
 
 
+def open_video_page(page, video: str) -> None:
+    """Results > Videos > (the video's subcategory, listed when there are several) >
+    the eye button of its page."""
+    page.get_by_text("Videos", exact=True).first.click()
+    eye = page.locator("tr", has_text=video).locator("a[iconname=eye]")
+    if not eye.count():
+        page.get_by_text(video, exact=True).first.click()
+    eye.first.click()
+
+
 def test_each_video_page_of_the_report_shows_its_verdict_and_head(browser, report, tmp_path):
     """The Snakemake report, opened from its file offline: the Videos category lists
     the video; its page (an iframe) shows the verdict and draws the head."""
     pg = Page(browser, report)
     page = pg.page
-    page.get_by_text("Videos", exact=True).first.click()
-    row = page.locator("tr", has_text="syn1/s1").first
-    row.locator("a[iconname=eye]").click()
+    open_video_page(page, "syn1/s1")
     frame = page.frame_locator("iframe")
     assert frame.locator("#verdict").get_attribute("data-verdict") == "failed"
     assert "only part of the orbit" in frame.locator("#reasons").inner_text()
