@@ -78,14 +78,18 @@ def test_plus_minus_3_sd_are_valid_heads(model: MorphableModel, k: int):
         assert 120 <= head_measures(model, v)["breadth_mm"] <= 185, (k, s)
 
 
-def test_landmarks_agree_with_dlib_on_random_shapes(model: MorphableModel):
-    """20 shapes at 2 sd, each at yaws -20, -10, 0, 10, 20 (100 key-lit renders): RMS
-    over all renders within 5% of the inter-ocular distance (jawline excluded); the
-    jawline is reported separately."""
+@pytest.mark.parametrize(
+    "n_shapes",
+    [pytest.param(8, id="8-shapes"), pytest.param(20, id="20-shapes", marks=pytest.mark.slow)],
+)
+def test_landmarks_agree_with_dlib_on_random_shapes(model: MorphableModel, n_shapes: int):
+    """Shapes at 2 sd, each at yaws -20, -10, 0, 10, 20 (5 key-lit renders a shape; 20
+    shapes with `make test-slow`): RMS over all renders within 5% of the inter-ocular
+    distance (jawline excluded); the jawline is reported separately."""
     from headfit.model_check import landmark_agreement
 
     results = []
-    for i in range(20):
+    for i in range(n_shapes):
         v = model.shape(model.sample_alpha(1000 + i, sd=2.0))
         results += [landmark_agreement(model, v, yaw) for yaw in (-20, -10, 0, 10, 20)]
     assert all(r["found"] for r in results)

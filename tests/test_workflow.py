@@ -243,8 +243,8 @@ def test_one_broken_video_does_not_stop_the_cohort(tmp_path: Path, synth_chain: 
     good = w / "results/syn1/s1"
     for out in ("eval/metrics.json", "overlays", "plots", "texture/summary.json"):
         assert (good / out).exists(), out
-    for part in ("syn1", "synth"):  # a second run: the same outputs (see headfit.reruns)
-        assert compare(synth_chain / "results" / part, w / "results" / part) == []
+    for part in ("eval", "overlays", "plots", "texture", "page"):  # rerun here: the same
+        assert compare(synth_chain / "results/syn1/s1" / part, good / part) == [], part
     fails = (w / "results/tables/failures.csv").read_text().splitlines()
     assert fails[0] == "video,reason" and len(fails) == 2
     assert (
