@@ -214,7 +214,8 @@ def cmd_sfm(args: argparse.Namespace) -> None:
 
 
 def cmd_dense(args: argparse.Namespace) -> None:
-    from headfit.dense import DenseConfig, run
+    from headfit.dense import DenseConfig
+    from headfit.dense_stage import run
 
     _set_threads(args.threads)
     run(

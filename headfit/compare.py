@@ -142,7 +142,7 @@ def run(
     cfg: CompareConfig = CompareConfig(),
 ) -> dict[str, Any]:
     """Compare visits 2.. with visit 1 (the reference); writes `out_dir`."""
-    from headfit.texture import write_png
+    from headfit.images import write_png
 
     if len(texture_dirs) < 2:
         raise InputError(texture_dirs[0] if texture_dirs else out_dir, "need two or more visits")

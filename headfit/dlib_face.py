@@ -41,7 +41,7 @@ def _hog_detector():
 
 
 @functools.lru_cache(maxsize=2)
-def _predictor():
+def shape_predictor():
     import dlib
 
     return dlib.shape_predictor(str(model_file("shape_predictor_68_face_landmarks.dat")))
@@ -71,7 +71,7 @@ def detect_faces(image: np.ndarray, upsample: int = 0, downscale: float = 1.0) -
             int(round(rect.right() * s)),
             int(round(rect.bottom() * s)),
         )
-        shape = _predictor()(img, full)
+        shape = shape_predictor()(img, full)
         pts = np.array([[p.x, p.y] for p in shape.parts()], dtype=np.float64) + 0.5
         faces.append(
             Face((full.left(), full.top(), full.right(), full.bottom()), float(score), pts)

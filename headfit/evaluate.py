@@ -40,35 +40,15 @@ from headfit.geometry import Similarity
 from headfit.log import get_logger
 from headfit.measures import head_measures
 from headfit.meshio import read_mesh
+from headfit.metrics import HEAD_WIDTH_MM, chamfer_to_vertices, point_to_surface
 from headfit.model import JAWLINE, NON_JAWLINE, MorphableModel, load_model
 
 log = get_logger()
 SCHEMA_VERSION = 1
-HEAD_WIDTH_MM = 160.0
 MESHES = ("S_mean", "S_front", "S_final")
 
 
 # -- metric functions ----------------------------------------------------------------------
-def chamfer_to_vertices(points: np.ndarray, target: np.ndarray) -> float:
-    """Mean distance from each point (N, 3) to its closest target vertex (M, 3)."""
-    from scipy.spatial import cKDTree
-
-    d, _ = cKDTree(target).query(points)
-    return float(d.mean())
-
-
-def point_to_surface(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(N,) distance from each point to the closest point of a triangle mesh."""
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(np.asarray(vertices, np.float32)),
-        o3d.core.Tensor(np.asarray(faces, np.uint32)),
-    )
-    return scene.compute_distance(o3d.core.Tensor(np.asarray(points, np.float32))).numpy()
-
-
 def percent_error(value: float, reference: float) -> float:
     return float(100.0 * abs(value - reference) / abs(reference))
 
@@ -353,7 +333,7 @@ def _reference_masks(folder: Path, meta: dict, views: dict[str, View]) -> list[t
 def _mask_iou(vertices: np.ndarray, faces: np.ndarray, frames: list[tuple], chin_up) -> float:
     """Mean silhouette IoU of a mesh (SfM space) against the reference masks."""
     from headfit.masks import silhouette_iou
-    from headfit.silhouettes import make_scene
+    from headfit.render import make_scene
 
     scene = make_scene(vertices, faces)
     ious = [silhouette_iou(scene, view, mask, *chin_up) for view, mask in frames]

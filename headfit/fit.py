@@ -373,7 +373,7 @@ def _fit_frames(
 
 def _load_inputs(g_path: Path, sfm_dir: Path, landmarks_path: Path, cfg: FitConfig, threads: int):
     from headfit.landmarks import load as load_landmarks
-    from headfit.silhouettes import make_scene
+    from headfit.render import make_scene
 
     model = load_model(cfg.model)
     views = load_views(sfm_dir)

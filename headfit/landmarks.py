@@ -403,7 +403,7 @@ def run(
 ) -> Path:
     """Detect the subject's landmarks in every frame of `frames_dir`; write `out_path`
     (landmarks.json)."""
-    from headfit.dlib_face import _predictor
+    from headfit.dlib_face import shape_predictor
     from headfit.model import load_model
 
     cfg = cfg or LandmarksConfig()
@@ -425,7 +425,7 @@ def run(
     if cache:
         log.info("landmarks: %d frames' detections from an earlier run", len(cache))
     detector = _detector(cfg.detector)
-    predictor = OnnxLandmarks(cfg) if cfg.backend == "onnx" else _predictor()
+    predictor = OnnxLandmarks(cfg) if cfg.backend == "onnx" else shape_predictor()
     candidates: list[list[dict[str, Any]]] = []
     sizes: list[tuple[int, int]] = []
     progress = Progress("landmarks: frames", len(files))

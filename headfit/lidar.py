@@ -229,8 +229,8 @@ def register(
 def lidar_metrics(
     model, vertices_mm: np.ndarray, T: Similarity, surface: LidarSurface
 ) -> dict[str, float]:
-    from headfit.evaluate import HEAD_WIDTH_MM, chamfer_to_vertices, point_to_surface
     from headfit.measures import head_measures
+    from headfit.metrics import HEAD_WIDTH_MM, chamfer_to_vertices, point_to_surface
 
     v = T.apply(vertices_mm)
     scalp = model.regions["scalp_top"]

@@ -82,7 +82,7 @@ def silhouette_iou(scene, view: View, mask: np.ndarray, chin: np.ndarray, up: np
     """IoU of a mesh's silhouette (its ray-casting `scene`, SfM space) and a reference
     mask (H, W) in one frame, both cut below the chin line; at most
     `RASTER_MAX_SIDE` px."""
-    from headfit.silhouettes import silhouette
+    from headfit.render import silhouette
 
     W, H = view.size
     s = min(1.0, RASTER_MAX_SIDE / max(W, H))

@@ -197,7 +197,7 @@ class HeadSurface:
         return np.concatenate([local, np.array(fills).reshape(-1, *local.shape[1:])])
 
 
-def _boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
+def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
     """Boundary loops as ordered vertex lists, each following its faces' orientation."""
     edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     key = {tuple(e) for e in edges.tolist()}
@@ -294,7 +294,7 @@ def extract_head(
     vert_uv = np.zeros((len(ids), 2))
     vert_uv[faces.ravel()] = vt[tri_uv.ravel()]  # seams: any one of the corner uvs
 
-    loops = sorted(_boundary_loops(faces), key=len, reverse=True)
+    loops = sorted(boundary_loops(faces), key=len, reverse=True)
     base_mm = v[:N_BODY_VERTICES] * DM_TO_MM
     local = base_mm[ids]
     # The neck cut is the lowest loop; every other loop is a hole (eyes, mouth).

@@ -18,7 +18,7 @@ from headfit.cameras import View, load_views
 from headfit.errors import HeadfitError, InputError
 from headfit.log import get_logger
 from headfit.meshio import read_mesh
-from headfit.silhouettes import make_scene
+from headfit.render import make_scene
 
 log = get_logger()
 

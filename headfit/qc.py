@@ -116,7 +116,7 @@ def azimuth_coverage_deg(centres: np.ndarray, head_centre: np.ndarray, up: np.nd
 
 def g_coverage(points_mm: np.ndarray, g_vertices_mm: np.ndarray, g_faces, within_mm: float):
     """Share of points (N, 3) within `within_mm` of G's surface (both in mm)."""
-    from headfit.evaluate import point_to_surface
+    from headfit.metrics import point_to_surface
 
     d = point_to_surface(points_mm, g_vertices_mm, g_faces)
     return float((d <= within_mm).mean())

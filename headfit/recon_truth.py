@@ -26,7 +26,7 @@ def truth_dir(folder: Path | str) -> Path:
     raise InputError(folder, "ground_truth folder has no truth.json (nor truth/truth.json)")
 
 
-def _truth(folder: Path | str) -> dict[str, Any]:
+def read_truth(folder: Path | str) -> dict[str, Any]:
     from headfit.atomic import read_json
 
     return read_json(truth_dir(folder) / "truth.json")
@@ -84,7 +84,7 @@ def align_cameras(est: np.ndarray, ref: np.ndarray) -> tuple[Similarity, dict[st
 
 def camera_errors(rec, meta: dict, truth_folder: Path | str) -> dict[str, Any]:
     """The SfM pose errors after a Sim3 alignment to the true cameras."""
-    truth = _truth(truth_folder)
+    truth = read_truth(truth_folder)
     names, est, ref = matched_cameras(reconstruction_poses(rec), meta, truth)
     if len(names) < 3:
         raise InputError(truth_folder, f"only {len(names)} registered frames match the truth")
@@ -123,7 +123,7 @@ def surface_errors(
     closest = ans["points"].numpy()
     d_g = np.linalg.norm(closest - g, axis=1)
     near = d_g < 20.0
-    model = load_model(_truth(truth_folder).get("config", {}).get("model", "open"))
+    model = load_model(read_truth(truth_folder).get("config", {}).get("model", "open"))
     if model.n_vertices == len(tv):  # the truth head has the model's topology
         _, nearest_vertex = cKDTree(tv).query(closest)
         near &= ~model.regions["neck"][nearest_vertex]
@@ -143,7 +143,7 @@ def surface_errors(
 
 def truth_similarity(rec_poses: dict[str, np.ndarray], meta: dict, truth_folder) -> Similarity:
     """The similarity SfM space -> truth frame (mm) from matched camera centres."""
-    truth = _truth(truth_folder)
+    truth = read_truth(truth_folder)
     names, est, ref = matched_cameras(rec_poses, meta, truth)
     if len(names) < 3:
         raise InputError(truth_folder, f"only {len(names)} registered frames match the truth")

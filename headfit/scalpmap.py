@@ -120,7 +120,7 @@ def scalp_map(
 def write(folder: Path, smap: dict[str, Any]) -> None:
     """scalp_map.png (outside the scalp_top region dimmed), scalp_coverage.png and
     scalp_map.npz (float image, masks, projection)."""
-    from headfit.texture import to_u8, write_png
+    from headfit.images import to_u8, write_png
 
     img = smap["image"].copy()
     img[~smap["region"]] *= 0.5

@@ -15,53 +15,14 @@ from pathlib import Path
 from typing import Any
 
 import cv2
-import numpy as np
 
 from headfit.atomic import atomic_dir, write_json
 from headfit.errors import HeadfitError
 from headfit.log import Progress, get_logger
 from headfit.meshio import read_mesh
+from headfit.render import make_scene, silhouette
 
 log = get_logger()
-
-
-def _rays(cam, R: np.ndarray, t: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """(N, 6) float32 world rays through continuous image points (u, v)."""
-    xy = cam.cam_from_img(np.stack([u, v], axis=1).astype(np.float64))
-    d = np.concatenate([xy, np.ones((len(xy), 1))], axis=1) @ R  # R^T applied to rows
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    o = np.broadcast_to(-R.T @ t, d.shape)
-    return np.concatenate([o, d], axis=1).astype(np.float32)
-
-
-def silhouette(scene, cam, R: np.ndarray, t: np.ndarray, coarse: int = 2) -> np.ndarray:
-    """uint8 mask (H, W), 255 where a pixel's ray hits G."""
-    import open3d as o3d
-
-    W, H = cam.width, cam.height
-    w, h = -(-W // coarse), -(-H // coarse)
-    uu, vv = np.meshgrid((np.arange(w) + 0.5) * coarse, (np.arange(h) + 0.5) * coarse)
-    hits = scene.test_occlusions(o3d.core.Tensor(_rays(cam, R, t, uu.ravel(), vv.ravel())))
-    small = hits.numpy().reshape(h, w).astype(np.uint8) * 255
-    mask = cv2.resize(small, (w * coarse, h * coarse), interpolation=cv2.INTER_NEAREST)[:H, :W]
-    k = np.ones((2 * coarse + 1, 2 * coarse + 1), np.uint8)
-    band = cv2.dilate(mask, k) != cv2.erode(mask, k)
-    vb, ub = np.nonzero(band)
-    if len(vb):
-        hb = scene.test_occlusions(o3d.core.Tensor(_rays(cam, R, t, ub + 0.5, vb + 0.5)))
-        mask[vb, ub] = hb.numpy().astype(np.uint8) * 255
-    return mask
-
-
-def make_scene(vertices: np.ndarray, faces: np.ndarray, threads: int = 1):
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene(nthreads=threads)
-    scene.add_triangles(
-        o3d.core.Tensor(np.asarray(vertices, np.float32)),
-        o3d.core.Tensor(np.asarray(faces, np.uint32)),
-    )
-    return scene
 
 
 def run(mesh_path: Path | str, sfm_dir: Path | str, out_dir: Path | str, threads: int = 1) -> dict:

@@ -218,7 +218,7 @@ def lesion_site(model: MorphableModel, vertices: np.ndarray) -> np.ndarray:
     return vertices[top[np.argmax(d @ np.array([0.0, np.sin(e), -np.cos(e)]))]].copy()
 
 
-def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+def vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
     n = np.zeros_like(v)
     for k in range(3):
@@ -233,7 +233,7 @@ def out_of_span(
     mild left/right asymmetry, scaled to `rms_mm` over the head (neck excluded)."""
     if rms_mm <= 0:
         return np.zeros_like(vertices)
-    n = _vertex_normals(vertices, model.faces)
+    n = vertex_normals(vertices, model.faces)
     head = ~model.regions["neck"]
     centres = vertices[rng.choice(np.nonzero(head)[0], size=14, replace=False)]
     d2 = ((vertices[:, None, :] - centres[None]) ** 2).sum(-1)
@@ -422,10 +422,10 @@ def torso_mesh(subject: Subject) -> tuple[np.ndarray, np.ndarray, float]:
     """Neck, shoulders and upper torso below the head's neck cut (world mm). The tube
     starts on the cut itself, shrunk a little and just below it, so it never pokes
     through the head's own surface."""
-    from headfit.model_build import _boundary_loops
+    from headfit.model_build import boundary_loops
 
     v = subject.vertices
-    loop = v[max(_boundary_loops(subject.model.faces), key=len)]  # the neck cut
+    loop = v[max(boundary_loops(subject.model.faces), key=len)]  # the neck cut
     cx, cz = loop[:, 0].mean(), loop[:, 2].mean()
     n = 64
     th = np.linspace(0, 2 * np.pi, n, endpoint=False)
@@ -598,7 +598,7 @@ class Renderer:
         self.head_faces = faces
         self.hair_w = subject.hair_mask
         # smooth shading on the head: interpolated vertex normals
-        self.head_vn = _vertex_normals(subject.vertices, faces).astype(np.float32)
+        self.head_vn = vertex_normals(subject.vertices, faces).astype(np.float32)
         # the torso is skin above the shoulders, clothing below
         self.shoulder_y = float(world.shoulder_y)
         self.table = MaterialTable(world.materials)

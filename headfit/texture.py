@@ -59,7 +59,8 @@ import cv2
 import numpy as np
 
 from headfit import atomic
-from headfit.errors import ConfigError, HeadfitError, InputError
+from headfit.errors import ConfigError, InputError
+from headfit.images import to_u8, write_png
 from headfit.log import get_logger
 from headfit.meshio import read_mesh, write_ply
 from headfit.model import MorphableModel, load_model
@@ -598,15 +599,6 @@ def _accumulate(ids: list[int]) -> tuple[np.ndarray, np.ndarray]:
         acc[3] += np.bincount(vis, weights=w * cos, minlength=n)
         views += np.bincount(vis, minlength=n).astype(np.int32)
     return acc, W, views
-
-
-def to_u8(img: np.ndarray) -> np.ndarray:
-    return np.clip(np.round(img * 255.0), 0, 255).astype(np.uint8)
-
-
-def write_png(path: Path, rgb: np.ndarray) -> None:
-    if not cv2.imwrite(str(path), rgb[..., ::-1] if rgb.ndim == 3 else rgb):
-        raise HeadfitError(f"could not write {path}")
 
 
 def write_obj(

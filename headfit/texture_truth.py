@@ -52,10 +52,10 @@ def model_to_truth(
 
 
 def _subject(truth_folder: Path | str):
-    from headfit.recon_truth import _truth
+    from headfit.recon_truth import read_truth
     from headfit.synth import SynthConfig, make_subject
 
-    t = _truth(truth_folder)
+    t = read_truth(truth_folder)
     cfg = dict(t["config"])
     cfg["distance_mm"] = tuple(cfg["distance_mm"])
     cfg = SynthConfig(**cfg)
@@ -66,7 +66,7 @@ def true_albedo(truth_folder: Path | str, points_world: np.ndarray) -> np.ndarra
     """(N, 3) true albedo in [0, 1] at the true-head points nearest to `points_world`."""
     import open3d as o3d
 
-    from headfit.synth import _vertex_normals, skin_colour
+    from headfit.synth import skin_colour, vertex_normals
 
     subject, _ = _subject(truth_folder)
     v = subject.vertices
@@ -78,7 +78,7 @@ def true_albedo(truth_folder: Path | str, points_world: np.ndarray) -> np.ndarra
     fid = ans["primitive_ids"].numpy().astype(np.int64)
     uv = ans["primitive_uvs"].numpy().astype(np.float64)
     bary = np.c_[1 - uv.sum(1), uv]
-    vn = _vertex_normals(v, f)
+    vn = vertex_normals(v, f)
     n = np.einsum("nk,nkc->nc", bary, vn[f[fid]])
     n /= np.linalg.norm(n, axis=1, keepdims=True) + 1e-12
     hw = np.einsum("nk,nk->n", bary, subject.hair_mask[f[fid]])

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from headfit import evaluate, tables
+from headfit import evaluate, metrics, tables
 from headfit.annotations import ratios
 from headfit.errors import HeadfitError
 from headfit.model import load_model
@@ -24,11 +24,11 @@ def test_chamfer_between_concentric_spheres_is_the_gap():
     v_in, _ = _sphere(90.0)
     v_out, f_out = _sphere(100.0)
     # point to surface: exactly the gap, up to the facets' sag (under 0.2 mm here)
-    d = evaluate.point_to_surface(v_in, v_out, f_out)
+    d = metrics.point_to_surface(v_in, v_out, f_out)
     assert d.mean() == pytest.approx(10.0, abs=0.2)
     # vertex to vertex (the paper's): the same meshes' vertices sit on the same rays
-    assert evaluate.chamfer_to_vertices(v_in, v_out) == pytest.approx(10.0, abs=1e-6)
-    assert evaluate.chamfer_to_vertices(v_out, v_out) == 0.0
+    assert metrics.chamfer_to_vertices(v_in, v_out) == pytest.approx(10.0, abs=1e-6)
+    assert metrics.chamfer_to_vertices(v_out, v_out) == 0.0
 
 
 def test_ratios_of_a_box_measured_by_hand():
@@ -197,7 +197,7 @@ def test_lidar_surface_matches_the_true_head(lidar_scan):
     tv, tf = read_mesh(out / "truth" / "mesh.ply")
     cw0 = np.array(truth["lidar"]["frames"][0]["cam_from_world"])  # world mm -> camera 0
     g_world = (surf.vertices * 1000.0 - cw0[:3, 3]) @ cw0[:3, :3]
-    d = evaluate.point_to_surface(g_world, tv, tf)
+    d = metrics.point_to_surface(g_world, tv, tf)
     head = d < 20.0  # G_lidar holds the neck and shoulders too
     assert np.median(d) < 1.5 and d[head].mean() < 2.0
     assert head.mean() > 0.5

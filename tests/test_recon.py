@@ -12,7 +12,7 @@ import pycolmap
 import pytest
 from conftest import run_cli
 
-from headfit import dense, mesh, recon_import, sfm, silhouettes, synth
+from headfit import dense, dense_stage, mesh, recon_import, render, sfm, silhouettes, synth
 from headfit.atomic import read_json
 from headfit.errors import HeadfitError
 from headfit.geometry import Similarity, umeyama
@@ -193,7 +193,9 @@ def test_sfm_resumes_from_the_database(video, tmp_path):
 
 def test_dense_mesh_and_silhouettes_match_the_true_head(video):
     out = video["out"]
-    s = dense.run(out / "frames", out / "sfm", out / "dense", DENSE, ground_truth=video["synth"])
+    s = dense_stage.run(
+        out / "frames", out / "sfm", out / "dense", DENSE, ground_truth=video["synth"]
+    )
     assert s["depth_maps_computed"] == s["n_depth_maps"] == 30
     assert len(list((out / "dense" / "depth").glob("*.npz"))) == 30
     # 480 px depth maps from 60 frames here; the benchmark's 640 px from 250 do better
@@ -213,7 +215,7 @@ def test_dense_mesh_and_silhouettes_match_the_true_head(video):
     assert m["faces"] >= 2000
 
     # resume: a rerun reuses every depth map
-    again = dense.run(out / "frames", out / "sfm", out / "dense", DENSE)
+    again = dense_stage.run(out / "frames", out / "sfm", out / "dense", DENSE)
     assert again["depth_maps_computed"] == 0
 
     cover = silhouettes.run(out / "mesh" / "G.ply", out / "sfm", out / "silhouettes", threads=2)
@@ -237,17 +239,17 @@ def test_dense_mesh_and_silhouettes_match_the_true_head(video):
         assert (sil & head).sum() / head.sum() >= 0.6
     # The coarse-plus-edge cast equals casting every pixel at full resolution.
     gv, gf = read_mesh(out / "mesh" / "G.ply")
-    scene = silhouettes.make_scene(gv, gf, threads=2)
+    scene = render.make_scene(gv, gf, threads=2)
     rec = sfm.load_model(out / "sfm")
     im = next(iter(rec.images.values()))
     cam = rec.cameras[im.camera_id]
     m3 = im.cam_from_world().matrix()
     u, v = np.meshgrid(np.arange(cam.width) + 0.5, np.arange(cam.height) + 0.5)
-    rays = silhouettes._rays(cam, m3[:, :3], m3[:, 3], u.ravel(), v.ravel())
+    rays = render._rays(cam, m3[:, :3], m3[:, 3], u.ravel(), v.ravel())
     import open3d as o3d
 
     full = scene.test_occlusions(o3d.core.Tensor(rays)).numpy().reshape(v.shape)
-    fast = silhouettes.silhouette(scene, cam, m3[:, :3], m3[:, 3]) > 0
+    fast = render.silhouette(scene, cam, m3[:, :3], m3[:, 3]) > 0
     assert (full != fast).mean() < 1e-3
 
 
@@ -288,7 +290,7 @@ def test_dense_cuda_backend_around_patch_match(video, tmp_path, monkeypatch):
     out = video["out"]
     cfg = dense.DenseConfig(backend="cuda", work_max_side=480, n_refs=30, threads=2)
     with pytest.raises(HeadfitError, match="pycolmap-cuda12"):
-        dense.run(out / "frames", out / "sfm", tmp_path / "none", cfg)
+        dense_stage.run(out / "frames", out / "sfm", tmp_path / "none", cfg)
 
     rec = sfm.load_model(out / "sfm")
     sim = truth_similarity(
@@ -327,19 +329,21 @@ def test_dense_cuda_backend_around_patch_match(video, tmp_path, monkeypatch):
 
     monkeypatch.setattr(pycolmap, "has_cuda", True)
     monkeypatch.setattr(pycolmap, "patch_match_stereo", cast_true_depths)
-    s = dense.run(out / "frames", out / "sfm", tmp_path / "dense", cfg, ground_truth=video["synth"])
+    s = dense_stage.run(
+        out / "frames", out / "sfm", tmp_path / "dense", cfg, ground_truth=video["synth"]
+    )
     assert s["backend"] == "cuda" and s["n_depth_maps"] == len(ran) == 30
     assert (tmp_path / "dense" / "patchmatch" / "sparse" / "images.bin").is_file()
     assert s["truth_mesh_raw"]["mean_error_mm"] <= 1.0  # the TSDF's voxels, about 1.7 mm
     assert s["truth_mesh_raw"]["completeness_5mm"] >= 0.8
     # a rerun finds every map and runs nothing
     ran.clear()
-    again = dense.run(out / "frames", out / "sfm", tmp_path / "dense", cfg)
+    again = dense_stage.run(out / "frames", out / "sfm", tmp_path / "dense", cfg)
     assert again["depth_maps_computed"] == 0 and ran == []
     # a map cut short (a killed PatchMatch) is computed again
     one = next((tmp_path / "dense" / "patchmatch" / "stereo" / "depth_maps").glob("*.bin"))
     one.write_bytes(one.read_bytes()[:1000])
-    again = dense.run(out / "frames", out / "sfm", tmp_path / "dense", cfg)
+    again = dense_stage.run(out / "frames", out / "sfm", tmp_path / "dense", cfg)
     assert again["depth_maps_computed"] == len(ran) == 30
 
 
