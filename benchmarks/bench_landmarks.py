@@ -13,7 +13,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from common import BIN, frames_cmd, parser, run_timed, write  # noqa: E402
 
-from headfit.model import JAWLINE, NON_JAWLINE  # noqa: E402
+from headfit.models.model import JAWLINE, NON_JAWLINE  # noqa: E402
 
 TARGET_S = 30.0
 

@@ -85,9 +85,9 @@ def synthetic(cache: Path) -> dict:
 
 
 def buddha(cache: Path) -> dict:
-    from headfit.geometry import umeyama
-    from headfit.recon_truth import reconstruction_poses
-    from headfit.sfm import load_model
+    from headfit.core.geometry import umeyama
+    from headfit.recon.sfm import load_model
+    from headfit.recon.truth import reconstruction_poses
 
     if not BUDDHA.is_dir():
         return {"skipped": f"{BUDDHA} not found"}

@@ -10,7 +10,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 from common import BIN, parser, run_timed, write  # noqa: E402
 
-from headfit.model_check import synth_video_agreement  # noqa: E402
+from headfit.models.check import synth_video_agreement  # noqa: E402
 
 TARGET_S = 180.0
 

@@ -59,10 +59,11 @@ def texture(work: Path, video: Path) -> dict:
 
 
 def compare_visits(cache: Path, works: list[Path], videos: list[Path]) -> dict:
-    from headfit import atomic, scalpmap
-    from headfit.meshio import read_mesh
-    from headfit.model import load_model
-    from headfit.texture_truth import model_to_truth
+    from headfit.core import atomic
+    from headfit.core.meshio import read_mesh
+    from headfit.models.model import load_model
+    from headfit.texture import scalpmap
+    from headfit.texture.truth import model_to_truth
 
     out = cache / "compare_seed1"
     args = []

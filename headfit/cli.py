@@ -15,8 +15,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from headfit import __version__
-from headfit.errors import HeadfitError, InputError
-from headfit.log import configure, get_logger
+from headfit.core.errors import HeadfitError, InputError
+from headfit.core.log import configure, get_logger
 
 log = get_logger()
 
@@ -29,7 +29,7 @@ def _set_threads(n: int) -> None:
 
 
 def cmd_frames(args: argparse.Namespace) -> None:
-    from headfit.frames import FramesConfig, run
+    from headfit.capture.frames import FramesConfig, run
 
     _set_threads(args.threads)
     cfg = FramesConfig(
@@ -43,10 +43,10 @@ def cmd_frames(args: argparse.Namespace) -> None:
 
 
 def cmd_samples(args: argparse.Namespace) -> None:
-    from headfit.samples import load_samples
+    from headfit.capture.samples import load_samples
 
     if args.sheet[0] == "init":
-        from headfit.samples_init import run as init
+        from headfit.capture.samples_init import run as init
 
         if len(args.sheet) != 2:
             raise HeadfitError("usage: headfit samples init DIR [--out SHEET]")
@@ -65,15 +65,15 @@ def cmd_samples(args: argparse.Namespace) -> None:
 
 
 def cmd_model_build_open(args: argparse.Namespace) -> None:
-    from headfit.model_build import build_open_model, default_output
+    from headfit.models.build_open import build_open_model, default_output
 
     build_open_model(args.out or default_output(), wheel_path=args.wheel, cache_dir=args.cache)
 
 
 def model_summary(spec: str) -> dict:
     """What `headfit model info` reports."""
-    from headfit.measures import head_measures
-    from headfit.model import load_model
+    from headfit.models.measures import head_measures
+    from headfit.models.model import load_model
 
     model = load_model(spec)
     m = head_measures(model)
@@ -102,8 +102,8 @@ def cmd_model_info(args: argparse.Namespace) -> None:
 
 
 def cmd_model_sample(args: argparse.Namespace) -> None:
-    from headfit.meshio import write_ply
-    from headfit.model import load_model
+    from headfit.core.meshio import write_ply
+    from headfit.models.model import load_model
 
     model = load_model(args.model)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -114,7 +114,7 @@ def cmd_model_sample(args: argparse.Namespace) -> None:
 
 
 def cmd_model_convert(args: argparse.Namespace) -> None:
-    from headfit.model_io import load_any
+    from headfit.models.loaders import load_any
 
     kw: dict = {}
     if args.format in ("uhm", "lyhm", "bfm2009", "bfm2017"):
@@ -137,13 +137,13 @@ def cmd_model_convert(args: argparse.Namespace) -> None:
 
 
 def cmd_landmarks(args: argparse.Namespace) -> None:
-    from headfit.landmarks import LandmarksConfig, run
+    from headfit.faces.landmarks import LandmarksConfig, run
 
     run(args.frames, args.out, _options(LandmarksConfig, args), video=args.video)
 
 
 def cmd_synth(args: argparse.Namespace) -> None:
-    from headfit.synth import SynthConfig, run
+    from headfit.synth.synth import SynthConfig, run
 
     cfg = SynthConfig(
         seed=args.seed,
@@ -200,7 +200,7 @@ def _options(cls: type, args: argparse.Namespace):
 
 
 def cmd_sfm(args: argparse.Namespace) -> None:
-    from headfit.sfm import SfmConfig, run
+    from headfit.recon.sfm import SfmConfig, run
 
     _set_threads(args.threads)
     run(
@@ -214,8 +214,8 @@ def cmd_sfm(args: argparse.Namespace) -> None:
 
 
 def cmd_dense(args: argparse.Namespace) -> None:
-    from headfit.dense import DenseConfig
-    from headfit.dense_stage import run
+    from headfit.recon.dense import DenseConfig
+    from headfit.recon.dense_stage import run
 
     _set_threads(args.threads)
     run(
@@ -228,7 +228,7 @@ def cmd_dense(args: argparse.Namespace) -> None:
 
 
 def cmd_mesh(args: argparse.Namespace) -> None:
-    from headfit.mesh import MeshConfig, run
+    from headfit.recon.mesh import MeshConfig, run
 
     run(
         args.mesh_raw,
@@ -241,13 +241,13 @@ def cmd_mesh(args: argparse.Namespace) -> None:
 
 
 def cmd_silhouettes(args: argparse.Namespace) -> None:
-    from headfit.silhouettes import run
+    from headfit.recon.silhouettes import run
 
     run(args.mesh, args.sfm, args.out_dir, threads=args.threads)
 
 
 def cmd_import(args: argparse.Namespace) -> None:
-    from headfit.recon_import import run
+    from headfit.recon.importers import run
 
     run(
         args.reconstruction,
@@ -259,13 +259,13 @@ def cmd_import(args: argparse.Namespace) -> None:
 
 
 def _fit_config(args: argparse.Namespace):
-    from headfit.fit import FitConfig
+    from headfit.fit.stages import FitConfig
 
     return _options(FitConfig, args)
 
 
 def cmd_stage1(args: argparse.Namespace) -> None:
-    from headfit.fit import stage1
+    from headfit.fit.stages import stage1
 
     _set_threads(args.threads)
     stage1(
@@ -280,13 +280,13 @@ def cmd_stage1(args: argparse.Namespace) -> None:
 
 
 def cmd_allpose(args: argparse.Namespace) -> None:
-    from headfit.fit import allpose
+    from headfit.fit.stages import allpose
 
     allpose(args.stage1, args.sfm, args.out, _fit_config(args))
 
 
 def cmd_stage2(args: argparse.Namespace) -> None:
-    from headfit.fit import reuse, stage2
+    from headfit.fit.stages import reuse, stage2
 
     _set_threads(args.threads)
     if args.reference:
@@ -315,14 +315,14 @@ def cmd_stage2(args: argparse.Namespace) -> None:
 
 
 def cmd_overlays(args: argparse.Namespace) -> None:
-    from headfit.overlays import run
+    from headfit.fit.overlays import run
 
     _set_threads(args.threads)
     run(args.mesh_sfm, args.sfm, args.frames, args.poses, args.out_dir, args.max_side, args.threads)
 
 
 def cmd_texture(args: argparse.Namespace) -> None:
-    from headfit.texture import TextureConfig, run
+    from headfit.texture.texture import TextureConfig, run
 
     cfg = _options(TextureConfig, args)
     _set_threads(cfg.threads)
@@ -330,8 +330,8 @@ def cmd_texture(args: argparse.Namespace) -> None:
 
 
 def cmd_texture_truth(args: argparse.Namespace) -> None:
-    from headfit import atomic
-    from headfit.texture_truth import evaluate
+    from headfit.core import atomic
+    from headfit.texture.truth import evaluate
 
     rec = evaluate(
         args.texture_dir, args.mesh, args.poses, args.ground_truth, args.sfm, args.frames_meta
@@ -340,7 +340,7 @@ def cmd_texture_truth(args: argparse.Namespace) -> None:
 
 
 def cmd_compare(args: argparse.Namespace) -> None:
-    from headfit.compare import CompareConfig, run
+    from headfit.texture.compare import CompareConfig, run
 
     n = len(args.texture)
     if len(args.mesh) != n or len(args.label) != n or (args.metrics and len(args.metrics) != n):
@@ -356,7 +356,7 @@ def cmd_compare(args: argparse.Namespace) -> None:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
-    from headfit.evaluate import evaluate
+    from headfit.evaluate.metrics import evaluate
 
     evaluate(
         args.fit_dir,
@@ -375,25 +375,25 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
 
 
 def cmd_qc(args: argparse.Namespace) -> None:
-    from headfit.qc import QcConfig, run
+    from headfit.evaluate.qc import QcConfig, run
 
     run(args.video_dir, args.out, _options(QcConfig, args), model_spec=args.model, video=args.video)
 
 
 def cmd_page(args: argparse.Namespace) -> None:
-    from headfit.page import run
+    from headfit.evaluate.page import run
 
     run(args.video_dir, args.out, args.glb, video=args.video)
 
 
 def cmd_plots(args: argparse.Namespace) -> None:
-    from headfit.plots import run
+    from headfit.evaluate.plots import run
 
     run(args.fit_dir, args.metrics, args.out_dir, title=args.title)
 
 
 def cmd_tables(args: argparse.Namespace) -> None:
-    from headfit.tables import run
+    from headfit.evaluate.tables import run
 
     run(
         args.samples,
@@ -406,7 +406,7 @@ def cmd_tables(args: argparse.Namespace) -> None:
 
 
 def cmd_diff_results(args: argparse.Namespace) -> None:
-    from headfit.reruns import compare
+    from headfit.core.reruns import compare
 
     for d in (args.a, args.b):
         if not d.is_dir():
@@ -448,7 +448,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=Path, required=True, help="the frames/ folder")
     p.add_argument("--out", type=Path, required=True, help="landmarks.json")
     p.add_argument("--video", default="", help="name used in messages (subject/video)")
-    from headfit.landmarks import LandmarksConfig
+    from headfit.faces.landmarks import LandmarksConfig
 
     _add_options(p, LandmarksConfig)
     p.set_defaults(func=cmd_landmarks)
@@ -517,9 +517,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lesion", type=float, default=0.0, help="radius (mm) of a crown lesion")
     p.set_defaults(func=cmd_synth)
 
-    from headfit.dense import DenseConfig
-    from headfit.mesh import MeshConfig
-    from headfit.sfm import SfmConfig
+    from headfit.recon.dense import DenseConfig
+    from headfit.recon.mesh import MeshConfig
+    from headfit.recon.sfm import SfmConfig
 
     p = sub.add_parser("sfm", help="structure from motion (resumable): sfm/model, summary.json")
     _add_common(p)
@@ -567,7 +567,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ground-truth", default="")
     p.set_defaults(func=cmd_import)
 
-    from headfit.fit import FitConfig
+    from headfit.fit.stages import FitConfig
 
     def fit_parser(name: str, help_: str) -> argparse.ArgumentParser:
         q = sub.add_parser(name, help=help_)
@@ -610,8 +610,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=1)
     p.set_defaults(func=cmd_overlays)
 
-    from headfit.compare import CompareConfig
-    from headfit.texture import TextureConfig
+    from headfit.texture.compare import CompareConfig
+    from headfit.texture.texture import TextureConfig
 
     p = sub.add_parser("texture", help="the video's colour on S_final: texture/ (OBJ, maps)")
     _add_common(p)
@@ -674,7 +674,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--video", default="")
     p.set_defaults(func=cmd_evaluate)
 
-    from headfit.qc import QcConfig
+    from headfit.evaluate.qc import QcConfig
 
     p = sub.add_parser("qc", help="a verdict for one video (ok, check, failed): qc.json")
     _add_common(p)

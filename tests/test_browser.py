@@ -130,7 +130,7 @@ def test_console_errors_are_seen(browser, tmp_path: Path):
 def test_the_glb_beside_the_page_is_s_final(video_page: Path):
     import trimesh
 
-    from headfit.meshio import read_mesh
+    from headfit.core.meshio import read_mesh
 
     glb = trimesh.load(video_page.parent / "S_final.glb", force="mesh")
     v, _ = read_mesh(video_page.parents[1] / "fit/S_final.ply")

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from conftest import ROOT, run_snakemake
 
-from headfit.reruns import compare
+from headfit.core.reruns import compare
 
 
 @pytest.mark.slow

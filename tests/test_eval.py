@@ -9,10 +9,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from headfit import evaluate, metrics, tables
-from headfit.annotations import ratios
-from headfit.errors import HeadfitError
-from headfit.model import load_model
+from headfit.core.errors import HeadfitError
+from headfit.evaluate import distances as metrics
+from headfit.evaluate import metrics as evaluate
+from headfit.evaluate import tables
+from headfit.models.annotations import ratios
+from headfit.models.model import load_model
 
 
 def _sphere(radius: float, subdivisions: int = 4) -> tuple[np.ndarray, np.ndarray]:
@@ -55,8 +57,8 @@ def test_ratios_of_a_box_measured_by_hand():
 def test_image_points_of_the_model_seen_face_on_and_from_the_side():
     """The clinician's points on the mean head in an orthographic view: their
     distances are the head's breadth, height and length in mm."""
-    from headfit.annotations import image_points
-    from headfit.measures import head_measures
+    from headfit.models.annotations import image_points
+    from headfit.models.measures import head_measures
 
     model = load_model("open")
     hm = head_measures(model)
@@ -85,7 +87,9 @@ def test_reproducibility_of_a_known_displacement():
     scalp = model.regions["scalp_top"]
     c[scalp] += np.array([0.0, 1.6, 0.0]) * (160.0 / 160.0)
     r = tables.reproducibility(model, {"v1": a, "v2": c})
-    width = __import__("headfit.measures", fromlist=["x"]).head_measures(model, a)["breadth_mm"]
+    width = __import__("headfit.models.measures", fromlist=["x"]).head_measures(model, a)[
+        "breadth_mm"
+    ]
     # the similarity spreads a little of the shift over the head; the scalp keeps most
     assert r["scalp"] == pytest.approx(100 * 1.6 / width, rel=0.25)
     assert r["face"] < r["scalp"] / 3
@@ -179,7 +183,8 @@ def test_tables_average_over_the_videos_that_qc_includes(tmp_path: Path):
 @pytest.fixture(scope="module")
 def lidar_scan(tmp_path_factory):
     """A synthetic LiDAR circle around a head (20 depth frames at 640x480) and G_lidar."""
-    from headfit import lidar, synth
+    from headfit.evaluate import lidar
+    from headfit.synth import synth
 
     out = tmp_path_factory.mktemp("lidar") / "s"
     cfg = synth.SynthConfig(
@@ -190,7 +195,7 @@ def lidar_scan(tmp_path_factory):
 
 
 def test_lidar_surface_matches_the_true_head(lidar_scan):
-    from headfit.meshio import read_mesh
+    from headfit.core.meshio import read_mesh
 
     out, surf = lidar_scan
     truth = json.loads((out / "truth" / "truth.json").read_text())
@@ -208,8 +213,8 @@ def test_lidar_surface_matches_the_true_head(lidar_scan):
 
 
 def test_lidar_chamfer_ranks_the_true_head_above_the_mean(lidar_scan):
-    from headfit import lidar
-    from headfit.meshio import read_mesh
+    from headfit.core.meshio import read_mesh
+    from headfit.evaluate import lidar
 
     out, surf = lidar_scan
     model = load_model("open")

@@ -11,13 +11,14 @@ import pycolmap
 import pytest
 import yaml
 
-from headfit import fit, scalp
-from headfit.cameras import View
-from headfit.errors import HeadfitError
-from headfit.fit_solve import Observations, keypoints, reprojection_px, solve_pose, solve_shape
-from headfit.geometry import Similarity, rotation_angle_deg
-from headfit.model import load_model
-from headfit.render import look_at
+from headfit.core.cameras import View
+from headfit.core.errors import HeadfitError
+from headfit.core.geometry import Similarity, rotation_angle_deg
+from headfit.core.render import look_at
+from headfit.fit import scalp
+from headfit.fit import stages as fit
+from headfit.fit.solve import Observations, keypoints, reprojection_px, solve_pose, solve_shape
+from headfit.models.model import load_model
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -174,7 +175,7 @@ def _tiny_inputs(
     the subject's true landmarks in the first `n_faces` frames (those in
     `subject_in`, if given), `extra` faces (68, 2) per frame as further candidates,
     listed first (so the landmarks stage would have taken them)."""
-    from headfit.meshio import write_ply
+    from headfit.core.meshio import write_ply
 
     views = _views(n=6)
     T = _true_T()

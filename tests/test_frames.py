@@ -11,8 +11,8 @@ import pytest
 from conftest import run_cli
 from media import coded_frame, decode_index, with_display_rotation, write_exif_image, write_video
 
-from headfit import frames
-from headfit.errors import ConfigError, InputError
+from headfit.capture import frames
+from headfit.core.errors import ConfigError, InputError
 
 
 def test_uniform_indices_are_spread_and_distinct():
@@ -257,7 +257,7 @@ def test_exif_focal_reaches_the_sfm_initial_camera(tmp_path: Path):
     """Phones: FocalLengthIn35mmFilm. DSLRs: FocalLength with the sensor width of the
     make and model (the table), or from FocalPlaneXResolution; each frame's camera is
     recorded and becomes its SfM camera group's starting focal length."""
-    from headfit.sfm import SfmConfig, camera_groups
+    from headfit.recon.sfm import SfmConfig, camera_groups
 
     photos = tmp_path / "photos"
     photos.mkdir()
@@ -297,7 +297,7 @@ def test_exif_focal_reaches_the_sfm_initial_camera(tmp_path: Path):
 
 
 def test_sensor_table_matches_exif_spellings():
-    from headfit.exif import sensor_width_mm
+    from headfit.capture.exif import sensor_width_mm
 
     assert sensor_width_mm("Canon", "Canon EOS 700D") == 22.3
     assert sensor_width_mm("NIKON CORPORATION", "NIKON D750") == 35.9

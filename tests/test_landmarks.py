@@ -11,9 +11,11 @@ import numpy as np
 import pytest
 from conftest import run_cli
 
-from headfit import frames, landmarks, synth
-from headfit.errors import HeadfitError
-from headfit.model import NON_JAWLINE
+from headfit.capture import frames
+from headfit.core.errors import HeadfitError
+from headfit.faces import landmarks
+from headfit.models.model import NON_JAWLINE
+from headfit.synth import synth
 
 
 @pytest.fixture(scope="module")
@@ -282,7 +284,7 @@ def test_onnx_backend_maps_heatmaps_through_the_crop(video: Path, tmp_path: Path
 
 
 def test_onnx_model_must_exist(tmp_path: Path):
-    from headfit.errors import ConfigError
+    from headfit.core.errors import ConfigError
 
     with pytest.raises(ConfigError, match="onnx_model"):
         landmarks.LandmarksConfig(backend="onnx", onnx_model=str(tmp_path / "none.onnx"))

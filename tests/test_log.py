@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 
-from headfit.log import Progress
+from headfit.core.log import Progress
 
 
 def test_progress_logs_done_total_and_the_end(caplog):

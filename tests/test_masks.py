@@ -10,10 +10,10 @@ import pytest
 import trimesh
 from PIL import Image
 
-from headfit.cameras import View
-from headfit.errors import InputError
-from headfit.masks import find_mask, load_mask, silhouette_iou
-from headfit.silhouettes import make_scene, silhouette
+from headfit.capture.masks import find_mask, load_mask, silhouette_iou
+from headfit.core.cameras import View
+from headfit.core.errors import InputError
+from headfit.recon.silhouettes import make_scene, silhouette
 
 
 def _view() -> View:

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from conftest import run_cli
 
-from headfit.measures import head_measures
-from headfit.model import MorphableModel, load_model, packaged_model_path
-from headfit.model_build import self_intersecting_faces
+from headfit.models.build_open import self_intersecting_faces
+from headfit.models.measures import head_measures
+from headfit.models.model import MorphableModel, load_model, packaged_model_path
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +82,7 @@ def test_landmarks_agree_with_dlib_on_random_shapes(model: MorphableModel):
     """20 shapes at 2 sd, each at yaws -20, -10, 0, 10, 20 (100 key-lit renders): RMS
     over all renders within 5% of the inter-ocular distance (jawline excluded); the
     jawline is reported separately."""
-    from headfit.model_check import landmark_agreement
+    from headfit.models.check import landmark_agreement
 
     results = []
     for i in range(20):
@@ -155,7 +155,7 @@ def test_sample_cli_writes_meshes(tmp_path: Path, model: MorphableModel):
 
 
 def test_bad_model_files_name_file_and_key(tmp_path: Path):
-    from headfit.errors import InputError
+    from headfit.core.errors import InputError
 
     with pytest.raises(InputError, match="model file not found"):
         MorphableModel.load(tmp_path / "none.npz")

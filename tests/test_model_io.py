@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from headfit.errors import InputError
-from headfit.model_io import load_any
+from headfit.core.errors import InputError
+from headfit.models.loaders import load_any
 
 K = 6
 
@@ -244,7 +244,7 @@ def test_convert_cli_round_trip(tmp_path, toy):
     from conftest import run_cli
     from scipy.io import savemat
 
-    from headfit.model import MorphableModel
+    from headfit.models.model import MorphableModel
 
     savemat(
         tmp_path / "lyhm.mat",

@@ -15,8 +15,8 @@ import trimesh
 import yaml
 from conftest import ROOT, run_cli
 
-from headfit import qc
-from headfit.errors import ConfigError
+from headfit.core.errors import ConfigError
+from headfit.evaluate import qc
 
 
 # -- figures --------------------------------------------------------------------------------
@@ -176,7 +176,7 @@ def test_fault_blurred_frames(baseline, tmp_path: Path):
 
 
 def test_fault_g_cut_to_a_fragment(baseline, tmp_path: Path):
-    from headfit.meshio import read_mesh, write_ply
+    from headfit.core.meshio import read_mesh, write_ply
 
     v = _copy(baseline[0], tmp_path / "v")
     gv, gf = read_mesh(v / "mesh/G.ply")
@@ -191,8 +191,8 @@ def test_fault_g_cut_to_a_fragment(baseline, tmp_path: Path):
 
 def test_fault_a_fit_at_the_wrong_scale(baseline, tmp_path: Path):
     """S_final 25% too large about its centre, then evaluated again as the rule does."""
-    from headfit.fit import sim_from_record
-    from headfit.model import load_model
+    from headfit.fit.stages import sim_from_record
+    from headfit.models.model import load_model
 
     v = _copy(baseline[0], tmp_path / "v")
     s2 = json.loads((v / "fit/stage2.json").read_text())

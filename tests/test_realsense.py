@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from headfit.errors import InputError
-from headfit.realsense import read_recording, write_recording
+from headfit.capture.realsense import read_recording, write_recording
+from headfit.core.errors import InputError
 
 REAL = (
     Path(__file__).resolve().parents[2]
@@ -60,7 +60,7 @@ def test_write_then_read_round_trip(tmp_path: Path):
 
 
 def test_synth_lidar_capture_sees_the_head(tmp_path: Path):
-    from headfit import synth
+    from headfit.synth import synth
 
     cfg = synth.SynthConfig(seed=2, n_frames=2, width=160, height=90, lidar=True, lidar_frames=3)
     out = synth.run(cfg, tmp_path / "s")

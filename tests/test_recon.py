@@ -12,13 +12,16 @@ import pycolmap
 import pytest
 from conftest import run_cli
 
-from headfit import dense, dense_stage, mesh, recon_import, render, sfm, silhouettes, synth
-from headfit.atomic import read_json
-from headfit.errors import HeadfitError
-from headfit.geometry import Similarity, umeyama
-from headfit.meshio import read_mesh, write_ply
-from headfit.recon_truth import truth_similarity
-from headfit.render import Camera, Scene
+from headfit.core import render
+from headfit.core.atomic import read_json
+from headfit.core.errors import HeadfitError
+from headfit.core.geometry import Similarity, umeyama
+from headfit.core.meshio import read_mesh, write_ply
+from headfit.core.render import Camera, Scene
+from headfit.recon import dense, dense_stage, mesh, sfm, silhouettes
+from headfit.recon import importers as recon_import
+from headfit.recon.truth import truth_similarity
+from headfit.synth import synth
 
 SFM = sfm.SfmConfig(max_image_size=960, threads=2)
 DENSE = dense.DenseConfig(work_max_side=480, n_refs=30, threads=2)
@@ -87,7 +90,7 @@ def test_sfm_registers_the_frames_between_keyframes_by_tracking(tmp_path):
     """Map every other frame of a video 1.5 degrees per frame apart (the benchmark's
     spacing), track into the others: every frame is registered, the tracked ones as
     accurately as the keyframes, with their points as observations."""
-    from headfit.recon_truth import (
+    from headfit.recon.truth import (
         align_cameras,
         camera_centres,
         matched_cameras,
@@ -134,7 +137,7 @@ def test_sfm_registers_the_frames_between_keyframes_by_tracking(tmp_path):
 
 
 def test_tracking_names_an_unreadable_frame(tmp_path):
-    from headfit.sfm_track import _Frames
+    from headfit.recon.sfm_track import _Frames
 
     (tmp_path / "0001.jpg").write_bytes(b"not a jpeg")
     with pytest.raises(HeadfitError, match="0001.jpg.*cannot be read as an image"):
@@ -145,7 +148,7 @@ def test_opencv_sift_follows_colmaps_pixel_convention(tmp_path):
     """Keypoints in frame pixels with centres at +0.5: the same texture at twice the
     size, shrunk back for SIFT, gives keypoints at twice the coordinates; descriptors
     are RootSIFT bytes of norm 512."""
-    from headfit.sift import sift_features
+    from headfit.recon.sift import sift_features
 
     rng = np.random.default_rng(3)
     small = cv2.GaussianBlur(rng.uniform(0, 255, (240, 320)).astype(np.float32), (0, 0), 2.0)
@@ -262,7 +265,7 @@ def _write_colmap_array(path: Path, arr: np.ndarray) -> None:
 
 
 def test_colmap_dense_arrays_and_patch_match_config(tmp_path):
-    from headfit.dense_cuda import read_colmap_array, write_patch_match_config
+    from headfit.recon.dense_cuda import read_colmap_array, write_patch_match_config
 
     rng = np.random.default_rng(0)
     depth = rng.uniform(1, 2, (3, 5)).astype(np.float32)  # not square: catches a transpose
@@ -285,7 +288,7 @@ def test_dense_cuda_backend_around_patch_match(video, tmp_path, monkeypatch):
     them; G must then lie on the true head. Without CUDA the backend says so."""
     import open3d as o3d
 
-    from headfit.recon_truth import reconstruction_poses
+    from headfit.recon.truth import reconstruction_poses
 
     out = video["out"]
     cfg = dense.DenseConfig(backend="cuda", work_max_side=480, n_refs=30, threads=2)

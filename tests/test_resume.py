@@ -22,7 +22,7 @@ import psutil
 import pytest
 from conftest import BIN, ROOT, run_snakemake, write_synth_chain
 
-from headfit.reruns import compare
+from headfit.core.reruns import compare
 
 VIDEO = "results/syn1/s1"
 # every rule with a job of its own, and where its log goes

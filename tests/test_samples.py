@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 from conftest import run_cli
 
-from headfit.errors import ConfigError
-from headfit.samples import load_samples, parse_synth_spec
+from headfit.capture.samples import load_samples, parse_synth_spec
+from headfit.core.errors import ConfigError
 
 
 def _sheet(tmp_path: Path, rows: list[str], header: str = "subject\tvideo\tpath") -> Path:

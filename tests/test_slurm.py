@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from conftest import BIN, ROOT, run_snakemake, write_synth_chain
 
-from headfit.reruns import compare
+from headfit.core.reruns import compare
 
 pytestmark = pytest.mark.slurm
 

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from conftest import run_cli
 
-from headfit import synth
-from headfit.annotations import ratios, read_annotations
-from headfit.meshio import read_mesh
-from headfit.render import Camera
+from headfit.core.meshio import read_mesh
+from headfit.core.render import Camera
+from headfit.models.annotations import ratios, read_annotations
+from headfit.synth import synth
 
 
 def _decode(path: Path) -> list[np.ndarray]:
@@ -94,7 +94,7 @@ def test_true_mesh_projects_onto_the_rendered_head(frontal):
 
 
 def test_dlib_finds_the_face_and_agrees_with_true_landmarks(frontal):
-    from headfit.model_check import synth_video_agreement
+    from headfit.models.check import synth_video_agreement
 
     _, out = frontal
     r = synth_video_agreement(out, max_yaw=30.0, downscale=1.0)
@@ -141,7 +141,7 @@ def test_cli_rejects_bad_options(tmp_path):
 
 
 def test_bad_annotation_file_is_named(tmp_path):
-    from headfit.errors import InputError
+    from headfit.core.errors import InputError
 
     p = tmp_path / "a.json"
     p.write_text(

@@ -13,12 +13,14 @@ import numpy as np
 import pytest
 from conftest import run_cli
 
-from headfit import scalpmap, synth
-from headfit.compare import run as compare
-from headfit.errors import InputError
-from headfit.geometry import Similarity
-from headfit.model import MorphableModel, load_model
-from headfit.texture import (
+from headfit.core.errors import InputError
+from headfit.core.geometry import Similarity
+from headfit.models.model import MorphableModel, load_model
+from headfit.models.uv import texel_grid, uv_layout, xatlas_layout
+from headfit.synth import synth
+from headfit.texture import scalpmap
+from headfit.texture.compare import run as compare
+from headfit.texture.texture import (
     TextureConfig,
     edge_weight,
     fit_light,
@@ -26,9 +28,8 @@ from headfit.texture import (
     shading,
     solve_gains,
 )
-from headfit.texture import run as texture
-from headfit.texture_truth import evaluate
-from headfit.uv import texel_grid, uv_layout, xatlas_layout
+from headfit.texture.texture import run as texture
+from headfit.texture.truth import evaluate
 
 W, H, N = 640, 360, 48
 
@@ -280,8 +281,8 @@ def test_colours_are_taken_on_g_along_the_normal():
 
 
 def test_g_without_faces_or_transform_is_an_error(tmp_path):
-    from headfit.meshio import write_ply
-    from headfit.texture import g_in_model
+    from headfit.core.meshio import write_ply
+    from headfit.texture.texture import g_in_model
 
     poses = tmp_path / "poses.json"
     poses.write_text(json.dumps({"frames": {}}))
@@ -312,7 +313,7 @@ def test_bad_inputs_name_the_file(visits, tmp_path):
     with pytest.raises(InputError, match="no frame poses"):
         texture(cap / "video" / "truth" / "mesh.ply", bad, cap / "frames", tmp_path / "t")
     other = tmp_path / "cube.ply"
-    from headfit.meshio import write_ply
+    from headfit.core.meshio import write_ply
 
     write_ply(other, np.eye(3), np.array([[0, 1, 2]]))
     with pytest.raises(InputError, match="topology"):
@@ -352,7 +353,7 @@ def test_config_schema_defaults_equal_the_dataclasses():
 
     import yaml
 
-    from headfit.compare import CompareConfig
+    from headfit.texture.compare import CompareConfig
 
     root = Path(__file__).resolve().parents[1]
     schema = yaml.safe_load((root / "workflow/schemas/config.schema.yaml").read_text())

@@ -13,7 +13,7 @@ import yaml
 from conftest import BIN, ROOT, run_snakemake
 from media import decode_index, write_video
 
-from headfit.reruns import compare
+from headfit.core.reruns import compare
 
 
 def _cohort(workdir: Path, n_videos: int = 2, frames: int = 40) -> None:

@@ -5,8 +5,8 @@ from pathlib import Path
 
 from snakemake.utils import validate
 
-from headfit.errors import ConfigError
-from headfit.samples import load_samples, parse_synth_spec
+from headfit.core.errors import ConfigError
+from headfit.capture.samples import load_samples, parse_synth_spec
 
 validate(config, "../schemas/config.schema.yaml")
 
@@ -106,7 +106,7 @@ def reconstruction(wildcards):
 
 def imports_mesh(wildcards):
     """Whether the sample imports a reconstruction that brings its own mesh."""
-    from headfit.recon_import import has_mesh
+    from headfit.recon.importers import has_mesh
 
     spec = reconstruction(wildcards)
     return spec != "compute" and has_mesh(spec)

@@ -1,0 +1,278 @@
+"""`headfit page`: one video's page of the report, a single HTML file that opens
+offline: the QC verdict and its reasons first, the key figures, an interactive 3D
+view of S_final (with its texture) and G, the plots and the overlays.
+
+The 3D view is three.js (npm package `three`, bundled with esbuild into
+`headfit/data/viewer/viewer.js` by `make viewer`, see viewer/); the page inlines that
+script and the meshes as GLB, so nothing is fetched when it opens. S_final is also
+written as `S_final.glb` (model space, mm, y up; with the texture when the texture
+stage made one) for any glTF viewer.
+
+G is shown in model space (mapped by the inverse of stage 2's T), cut to the
+neighbourhood of the head and simplified to at most `g_max_faces` triangles.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from headfit.core import atomic
+from headfit.core.errors import HeadfitError, InputError
+from headfit.core.log import get_logger
+
+log = get_logger()
+VIEWER_JS = Path(__file__).parents[1] / "data" / "viewer" / "viewer.js"
+SKIN = (205, 170, 150, 255)
+VERDICT_COLOURS = {"ok": "#1b7f3b", "check": "#b36b00", "failed": "#b00020"}
+# The Snakemake report shows a page in an iframe from a base64 data URL, and Chromium
+# refuses URLs over 2 MiB: the page must stay under about 1.5 MB.
+MAX_PAGE_BYTES = 1_450_000
+
+
+def viewer_script() -> str:
+    if not VIEWER_JS.is_file():
+        raise HeadfitError(
+            f"{VIEWER_JS}: the report's 3D viewer is not built; run `make viewer` "
+            "(it installs three.js from npm and bundles it)"
+        )
+    return VIEWER_JS.read_text()
+
+
+def s_final_mesh(fit_dir: Path, texture_dir: Path | None, texture_max_side: int = 512):
+    """S_final (model space, mm) as a trimesh, textured when `texture_dir` holds the
+    texture stage's head.obj, else in one skin colour."""
+    import trimesh
+    from PIL import Image
+
+    obj = texture_dir / "head.obj" if texture_dir else None
+    if obj is not None and obj.is_file():
+        mesh = trimesh.load(obj, process=False, force="mesh")
+        img = mesh.visual.material.image
+        if img is not None:
+            if max(img.size) > texture_max_side:
+                f = texture_max_side / max(img.size)
+                img = img.resize((round(img.size[0] * f), round(img.size[1] * f)), Image.LANCZOS)
+            # as JPEG inside the GLB (trimesh keeps a JPEG's encoding): a tenth of a PNG
+            buf = io.BytesIO()
+            img.convert("RGB").save(buf, format="JPEG", quality=88)
+            img = Image.open(io.BytesIO(buf.getvalue()))
+        mesh.visual = trimesh.visual.TextureVisuals(
+            uv=mesh.visual.uv,
+            material=trimesh.visual.material.PBRMaterial(
+                baseColorTexture=img,
+                metallicFactor=0.0,
+                roughnessFactor=0.9,
+            ),
+        )
+        return mesh
+    from headfit.core.meshio import read_mesh
+
+    v, f = read_mesh(fit_dir / "S_final.ply")
+    mesh = trimesh.Trimesh(v, f, process=False)
+    mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.tile(SKIN, (len(v), 1)))
+    return mesh
+
+
+def g_in_model_space(g_path: Path, stage2: dict[str, Any], head, g_max_faces: int):
+    """G mapped into model space (mm) by stage 2's T, cut to within 1.6 head radii
+    of S_final's centre and simplified (quadric decimation) to `g_max_faces`."""
+    import open3d as o3d
+    import trimesh
+
+    from headfit.core.meshio import read_mesh
+    from headfit.fit.stages import sim_from_record
+
+    gv, gf = read_mesh(g_path)
+    v = sim_from_record(stage2["T"]).inverse().apply(gv)  # SfM -> model space (mm)
+    centre = head.vertices.mean(axis=0)
+    radius = np.linalg.norm(head.vertices - centre, axis=1).max()
+    near = np.linalg.norm(v - centre, axis=1) < 1.6 * radius
+    keep = near[gf].all(axis=1)
+    if not keep.any():
+        raise InputError(g_path, "no part of G lies near the fitted head")
+    m = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(gf[keep])
+    )
+    m.remove_unreferenced_vertices()
+    if len(m.triangles) > g_max_faces:
+        m = m.simplify_quadric_decimation(g_max_faces)
+    m.compute_vertex_normals()
+    return trimesh.Trimesh(np.asarray(m.vertices), np.asarray(m.triangles), process=False)
+
+
+def glb_bytes(mesh) -> bytes:
+    return mesh.export(file_type="glb")
+
+
+def _img_data(path: Path, max_side: int, quality: int = 85) -> str:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise InputError(path, "image unreadable")
+    f = max_side / max(img.shape[:2])
+    if f < 1:
+        img = cv2.resize(img, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    return "data:image/jpeg;base64," + base64.b64encode(buf.tobytes()).decode()
+
+
+def _png_data(path: Path) -> str:
+    return "data:image/png;base64," + base64.b64encode(path.read_bytes()).decode()
+
+
+def _num(x: Any, digits: int = 2) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, (int, np.integer)):
+        return str(int(x))
+    return f"{float(x):.{digits}f}"
+
+
+def key_figures(qc: dict[str, Any], metrics: dict[str, Any]) -> list[tuple[str, str]]:
+    """(label, value) rows of the page's figure table."""
+    f = qc.get("figures", {})
+    meshes = metrics.get("meshes", {})
+    rows = [
+        ("registered frames", _num(f.get("registered_fraction"), 3)),
+        ("SfM reprojection error (px)", _num(f.get("reprojection_error_px"))),
+        ("azimuth covered by the views (deg)", _num(f.get("azimuth_coverage_deg"), 0)),
+        ("stage 1 landmark RMS (% IOD)", _num(100 * f["stage1_rms_iod"], 1))
+        if f.get("stage1_rms_iod") is not None
+        else ("stage 1 landmark RMS (% IOD)", "-"),
+        ("stage 2 landmark RMS (% IOD)", _num(100 * f["stage2_rms_iod"], 1))
+        if f.get("stage2_rms_iod") is not None
+        else ("stage 2 landmark RMS (% IOD)", "-"),
+        ("G coverage of the head", _num(f.get("g_coverage"), 3)),
+        ("S_final scale against G", _num(f.get("g_scale"), 3)),
+        ("scalp features", _num(f.get("scalp_features"))),
+    ]
+    for name in ("S_mean", "S_front", "S_final"):
+        if name in meshes:
+            rows.append(
+                (f"{name}: scalp Chamfer to G (mm)", _num(meshes[name].get("chamfer_G_mm")))
+            )
+    final = meshes.get("S_final", {})
+    if final.get("mask_iou") is not None:
+        rows.append(("S_final silhouette IoU against the masks", _num(final["mask_iou"], 3)))
+    truth = final.get("truth") or {}
+    if truth.get("scalp_surface_mm") is not None:
+        rows.append(("S_final scalp to the true surface (mm)", _num(truth["scalp_surface_mm"])))
+    return rows
+
+
+def render_html(
+    video: str,
+    qc: dict[str, Any],
+    metrics: dict[str, Any],
+    glbs: dict[str, bytes],
+    plots: list[Path],
+    overlays: list[Path],
+    script: str,
+) -> str:
+    e = html.escape
+    verdict = qc["verdict"]
+    reasons = "".join(f"<li>{e(r['reason'])}</li>" for r in qc.get("reasons", []))
+    figures = "".join(
+        f"<tr><td>{e(k)}</td><td>{e(v)}</td></tr>" for k, v in key_figures(qc, metrics)
+    )
+    meshes = json.dumps([{"name": n, "glb": base64.b64encode(b).decode()} for n, b in glbs.items()])
+    toggles = "".join(
+        f'<label><input type="checkbox" data-toggle="{e(n)}" checked> {e(n)}</label> ' for n in glbs
+    )
+    plot_imgs = "".join(f'<img class="plot" src="{_png_data(p)}" alt="{e(p.stem)}">' for p in plots)
+    overlay_imgs = "".join(
+        f'<figure><img src="{_img_data(p, 320)}" alt="{e(p.stem)}"><figcaption>{e(p.name)}'
+        "</figcaption></figure>"
+        for p in overlays
+    )
+    return f"""<!doctype html>
+<html lang="en"><head><meta charset="utf-8">
+<title>headfit: {e(video)} ({e(verdict)})</title>
+<style>
+body {{ font-family: sans-serif; margin: 1.5em; color: #222; max-width: 1200px; }}
+.row {{ display: flex; gap: 2em; flex-wrap: wrap; }}
+.verdict {{ color: #fff; background: {VERDICT_COLOURS.get(verdict, "#555")};
+  padding: .6em 1em; border-radius: 6px; font-size: 1.3em; }}
+table {{ border-collapse: collapse; }} td {{ padding: .2em .8em; border-bottom: 1px solid #ddd; }}
+.headfit-view {{ width: 640px; height: 480px; border: 1px solid #ccc; }}
+.plot {{ max-width: 520px; margin: .3em; }}
+figure {{ display: inline-block; margin: .3em; font-size: .8em; }}
+</style></head><body>
+<h1>{e(video)}</h1>
+<div class="verdict" id="verdict" data-verdict="{e(verdict)}">QC verdict: {e(verdict)}</div>
+<ul id="reasons">{reasons or "<li>every figure within its bounds</li>"}</ul>
+<div class="row">
+<div><h2>S_final and G in 3D</h2>
+<p>Drag to turn, scroll to zoom. {toggles}</p>
+<div class="headfit-view" id="view" data-meshes="meshes"></div>
+<p>S_final as glTF for other viewers: <code>S_final.glb</code> beside this page.</p></div>
+<div><h2>Key figures</h2>
+<table id="figures">{figures}</table></div>
+</div>
+<script type="application/json" id="meshes">{meshes}</script>
+<h2>Plots</h2>
+{plot_imgs}
+<h2>Overlays</h2>
+{overlay_imgs}
+<script>{script}</script>
+</body></html>
+"""
+
+
+def run(
+    video_dir: Path | str,
+    out_html: Path | str,
+    out_glb: Path | str,
+    video: str = "",
+    g_max_faces: int = 8000,
+    max_overlays: int = 8,
+) -> dict[str, Any]:
+    """Write the video's page and S_final.glb from its results folder. The page is
+    kept under `MAX_PAGE_BYTES` (G simplified further and fewer overlays if needed)."""
+    d = Path(video_dir)
+    for need in ("qc.json", "eval/metrics.json", "fit/stage2.json", "mesh/G.ply"):
+        if not (d / need).exists():
+            raise InputError(d / need, "not found (the page needs it)")
+    script = viewer_script()
+    qc = atomic.read_json(d / "qc.json")
+    metrics = atomic.read_json(d / "eval" / "metrics.json")
+    stage2 = atomic.read_json(d / "fit" / "stage2.json")
+    tex = d / "texture"
+    head = s_final_mesh(d / "fit", tex if tex.is_dir() else None)
+    head_glb = glb_bytes(head)
+    plots = sorted((d / "plots").glob("*.png")) if (d / "plots").is_dir() else []
+    all_overlays = sorted((d / "overlays").glob("*.jpg")) if (d / "overlays").is_dir() else []
+    for _ in range(4):
+        g = g_in_model_space(d / "mesh" / "G.ply", stage2, head, g_max_faces)
+        glbs = {"S_final": head_glb, "G": glb_bytes(g)}
+        overlays = all_overlays
+        if len(overlays) > max_overlays:
+            idx = np.linspace(0, len(overlays) - 1, max_overlays).round().astype(int)
+            overlays = [overlays[i] for i in idx]
+        page = render_html(video or str(d), qc, metrics, glbs, plots, overlays, script)
+        if len(page) <= MAX_PAGE_BYTES:
+            break
+        g_max_faces, max_overlays = g_max_faces // 2, max_overlays // 2
+    else:
+        log.warning(
+            "%s: the page is %.1f MB; the report may not show it (open it on its own)",
+            video or d,
+            len(page) / 1e6,
+        )
+    full = s_final_mesh(d / "fit", tex if tex.is_dir() else None, texture_max_side=4096)
+    with atomic.atomic_file(out_glb, ".glb") as tmp:
+        tmp.write_bytes(glb_bytes(full))  # the texture at its own size
+    with atomic.atomic_file(out_html, ".html") as tmp:
+        tmp.write_text(page)
+    log.info(
+        "%s: page %s (%.1f MB), verdict %s", video or d, out_html, len(page) / 1e6, qc["verdict"]
+    )
+    return {"html": str(out_html), "glb": str(out_glb), "bytes": len(page)}

@@ -1,0 +1,1 @@
+"""headfit.faces: the 68 facial landmarks in every frame (dlib)."""

@@ -1,0 +1,3 @@
+"""headfit.recon: reconstruction: SfM, depth maps, fusion, the mesh G, its silhouettes,
+imports, errors against the truth.
+"""

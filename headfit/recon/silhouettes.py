@@ -1,0 +1,61 @@
+"""Silhouettes: the mask of G in every registered frame, at full frame resolution.
+
+Ray casting with Open3D (no OpenGL). Casting every pixel of a 1080p frame is
+2 million rays; instead the mask is cast at half resolution, upsampled, and only
+the pixels within two pixels of its edge are re-cast at full resolution, which
+gives the same mask as a full cast wherever G is larger than a coarse pixel.
+Rays go through the SfM camera including its lens distortion (pixel centres at
++0.5, COLMAP's convention), so masks line up with the original frames.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+
+from headfit.core.atomic import atomic_dir, write_json
+from headfit.core.errors import HeadfitError
+from headfit.core.log import Progress, get_logger
+from headfit.core.meshio import read_mesh
+from headfit.core.render import make_scene, silhouette
+
+log = get_logger()
+
+
+def run(mesh_path: Path | str, sfm_dir: Path | str, out_dir: Path | str, threads: int = 1) -> dict:
+    """Write `silhouettes/NNNN.png` for every registered frame, and a summary."""
+    from headfit.recon.sfm import load_model
+
+    out_dir = Path(out_dir)
+    verts, faces = read_mesh(mesh_path)
+    rec = load_model(sfm_dir)
+    scene = make_scene(verts, faces, threads)
+    t0 = time.perf_counter()
+    coverage: dict[str, Any] = {}
+    images = [im for im in sorted(rec.images.values(), key=lambda i: i.name) if im.has_pose]
+    progress = Progress("silhouettes", len(images))
+    with atomic_dir(out_dir) as tmp:
+        for im in images:
+            cam = rec.cameras[im.camera_id]
+            m = im.cam_from_world().matrix()
+            mask = silhouette(scene, cam, m[:, :3], m[:, 3])
+            if not cv2.imwrite(str(tmp / (Path(im.name).stem + ".png")), mask):
+                raise HeadfitError(f"could not write the silhouette of {im.name}")
+            coverage[im.name] = round(float((mask > 0).mean()), 5)
+            progress.step()
+        write_json(
+            tmp / "silhouettes.json",
+            {
+                "frames": coverage,
+                "mesh": str(mesh_path),
+                "seconds": round(time.perf_counter() - t0, 2),
+            },
+        )
+    empty = [n for n, c in coverage.items() if c == 0]
+    if empty:
+        log.warning("silhouettes: G is outside %d frames (%s...)", len(empty), empty[:3])
+    log.info("silhouettes: %d frames in %.1f s", len(coverage), time.perf_counter() - t0)
+    return coverage

@@ -1,0 +1,1 @@
+"""headfit.synth: ground-truth videos of synthetic heads."""

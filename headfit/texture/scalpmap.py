@@ -1,0 +1,147 @@
+"""The flat scalp map: the upper head seen from above as one image, on a grid that
+is the same for every subject and visit.
+
+An azimuthal equidistant projection centred on the vertex of the head: map pixel
+(x, y) in [-1, 1]^2 is the direction at angle rho * max_deg from the model's +y
+axis (up), at azimuth atan2(x, y), from the centre of the mean head; +x (model
+right) is to the right and +z (the face) at the bottom. The direction is cast
+once against the model's *mean* shape, which fixes a (face, barycentric) point of
+the topology for every pixel. A fitted head is read at those same points, so a
+pixel is the same anatomical point in every map: two maps compare pixel by pixel.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from headfit.models.model import MorphableModel
+
+
+def map_grid(model: MorphableModel, size: int, max_deg: float) -> dict[str, np.ndarray]:
+    """(face (S, S) int32, -1 where no head; bary (S, S, 3); region (S, S) bool:
+    the pixel lies on `scalp_top`; rho_deg (S, S) angle from the vertex)."""
+    import open3d as o3d
+
+    S = int(size)
+    c = (np.arange(S) + 0.5) / S * 2 - 1
+    x, z = np.meshgrid(c, c)  # image right = +x, image down = +z
+    rho = np.hypot(x, z)
+    theta = np.radians(max_deg) * rho
+    phi = np.arctan2(x, z)
+    d = np.stack([np.sin(theta) * np.sin(phi), np.cos(theta), np.sin(theta) * np.cos(phi)], -1)
+    mean = model.mean
+    centre = mean[~model.regions["neck"]].mean(axis=0) if "neck" in model.regions else mean.mean(0)
+    scene = o3d.t.geometry.RaycastingScene(nthreads=1)
+    scene.add_triangles(
+        o3d.core.Tensor(mean.astype(np.float32)), o3d.core.Tensor(model.faces.astype(np.uint32))
+    )
+    rays = np.concatenate([np.broadcast_to(centre, d.shape), d], -1).reshape(-1, 6)
+    ans = scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))
+    hit = np.isfinite(ans["t_hit"].numpy()) & (rho.ravel() <= 1)
+    face = np.where(hit, ans["primitive_ids"].numpy().astype(np.int64), -1)
+    uv = ans["primitive_uvs"].numpy().astype(np.float64)
+    bary = np.c_[1 - uv.sum(1), uv]
+    region = np.zeros(S * S, bool)
+    if "scalp_top" in model.regions:
+        region[hit] = model.regions["scalp_top"][model.faces[face[hit]]].all(axis=1)
+    return {
+        "face": face.reshape(S, S).astype(np.int32),
+        "bary": bary.reshape(S, S, 3).astype(np.float32),
+        "region": region.reshape(S, S),
+        "rho_deg": (np.degrees(theta)).astype(np.float32),
+    }
+
+
+def lookup(grid: dict[str, np.ndarray], uv_corner: np.ndarray, tex_size: int) -> np.ndarray:
+    """Texture pixel coordinates (S, S, 2) (column, row) of every map pixel."""
+    f = grid["face"].ravel()
+    ok = f >= 0
+    uv = np.zeros((len(f), 2))
+    uv[ok] = np.einsum("nk,nkc->nc", grid["bary"].reshape(-1, 3)[ok], uv_corner[f[ok]])
+    col = uv[:, 0] * tex_size - 0.5
+    row = (1 - uv[:, 1]) * tex_size - 0.5
+    S = grid["face"].shape[0]
+    return np.stack([col, row], -1).reshape(S, S, 2).astype(np.float32)
+
+
+def points(grid: dict[str, np.ndarray], vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(S, S, 3) position of each map pixel on a mesh of the model's topology (the
+    mesh's frame and unit); NaN off the head."""
+    f = grid["face"].ravel()
+    out = np.full((len(f), 3), np.nan)
+    ok = f >= 0
+    out[ok] = np.einsum("nk,nkc->nc", grid["bary"].reshape(-1, 3)[ok], vertices[faces[f[ok]]])
+    S = grid["face"].shape[0]
+    return out.reshape(S, S, 3)
+
+
+def scalp_map(
+    model: MorphableModel,
+    uv_corner: np.ndarray,
+    texture: np.ndarray,
+    covered: np.ndarray,
+    size: int,
+    max_deg: float,
+    view_cos: np.ndarray | None = None,
+) -> dict[str, Any]:
+    """The map of a texture (S_t, S_t, 3) float in [0, 1], its coverage mask and
+    (if given) the texels' mean viewing cosine (S_t, S_t): how squarely seen."""
+    grid = map_grid(model, size, max_deg)
+    m = lookup(grid, uv_corner, texture.shape[0])
+    img = cv2.remap(texture.astype(np.float32), m[..., 0], m[..., 1], cv2.INTER_LINEAR)
+    on_head = grid["face"] >= 0
+    img[~on_head] = 0
+    seen = (
+        cv2.remap(covered.astype(np.uint8), m[..., 0], m[..., 1], cv2.INTER_NEAREST).astype(bool)
+        & on_head
+    )
+    region = grid["region"]
+    frac = float(seen[region].mean()) if region.any() else 0.0
+    if view_cos is None:
+        cos = seen.astype(np.float32)
+    else:
+        cos = cv2.remap(view_cos.astype(np.float32), m[..., 0], m[..., 1], cv2.INTER_LINEAR)
+        cos[~seen] = 0
+    return {
+        "image": img,
+        "seen": seen,
+        "region": region,
+        "on_head": on_head,
+        "view_cos": cos,
+        "max_deg": float(max_deg),
+        "coverage_fraction": round(frac, 4),
+    }
+
+
+def write(folder: Path, smap: dict[str, Any]) -> None:
+    """scalp_map.png (outside the scalp_top region dimmed), scalp_coverage.png and
+    scalp_map.npz (float image, masks, projection)."""
+    from headfit.core.images import to_u8, write_png
+
+    img = smap["image"].copy()
+    img[~smap["region"]] *= 0.5
+    write_png(folder / "scalp_map.png", to_u8(img))
+    write_png(folder / "scalp_coverage.png", (smap["seen"] & smap["region"]).astype(np.uint8) * 255)
+    np.savez_compressed(
+        folder / "scalp_map.npz",
+        image=smap["image"].astype(np.float32),
+        seen=smap["seen"],
+        region=smap["region"],
+        on_head=smap["on_head"],
+        view_cos=smap["view_cos"].astype(np.float16),
+        max_deg=np.float32(smap["max_deg"]),
+    )
+
+
+def load(folder: Path | str) -> dict[str, Any]:
+    from headfit.core.errors import InputError
+
+    path = Path(folder) / "scalp_map.npz"
+    if not path.is_file():
+        raise InputError(path, "scalp map not found (run `headfit texture` first)")
+    d = np.load(path)
+    return {k: d[k] for k in d.files}
