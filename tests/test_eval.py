@@ -9,10 +9,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from headfit import evaluate, tables
-from headfit.annotations import ratios
-from headfit.errors import HeadfitError
-from headfit.model import load_model
+from headfit.core.errors import HeadfitError
+from headfit.evaluate import distances as metrics
+from headfit.evaluate import metrics as evaluate
+from headfit.evaluate import tables
+from headfit.models.annotations import ratios
+from headfit.models.model import load_model
 
 
 def _sphere(radius: float, subdivisions: int = 4) -> tuple[np.ndarray, np.ndarray]:
@@ -24,11 +26,11 @@ def test_chamfer_between_concentric_spheres_is_the_gap():
     v_in, _ = _sphere(90.0)
     v_out, f_out = _sphere(100.0)
     # point to surface: exactly the gap, up to the facets' sag (under 0.2 mm here)
-    d = evaluate.point_to_surface(v_in, v_out, f_out)
+    d = metrics.point_to_surface(v_in, v_out, f_out)
     assert d.mean() == pytest.approx(10.0, abs=0.2)
     # vertex to vertex (the paper's): the same meshes' vertices sit on the same rays
-    assert evaluate.chamfer_to_vertices(v_in, v_out) == pytest.approx(10.0, abs=1e-6)
-    assert evaluate.chamfer_to_vertices(v_out, v_out) == 0.0
+    assert metrics.chamfer_to_vertices(v_in, v_out) == pytest.approx(10.0, abs=1e-6)
+    assert metrics.chamfer_to_vertices(v_out, v_out) == 0.0
 
 
 def test_ratios_of_a_box_measured_by_hand():
@@ -55,8 +57,8 @@ def test_ratios_of_a_box_measured_by_hand():
 def test_image_points_of_the_model_seen_face_on_and_from_the_side():
     """The clinician's points on the mean head in an orthographic view: their
     distances are the head's breadth, height and length in mm."""
-    from headfit.annotations import image_points
-    from headfit.measures import head_measures
+    from headfit.models.annotations import image_points
+    from headfit.models.measures import head_measures
 
     model = load_model("open")
     hm = head_measures(model)
@@ -85,7 +87,9 @@ def test_reproducibility_of_a_known_displacement():
     scalp = model.regions["scalp_top"]
     c[scalp] += np.array([0.0, 1.6, 0.0]) * (160.0 / 160.0)
     r = tables.reproducibility(model, {"v1": a, "v2": c})
-    width = __import__("headfit.measures", fromlist=["x"]).head_measures(model, a)["breadth_mm"]
+    width = __import__("headfit.models.measures", fromlist=["x"]).head_measures(model, a)[
+        "breadth_mm"
+    ]
     # the similarity spreads a little of the shift over the head; the scalp keeps most
     assert r["scalp"] == pytest.approx(100 * 1.6 / width, rel=0.25)
     assert r["face"] < r["scalp"] / 3
@@ -179,7 +183,8 @@ def test_tables_average_over_the_videos_that_qc_includes(tmp_path: Path):
 @pytest.fixture(scope="module")
 def lidar_scan(tmp_path_factory):
     """A synthetic LiDAR circle around a head (20 depth frames at 640x480) and G_lidar."""
-    from headfit import lidar, synth
+    from headfit.evaluate import lidar
+    from headfit.synth import synth
 
     out = tmp_path_factory.mktemp("lidar") / "s"
     cfg = synth.SynthConfig(
@@ -190,14 +195,14 @@ def lidar_scan(tmp_path_factory):
 
 
 def test_lidar_surface_matches_the_true_head(lidar_scan):
-    from headfit.meshio import read_mesh
+    from headfit.core.meshio import read_mesh
 
     out, surf = lidar_scan
     truth = json.loads((out / "truth" / "truth.json").read_text())
     tv, tf = read_mesh(out / "truth" / "mesh.ply")
     cw0 = np.array(truth["lidar"]["frames"][0]["cam_from_world"])  # world mm -> camera 0
     g_world = (surf.vertices * 1000.0 - cw0[:3, 3]) @ cw0[:3, :3]
-    d = evaluate.point_to_surface(g_world, tv, tf)
+    d = metrics.point_to_surface(g_world, tv, tf)
     head = d < 20.0  # G_lidar holds the neck and shoulders too
     assert np.median(d) < 1.5 and d[head].mean() < 2.0
     assert head.mean() > 0.5
@@ -208,8 +213,8 @@ def test_lidar_surface_matches_the_true_head(lidar_scan):
 
 
 def test_lidar_chamfer_ranks_the_true_head_above_the_mean(lidar_scan):
-    from headfit import lidar
-    from headfit.meshio import read_mesh
+    from headfit.core.meshio import read_mesh
+    from headfit.evaluate import lidar
 
     out, surf = lidar_scan
     model = load_model("open")

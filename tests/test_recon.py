@@ -12,13 +12,16 @@ import pycolmap
 import pytest
 from conftest import run_cli
 
-from headfit import dense, mesh, recon_import, sfm, silhouettes, synth
-from headfit.atomic import read_json
-from headfit.errors import HeadfitError
-from headfit.geometry import Similarity, umeyama
-from headfit.meshio import read_mesh, write_ply
-from headfit.recon_truth import truth_similarity
-from headfit.render import Camera, Scene
+from headfit.core import render
+from headfit.core.atomic import read_json
+from headfit.core.errors import HeadfitError
+from headfit.core.geometry import Similarity, umeyama
+from headfit.core.meshio import read_mesh, write_ply
+from headfit.core.render import Camera, Scene
+from headfit.recon import dense, dense_stage, mesh, sfm, silhouettes
+from headfit.recon import importers as recon_import
+from headfit.recon.truth import truth_similarity
+from headfit.synth import synth
 
 SFM = sfm.SfmConfig(max_image_size=960, threads=2)
 DENSE = dense.DenseConfig(work_max_side=480, n_refs=30, threads=2)
@@ -87,7 +90,7 @@ def test_sfm_registers_the_frames_between_keyframes_by_tracking(tmp_path):
     """Map every other frame of a video 1.5 degrees per frame apart (the benchmark's
     spacing), track into the others: every frame is registered, the tracked ones as
     accurately as the keyframes, with their points as observations."""
-    from headfit.recon_truth import (
+    from headfit.recon.truth import (
         align_cameras,
         camera_centres,
         matched_cameras,
@@ -134,7 +137,7 @@ def test_sfm_registers_the_frames_between_keyframes_by_tracking(tmp_path):
 
 
 def test_tracking_names_an_unreadable_frame(tmp_path):
-    from headfit.sfm_track import _Frames
+    from headfit.recon.sfm_track import _Frames
 
     (tmp_path / "0001.jpg").write_bytes(b"not a jpeg")
     with pytest.raises(HeadfitError, match="0001.jpg.*cannot be read as an image"):
@@ -145,7 +148,7 @@ def test_opencv_sift_follows_colmaps_pixel_convention(tmp_path):
     """Keypoints in frame pixels with centres at +0.5: the same texture at twice the
     size, shrunk back for SIFT, gives keypoints at twice the coordinates; descriptors
     are RootSIFT bytes of norm 512."""
-    from headfit.sift import sift_features
+    from headfit.recon.sift import sift_features
 
     rng = np.random.default_rng(3)
     small = cv2.GaussianBlur(rng.uniform(0, 255, (240, 320)).astype(np.float32), (0, 0), 2.0)
@@ -193,7 +196,9 @@ def test_sfm_resumes_from_the_database(video, tmp_path):
 
 def test_dense_mesh_and_silhouettes_match_the_true_head(video):
     out = video["out"]
-    s = dense.run(out / "frames", out / "sfm", out / "dense", DENSE, ground_truth=video["synth"])
+    s = dense_stage.run(
+        out / "frames", out / "sfm", out / "dense", DENSE, ground_truth=video["synth"]
+    )
     assert s["depth_maps_computed"] == s["n_depth_maps"] == 30
     assert len(list((out / "dense" / "depth").glob("*.npz"))) == 30
     # 480 px depth maps from 60 frames here; the benchmark's 640 px from 250 do better
@@ -213,7 +218,7 @@ def test_dense_mesh_and_silhouettes_match_the_true_head(video):
     assert m["faces"] >= 2000
 
     # resume: a rerun reuses every depth map
-    again = dense.run(out / "frames", out / "sfm", out / "dense", DENSE)
+    again = dense_stage.run(out / "frames", out / "sfm", out / "dense", DENSE)
     assert again["depth_maps_computed"] == 0
 
     cover = silhouettes.run(out / "mesh" / "G.ply", out / "sfm", out / "silhouettes", threads=2)
@@ -237,17 +242,17 @@ def test_dense_mesh_and_silhouettes_match_the_true_head(video):
         assert (sil & head).sum() / head.sum() >= 0.6
     # The coarse-plus-edge cast equals casting every pixel at full resolution.
     gv, gf = read_mesh(out / "mesh" / "G.ply")
-    scene = silhouettes.make_scene(gv, gf, threads=2)
+    scene = render.make_scene(gv, gf, threads=2)
     rec = sfm.load_model(out / "sfm")
     im = next(iter(rec.images.values()))
     cam = rec.cameras[im.camera_id]
     m3 = im.cam_from_world().matrix()
     u, v = np.meshgrid(np.arange(cam.width) + 0.5, np.arange(cam.height) + 0.5)
-    rays = silhouettes._rays(cam, m3[:, :3], m3[:, 3], u.ravel(), v.ravel())
+    rays = render._rays(cam, m3[:, :3], m3[:, 3], u.ravel(), v.ravel())
     import open3d as o3d
 
     full = scene.test_occlusions(o3d.core.Tensor(rays)).numpy().reshape(v.shape)
-    fast = silhouettes.silhouette(scene, cam, m3[:, :3], m3[:, 3]) > 0
+    fast = render.silhouette(scene, cam, m3[:, :3], m3[:, 3]) > 0
     assert (full != fast).mean() < 1e-3
 
 
@@ -260,7 +265,7 @@ def _write_colmap_array(path: Path, arr: np.ndarray) -> None:
 
 
 def test_colmap_dense_arrays_and_patch_match_config(tmp_path):
-    from headfit.dense_cuda import read_colmap_array, write_patch_match_config
+    from headfit.recon.dense_cuda import read_colmap_array, write_patch_match_config
 
     rng = np.random.default_rng(0)
     depth = rng.uniform(1, 2, (3, 5)).astype(np.float32)  # not square: catches a transpose
@@ -283,12 +288,12 @@ def test_dense_cuda_backend_around_patch_match(video, tmp_path, monkeypatch):
     them; G must then lie on the true head. Without CUDA the backend says so."""
     import open3d as o3d
 
-    from headfit.recon_truth import reconstruction_poses
+    from headfit.recon.truth import reconstruction_poses
 
     out = video["out"]
     cfg = dense.DenseConfig(backend="cuda", work_max_side=480, n_refs=30, threads=2)
     with pytest.raises(HeadfitError, match="pycolmap-cuda12"):
-        dense.run(out / "frames", out / "sfm", tmp_path / "none", cfg)
+        dense_stage.run(out / "frames", out / "sfm", tmp_path / "none", cfg)
 
     rec = sfm.load_model(out / "sfm")
     sim = truth_similarity(
@@ -327,19 +332,21 @@ def test_dense_cuda_backend_around_patch_match(video, tmp_path, monkeypatch):
 
     monkeypatch.setattr(pycolmap, "has_cuda", True)
     monkeypatch.setattr(pycolmap, "patch_match_stereo", cast_true_depths)
-    s = dense.run(out / "frames", out / "sfm", tmp_path / "dense", cfg, ground_truth=video["synth"])
+    s = dense_stage.run(
+        out / "frames", out / "sfm", tmp_path / "dense", cfg, ground_truth=video["synth"]
+    )
     assert s["backend"] == "cuda" and s["n_depth_maps"] == len(ran) == 30
     assert (tmp_path / "dense" / "patchmatch" / "sparse" / "images.bin").is_file()
     assert s["truth_mesh_raw"]["mean_error_mm"] <= 1.0  # the TSDF's voxels, about 1.7 mm
     assert s["truth_mesh_raw"]["completeness_5mm"] >= 0.8
     # a rerun finds every map and runs nothing
     ran.clear()
-    again = dense.run(out / "frames", out / "sfm", tmp_path / "dense", cfg)
+    again = dense_stage.run(out / "frames", out / "sfm", tmp_path / "dense", cfg)
     assert again["depth_maps_computed"] == 0 and ran == []
     # a map cut short (a killed PatchMatch) is computed again
     one = next((tmp_path / "dense" / "patchmatch" / "stereo" / "depth_maps").glob("*.bin"))
     one.write_bytes(one.read_bytes()[:1000])
-    again = dense.run(out / "frames", out / "sfm", tmp_path / "dense", cfg)
+    again = dense_stage.run(out / "frames", out / "sfm", tmp_path / "dense", cfg)
     assert again["depth_maps_computed"] == len(ran) == 30
 
 
