@@ -110,12 +110,17 @@ def _metrics(chamfer: tuple[float, float, float]) -> dict:
     }
 
 
-def test_tables_trace_to_metrics_and_list_failed_videos(tmp_path: Path):
+def _three_video_sheet(tmp_path: Path) -> tuple[Path, Path]:
+    """A sheet of three videos s0/v1, s1/v1, s2/v1, and the results folder."""
     sheet = tmp_path / "samples.tsv"
     (tmp_path / "a.mp4").write_bytes(b"")
     rows = ["subject\tvideo\tpath"] + [f"s{i}\tv1\t{tmp_path / 'a.mp4'}" for i in range(3)]
     sheet.write_text("\n".join(rows) + "\n")
-    res = tmp_path / "results"
+    return sheet, tmp_path / "results"
+
+
+def test_tables_trace_to_metrics_and_list_failed_videos(tmp_path: Path):
+    sheet, res = _three_video_sheet(tmp_path)
     for i, ch in enumerate([(4.0, 3.0, 2.0), (6.0, 5.0, 3.0)]):
         d = res / f"s{i}" / "v1" / "eval"
         d.mkdir(parents=True)
@@ -141,11 +146,7 @@ def test_tables_trace_to_metrics_and_list_failed_videos(tmp_path: Path):
 
 
 def test_tables_average_over_the_videos_that_qc_includes(tmp_path: Path):
-    sheet = tmp_path / "samples.tsv"
-    (tmp_path / "a.mp4").write_bytes(b"")
-    rows = ["subject\tvideo\tpath"] + [f"s{i}\tv1\t{tmp_path / 'a.mp4'}" for i in range(3)]
-    sheet.write_text("\n".join(rows) + "\n")
-    res = tmp_path / "results"
+    sheet, res = _three_video_sheet(tmp_path)
     qc = [
         {"verdict": "ok", "reasons": []},
         {"verdict": "check", "reasons": [{"reason": "S_final's scalp far from G: chamfer_G_mm 9"}]},
