@@ -53,6 +53,8 @@ rule qc:
         f"{RESULTS}/{{subject}}/{{video}}/qc.json",
     log:
         f"{RESULTS}/{{subject}}/{{video}}/logs/qc.log",
+    benchmark:
+        f"{RESULTS}/{{subject}}/{{video}}/benchmarks/qc.tsv"
     conda:
         "../envs/headfit.yaml"
     threads: 1
@@ -92,6 +94,8 @@ rule page:
         glb=f"{RESULTS}/{{subject}}/{{video}}/page/S_final.glb",
     log:
         f"{RESULTS}/{{subject}}/{{video}}/logs/page.log",
+    benchmark:
+        f"{RESULTS}/{{subject}}/{{video}}/benchmarks/page.tsv"
     conda:
         "../envs/headfit.yaml"
     threads: 1
