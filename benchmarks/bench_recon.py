@@ -86,7 +86,7 @@ def synthetic(cache: Path) -> dict:
 
 def buddha(cache: Path) -> dict:
     from headfit.core.geometry import umeyama
-    from headfit.recon.sfm import load_model
+    from headfit.core.cameras import load_model
     from headfit.recon.truth import reconstruction_poses
 
     if not BUDDHA.is_dir():

@@ -12,7 +12,7 @@ import pycolmap
 import pytest
 from conftest import run_cli
 
-from headfit.core import render
+from headfit.core import cameras, render
 from headfit.core.atomic import read_json
 from headfit.core.errors import HeadfitError
 from headfit.core.geometry import Similarity, umeyama
@@ -107,7 +107,7 @@ def test_sfm_registers_the_frames_between_keyframes_by_tracking(tmp_path):
     assert s["registered"] == 40
     assert s["truth"]["centre_error_median_rel"] <= 0.01
     assert s["truth"]["rotation_error_median_deg"] <= 0.5
-    rec = sfm.load_model(out / "sfm")
+    rec = cameras.load_model(out / "sfm")
     names, est, ref = matched_cameras(
         reconstruction_poses(rec),
         read_json(out / "frames.json"),
@@ -243,7 +243,7 @@ def test_dense_mesh_and_silhouettes_match_the_true_head(video):
     # The coarse-plus-edge cast equals casting every pixel at full resolution.
     gv, gf = read_mesh(out / "mesh" / "G.ply")
     scene = render.make_scene(gv, gf, threads=2)
-    rec = sfm.load_model(out / "sfm")
+    rec = cameras.load_model(out / "sfm")
     im = next(iter(rec.images.values()))
     cam = rec.cameras[im.camera_id]
     m3 = im.cam_from_world().matrix()
@@ -295,7 +295,7 @@ def test_dense_cuda_backend_around_patch_match(video, tmp_path, monkeypatch):
     with pytest.raises(HeadfitError, match="pycolmap-cuda12"):
         dense_stage.run(out / "frames", out / "sfm", tmp_path / "none", cfg)
 
-    rec = sfm.load_model(out / "sfm")
+    rec = cameras.load_model(out / "sfm")
     sim = truth_similarity(
         reconstruction_poses(rec), read_json(out / "frames.json"), video["synth"]
     )
@@ -466,7 +466,7 @@ def test_import_colmap_text_model(video, tmp_path):
     assert s["registered"] == 50 and s["registered_fraction"] == pytest.approx(50 / 60, abs=1e-4)
     assert s["truth"]["centre_error_max_mm"] < 1e-3
     assert s["truth"]["rotation_error_max_deg"] < 1e-3
-    rec = sfm.load_model(tmp_path / "v" / "sfm")
+    rec = cameras.load_model(tmp_path / "v" / "sfm")
     assert sorted(im.name for im in rec.images.values())[:2] == ["0000.jpg", "0001.jpg"]
 
 
@@ -530,7 +530,7 @@ def test_import_meshroom_sfm_and_mesh(video, tmp_path):
     )
     assert s["registered"] == 60
     assert s["truth"]["centre_error_max_mm"] < 1e-3
-    cam = next(iter(sfm.load_model(tmp_path / "v" / "sfm").cameras.values()))
+    cam = next(iter(cameras.load_model(tmp_path / "v" / "sfm").cameras.values()))
     np.testing.assert_allclose(cam.calibration_matrix(), K, atol=1e-6)
     gv, gf = read_mesh(tmp_path / "v" / "dense" / "mesh_raw.ply")
     np.testing.assert_allclose(gv, tv, atol=1e-3)

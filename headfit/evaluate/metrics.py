@@ -167,7 +167,7 @@ def evaluate(
 ) -> dict[str, Any]:
     """Write `eval/metrics.json` for one video (see the module docstring); with a LiDAR
     recording also `eval/G_lidar.ply` (metres, the recording's first camera)."""
-    from headfit.recon.sfm import load_model as load_sfm
+    from headfit.core.cameras import load_model as load_sfm
     from headfit.recon.truth import reconstruction_poses, truth_dir, truth_similarity
 
     t0 = time.perf_counter()

@@ -49,7 +49,7 @@ def run(
     import pycolmap
 
     from headfit.core.meshio import write_ply
-    from headfit.recon.sfm import load_model
+    from headfit.core.cameras import load_model
 
     frames_dir, sfm_dir, out_dir = Path(frames_dir), Path(sfm_dir), Path(out_dir)
     rec = load_model(sfm_dir)

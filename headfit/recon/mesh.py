@@ -169,7 +169,7 @@ def run(
     summary: dict[str, Any] = {**stats, "config": asdict(cfg)}
     if ground_truth and sfm_dir and frames_meta:
         from headfit.core.atomic import read_json
-        from headfit.recon.sfm import load_model
+        from headfit.core.cameras import load_model
         from headfit.recon.truth import reconstruction_poses, surface_errors, truth_similarity
 
         sim = truth_similarity(

@@ -27,7 +27,7 @@ log = get_logger()
 
 def run(mesh_path: Path | str, sfm_dir: Path | str, out_dir: Path | str, threads: int = 1) -> dict:
     """Write `silhouettes/NNNN.png` for every registered frame, and a summary."""
-    from headfit.recon.sfm import load_model
+    from headfit.core.cameras import load_model
 
     out_dir = Path(out_dir)
     verts, faces = read_mesh(mesh_path)

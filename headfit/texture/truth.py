@@ -36,7 +36,7 @@ def model_to_truth(
     poses_json: Path | str, sfm_dir: Path | str, frames_meta: Path | str, truth: Path | str
 ) -> Similarity:
     """Similarity from the fit's model space (mm) to the truth's world (mm)."""
-    from headfit.recon.sfm import load_model as load_sfm
+    from headfit.core.cameras import load_model as load_sfm
     from headfit.recon.truth import reconstruction_poses, truth_similarity
 
     rec = atomic.read_json(poses_json).get("model_to_sfm")
