@@ -85,8 +85,8 @@ def synthetic(cache: Path) -> dict:
 
 
 def buddha(cache: Path) -> dict:
-    from headfit.core.geometry import umeyama
     from headfit.core.cameras import load_model
+    from headfit.core.geometry import umeyama
     from headfit.recon.truth import reconstruction_poses
 
     if not BUDDHA.is_dir():

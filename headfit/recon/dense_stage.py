@@ -48,8 +48,8 @@ def run(
     """Depth maps, `fused.ply` and `mesh_raw.ply` for one video; returns the summary."""
     import pycolmap
 
-    from headfit.core.meshio import write_ply
     from headfit.core.cameras import load_model
+    from headfit.core.meshio import write_ply
 
     frames_dir, sfm_dir, out_dir = Path(frames_dir), Path(sfm_dir), Path(out_dir)
     rec = load_model(sfm_dir)
