@@ -170,6 +170,9 @@ def resumed(tmp_path_factory) -> Resumed:
     return Resumed(w, kills, final.returncode, out)
 
 
+# A chain killed once in every stage (about 4.5 minutes): `make test-slow`, so that
+# `make test` stays under 20 minutes on 2 cores.
+@pytest.mark.slow
 @pytest.mark.parametrize("stage", list(LOGS))
 def test_a_kill_part_way_through_the_stage_resumes(resumed: Resumed, stage: str):
     assert resumed.final_rc == 0, resumed.final_output
@@ -199,6 +202,7 @@ def test_a_kill_part_way_through_the_stage_resumes(resumed: Resumed, stage: str)
         assert len(_cache_lines(w)) == 31  # every frame once: none detected twice
 
 
+@pytest.mark.slow
 def test_resumed_outputs_equal_an_uninterrupted_run(resumed: Resumed, synth_chain: Path):
     assert resumed.final_rc == 0, resumed.final_output
     diffs = compare(synth_chain / "results", resumed.workdir / "results")
