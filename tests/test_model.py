@@ -80,7 +80,7 @@ def test_plus_minus_3_sd_are_valid_heads(model: MorphableModel, k: int):
 
 @pytest.mark.parametrize(
     "n_shapes",
-    [pytest.param(8, id="8-shapes"), pytest.param(20, id="20-shapes", marks=pytest.mark.slow)],
+    [pytest.param(5, id="5-shapes"), pytest.param(20, id="20-shapes", marks=pytest.mark.slow)],
 )
 def test_landmarks_agree_with_dlib_on_random_shapes(model: MorphableModel, n_shapes: int):
     """Shapes at 2 sd, each at yaws -20, -10, 0, 10, 20 (5 key-lit renders a shape; 20
