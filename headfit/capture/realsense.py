@@ -93,14 +93,21 @@ def read_recording(
             sensor.start(queue)
             started.append(sensor)
         idle = 0
+        # Playback can hand the same frame over twice (seen on a slower machine: every
+        # depth frame twice); a frame is known by its stream and number.
+        seen: set[tuple[int, int]] = set()
         while idle < 20 and (max_frames is None or len(raw_depth) < max_frames):
             ok, f = queue.try_wait_for_frame(100)
             if not ok:
                 idle += 1 if playback.current_status() == rs.playback_status.stopped else 0
                 continue
             idle = 0
-            data = np.asanyarray(f.get_data()).copy()
             kind = f.get_profile().stream_type()
+            key = (int(kind), int(f.get_frame_number()))
+            if key in seen:
+                continue
+            seen.add(key)
+            data = np.asanyarray(f.get_data()).copy()
             if kind == rs.stream.depth:
                 raw_depth.append((f.get_timestamp(), data))
             elif kind == rs.stream.color:
