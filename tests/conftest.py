@@ -101,3 +101,16 @@ def synth_chain(tmp_path_factory) -> Path:
     proc = run_snakemake(workdir)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return workdir
+
+
+@pytest.fixture(scope="session")
+def frontal_synth(tmp_path_factory):
+    """(config, folder) of 12 frames of a partial orbit over the face at 1080p (yaw
+    about -35..35 degrees), rendered once for the synthesiser's and the landmarks'
+    tests."""
+    from headfit.synth import synth
+
+    cfg = synth.SynthConfig(seed=4, n_frames=12, azimuth_span_deg=70.0, workers=2)
+    out = tmp_path_factory.mktemp("frontal") / "synth"
+    synth.run(cfg, out)
+    return cfg, out

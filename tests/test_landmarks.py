@@ -19,10 +19,11 @@ from headfit.synth import synth
 
 
 @pytest.fixture(scope="module")
-def video(tmp_path_factory) -> Path:
+def video(tmp_path_factory, frontal_synth) -> Path:
     """12 frames of a partial orbit over the face (yaw about -35..35), 1080p."""
     out = tmp_path_factory.mktemp("lm") / "v"
-    synth.run(synth.SynthConfig(seed=4, n_frames=12, azimuth_span_deg=70.0), out / "synth")
+    out.mkdir(parents=True)
+    (out / "synth").symlink_to(frontal_synth[1])
     frames.run(out / "synth" / "video.mp4", out, frames.FramesConfig(n_frames=12, min_frames=10))
     return out
 

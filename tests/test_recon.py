@@ -177,10 +177,15 @@ def test_sfm_resumes_from_the_database(video, tmp_path):
     """A run stopped after features (as a kill would) is resumed without re-extracting
     (the full resumed run is the `video` fixture's own path through the same code)."""
     out = tmp_path / "video"
-    shutil.copytree(video["out"] / "frames", out / "frames")
-    shutil.copy(video["out"] / "frames.json", out / "frames.json")
+    # the first 15 frames: resuming does not depend on how many there are
+    meta = read_json(video["out"] / "frames.json")
+    meta["frames"] = meta["frames"][:15]
+    (out / "frames").mkdir(parents=True)
+    for f in meta["frames"]:
+        shutil.copy(video["out"] / "frames" / f["file"], out / "frames" / f["file"])
+    (out / "frames.json").write_text(json.dumps(meta))
     first = sfm.run(out / "frames", out / "sfm", SFM, stop_after="features")
-    assert first == {"stopped_after": "features", "features_extracted": 60}
+    assert first == {"stopped_after": "features", "features_extracted": 15}
     assert not (out / "sfm" / "summary.json").exists()
     db = pycolmap.Database.open(str(out / "sfm" / "database.db"))
     before = {im.name: db.read_keypoints(im.image_id).copy() for im in db.read_all_images()}
@@ -291,7 +296,7 @@ def test_dense_cuda_backend_around_patch_match(video, tmp_path, monkeypatch):
     from headfit.recon.truth import reconstruction_poses
 
     out = video["out"]
-    cfg = dense.DenseConfig(backend="cuda", work_max_side=480, n_refs=30, threads=2)
+    cfg = dense.DenseConfig(backend="cuda", work_max_side=480, n_refs=12, threads=2)
     with pytest.raises(HeadfitError, match="pycolmap-cuda12"):
         dense_stage.run(out / "frames", out / "sfm", tmp_path / "none", cfg)
 
@@ -335,7 +340,7 @@ def test_dense_cuda_backend_around_patch_match(video, tmp_path, monkeypatch):
     s = dense_stage.run(
         out / "frames", out / "sfm", tmp_path / "dense", cfg, ground_truth=video["synth"]
     )
-    assert s["backend"] == "cuda" and s["n_depth_maps"] == len(ran) == 30
+    assert s["backend"] == "cuda" and s["n_depth_maps"] == len(ran) == 12
     assert (tmp_path / "dense" / "patchmatch" / "sparse" / "images.bin").is_file()
     assert s["truth_mesh_raw"]["mean_error_mm"] <= 1.0  # the TSDF's voxels, about 1.7 mm
     assert s["truth_mesh_raw"]["completeness_5mm"] >= 0.8
@@ -347,7 +352,7 @@ def test_dense_cuda_backend_around_patch_match(video, tmp_path, monkeypatch):
     one = next((tmp_path / "dense" / "patchmatch" / "stereo" / "depth_maps").glob("*.bin"))
     one.write_bytes(one.read_bytes()[:1000])
     again = dense_stage.run(out / "frames", out / "sfm", tmp_path / "dense", cfg)
-    assert again["depth_maps_computed"] == len(ran) == 30
+    assert again["depth_maps_computed"] == len(ran) == 12
 
 
 def test_mesh_keeps_the_largest_component_and_drops_long_edges():

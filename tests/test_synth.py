@@ -38,13 +38,10 @@ def _cameras(truth: dict) -> list[Camera]:
     return cams
 
 
-@pytest.fixture(scope="module")
-def frontal(tmp_path_factory) -> tuple[synth.SynthConfig, Path]:
+@pytest.fixture
+def frontal(frontal_synth) -> tuple[synth.SynthConfig, Path]:
     """A partial orbit over the face at 1080p (yaws within about +-35 degrees)."""
-    cfg = synth.SynthConfig(seed=3, n_frames=14, azimuth_span_deg=70.0)
-    out = tmp_path_factory.mktemp("synth") / "s3"
-    synth.run(cfg, out)
-    return cfg, out
+    return frontal_synth
 
 
 def test_outputs_exist_and_video_decodes(frontal):
@@ -73,7 +70,7 @@ def test_true_mesh_projects_onto_the_rendered_head(frontal):
     renderer = synth.Renderer(
         world, subject, cfg.width, cfg.height, K, np.array([0, -1.0, -1]), 0.4
     )
-    for i in (0, 5, 13):
+    for i in (0, 5, 11):
         _, rendered = renderer.render(cams[i])
         uv, z = cams[i].project(v)
         assert (z > 0).all()

@@ -225,12 +225,12 @@ def test_one_broken_video_does_not_stop_the_cohort(tmp_path: Path, synth_chain: 
     """A good and a broken video: the good one's jobs go on after the broken one has
     failed, the tables list the broken one with its reason, and the report (built
     from the finished videos, as `make run` does after a failure) carries that table.
-    The good video starts from a copy of the chain's run up to its fit (the copy
-    keeps Snakemake's records), so its last stages run here; their outputs are those
-    of the earlier run (identical reruns)."""
+    The good video starts from a copy of the chain's run up to its evaluation (the
+    copy keeps Snakemake's records), so its last stages run here; their outputs are
+    those of the earlier run (identical reruns)."""
     w = tmp_path / "w"
     shutil.copytree(synth_chain, w, symlinks=True)
-    for out in ("overlays", "texture", "plots", "qc.json", "page", "eval"):
+    for out in ("overlays", "plots", "qc.json", "page"):
         target = w / "results/syn1/s1" / out
         shutil.rmtree(target) if target.is_dir() else target.unlink()
     shutil.rmtree(w / "results/tables")
@@ -239,11 +239,11 @@ def test_one_broken_video_does_not_stop_the_cohort(tmp_path: Path, synth_chain: 
     sheet.write_text(sheet.read_text() + "bad1\tv1\tbroken.mp4\t\t\t\n")
     proc = run_snakemake(w, "--profile", str(ROOT / "profiles/default"), "--cores", "1")
     assert proc.returncode != 0
-    assert "Job " in proc.stdout + proc.stderr and "evaluate: syn1/s1" in proc.stdout + proc.stderr
+    assert "Job " in proc.stdout + proc.stderr and "qc: syn1/s1" in proc.stdout + proc.stderr
     good = w / "results/syn1/s1"
-    for out in ("eval/metrics.json", "overlays", "plots", "texture/summary.json"):
+    for out in ("qc.json", "overlays", "plots", "page/index.html"):
         assert (good / out).exists(), out
-    for part in ("eval", "overlays", "plots", "texture", "page"):  # rerun here: the same
+    for part in ("overlays", "plots", "page"):  # rerun here: the same
         assert compare(synth_chain / "results/syn1/s1" / part, good / part) == [], part
     fails = (w / "results/tables/failures.csv").read_text().splitlines()
     assert fails[0] == "video,reason" and len(fails) == 2

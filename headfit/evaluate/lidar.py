@@ -138,12 +138,18 @@ def lidar_landmarks(surface: LidarSurface) -> np.ndarray:
     from headfit.core.dlib_face import detect_faces
 
     best = None
-    for i, img in enumerate(surface.color):
-        for face in detect_faces(img, upsample=1):
-            # The detector's score: highest on the most frontal view (HOG boxes of
-            # neighbouring views have the same size).
-            if best is None or face.score > best[0]:
-                best = (face.score, i, face)
+    # At arm's length a face spans well over the HOG window's 80 px in a 640x480
+    # frame, so the detector runs on the frames as they are (4x fewer pixels than
+    # upsampled); a recording from further away gets the upsampled pass.
+    for upsample in (0, 1):
+        for i, img in enumerate(surface.color):
+            for face in detect_faces(img, upsample=upsample):
+                # The detector's score: highest on the most frontal view (HOG boxes
+                # of neighbouring views have the same size).
+                if best is None or face.score > best[0]:
+                    best = (face.score, i, face)
+        if best is not None:
+            break
     if best is None:
         raise HeadfitError("lidar: no face found in any colour frame of the recording")
     _, i, face = best
