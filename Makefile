@@ -13,7 +13,7 @@ export OPENBLAS_NUM_THREADS ?= 1
 export MKL_NUM_THREADS ?= 1
 export PATH := $(abspath $(BIN)):$(PATH)
 
-.PHONY: all venv viewer sysdeps run report test test-slow test-browser test-slurm lint bench bench-cohort clean
+.PHONY: all venv viewer sysdeps run report test test-slow test-browser test-slurm lint bench bench-report bench-cohort clean
 
 all: run
 
@@ -92,7 +92,14 @@ bench-cohort: $(STAMP)
 
 bench: $(STAMP)
 	@mkdir -p results/bench
-	@set -e; for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b --out results/bench; done
+	@failed=""; for b in benchmarks/bench_*.py; do echo "== $$b"; \
+	  $(BIN)/python $$b --out results/bench || failed="$$failed $$b"; done; \
+	  $(BIN)/python benchmarks/report.py; \
+	  if [ -n "$$failed" ]; then echo "benchmarks that failed:$$failed"; exit 1; fi
+
+# docs/benchmarks.md again from the records in results/bench (no benchmark runs)
+bench-report: $(STAMP)
+	$(BIN)/python benchmarks/report.py
 
 clean:
 	rm -rf results .snakemake

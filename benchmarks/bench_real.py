@@ -89,19 +89,43 @@ def pass_figures(video_dir: Path) -> dict:
         "table3_chamfer_G_mm": t3,
         "final_best_table3": t3["S_final"] < min(t3["S_mean"], t3["S_front"]),
         "rule_seconds": rule_seconds(video_dir),
+        **qc_figures(video_dir / "qc.json"),
+    }
+
+
+def qc_figures(path: Path) -> dict:
+    """The video's QC verdict and its reasons ([qc]), when the run got that far."""
+    if not path.is_file():
+        return {"qc_verdict": None}
+    qc = json.loads(path.read_text())
+    return {
+        "qc_verdict": qc["verdict"],
+        "qc_reasons": qc.get("reasons", []),
+        "qc_figures": qc.get("figures", {}),
     }
 
 
 def main() -> None:
     p = parser(__doc__.splitlines()[0])
     p.add_argument("--reuse", action="store_true", help="keep an earlier run's results")
+    p.add_argument(
+        "--from-run",
+        type=Path,
+        help="take the figures from a finished run in this project folder (the README's"
+        " own-cohort example) instead of running the workflow; seconds are then the sum"
+        " of the rules' own",
+    )
     args = p.parse_args()
     if not LIVIA.is_dir():
         print(f"real: skipped, {LIVIA} is not here (the benchmark needs ../shared/data/livia)")
         return
-    work = args.cache / "livia"
-    timing = workflow(work, args.reuse)
-    results = work / "results"
+    if args.from_run:
+        results = args.from_run / "results"
+        timing = {"from_run": str(args.from_run.resolve())}
+    else:
+        work = args.cache / "livia"
+        timing = workflow(work, args.reuse)
+        results = work / "results"
     passes = {}
     for name in PASSES:
         if not (results / "livia" / name / "eval" / "metrics.json").is_file():
@@ -111,10 +135,17 @@ def main() -> None:
     summary = json.loads((results / "tables" / "summary.json").read_text())
     repro = summary.get("reproducibility", {}).get("subjects", {}).get("livia", {})
     ok = [v for v in passes.values() if "failed" not in v]
+    if args.from_run:
+        timing["stage_seconds_sum"] = round(
+            sum(sum(v["rule_seconds"].values()) for v in passes.values() if "failed" not in v), 1
+        )
     rec = {
         **timing,
         "passes": passes,
         "reproducibility_head_pct": round(repro["head"], 3) if repro else None,
+        "reproducibility_pct": {
+            k: round(v, 3) for k, v in repro.items() if isinstance(v, (int, float))
+        },
         "registered_fraction": min((v["registered_fraction"] for v in ok), default=0.0),
         "stage1_landmarks_rms_iod": max((v["stage1_landmarks_rms_iod"] for v in ok), default=None),
         "table2_withheld_no_jawline_iod": max(

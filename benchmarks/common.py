@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import subprocess
 import sys
@@ -58,11 +59,34 @@ def run_timed(cmd: list[str]) -> dict[str, float]:
     return {"seconds": round(seconds, 3), "peak_mb": round(peak / 2**20, 1)}
 
 
+def commit() -> str | None:
+    """The checkout's commit, with `+changes` when tracked files differ from it (the
+    docs then show the figure as measured on uncommitted code); None outside git."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True
+        )
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+        )
+    except OSError:
+        return None
+    if head.returncode != 0:
+        return None
+    return head.stdout.strip() + ("+changes" if dirty.stdout.strip() else "")
+
+
 def write(out_dir: Path, stage: str, record: dict[str, Any]) -> Path:
     out_dir.mkdir(parents=True, exist_ok=True)
     record = {
         "stage": stage,
-        "machine": {"cpus": __import__("os").cpu_count(), "python": platform.python_version()},
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
+        "commit": commit(),
+        "date": time.strftime("%Y-%m-%d"),
         **record,
     }
     path = out_dir / f"{stage}.json"

@@ -296,7 +296,7 @@ def test_dense_cuda_backend_around_patch_match(video, tmp_path, monkeypatch):
     from headfit.recon.truth import reconstruction_poses
 
     out = video["out"]
-    cfg = dense.DenseConfig(backend="cuda", work_max_side=480, n_refs=12, threads=2)
+    cfg = dense.DenseConfig(backend="cuda", work_max_side=480, n_refs=20, threads=2)
     with pytest.raises(HeadfitError, match="pycolmap-cuda12"):
         dense_stage.run(out / "frames", out / "sfm", tmp_path / "none", cfg)
 
@@ -340,7 +340,7 @@ def test_dense_cuda_backend_around_patch_match(video, tmp_path, monkeypatch):
     s = dense_stage.run(
         out / "frames", out / "sfm", tmp_path / "dense", cfg, ground_truth=video["synth"]
     )
-    assert s["backend"] == "cuda" and s["n_depth_maps"] == len(ran) == 12
+    assert s["backend"] == "cuda" and s["n_depth_maps"] == len(ran) == 20
     assert (tmp_path / "dense" / "patchmatch" / "sparse" / "images.bin").is_file()
     assert s["truth_mesh_raw"]["mean_error_mm"] <= 1.0  # the TSDF's voxels, about 1.7 mm
     assert s["truth_mesh_raw"]["completeness_5mm"] >= 0.8
@@ -352,7 +352,7 @@ def test_dense_cuda_backend_around_patch_match(video, tmp_path, monkeypatch):
     one = next((tmp_path / "dense" / "patchmatch" / "stereo" / "depth_maps").glob("*.bin"))
     one.write_bytes(one.read_bytes()[:1000])
     again = dense_stage.run(out / "frames", out / "sfm", tmp_path / "dense", cfg)
-    assert again["depth_maps_computed"] == len(ran) == 12
+    assert again["depth_maps_computed"] == len(ran) == 20
 
 
 def test_mesh_keeps_the_largest_component_and_drops_long_edges():

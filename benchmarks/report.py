@@ -1,0 +1,143 @@
+"""Write docs/benchmarks.md from the benchmark records (`results/bench/*.json`).
+
+Every figure on that page comes from a record written by one of the
+`benchmarks/bench_*.py` scripts (`make bench` runs them, then this): the page says
+which script measured it, when, at which commit and on how many CPUs, so a figure
+of superseded code shows as such instead of standing in prose. A stage without a
+record is listed as not measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# The page's order: the pipeline's, then the whole-workflow and real-photo runs.
+ORDER = ("frames", "synth", "model", "landmarks", "recon", "fit", "texture", "pipeline", "real")
+WHAT = {
+    "frames": "frame sampling: 250 of the 1800 frames of a 60 s 1080p30 H.264 video",
+    "synth": "the synthesiser: 250 frames at 1080p rendered and encoded",
+    "model": "the open head model: its landmarks against dlib's on 100 renders",
+    "landmarks": "landmarks on 250 synthetic frames at 1080p (seed 1)",
+    "recon": "SfM, depth maps and mesh on 250 synthetic frames at 1080p (seed 1)",
+    "fit": "stage 1, sampling and stage 2 on five synthetic subjects",
+    "texture": "the scalp texture and the visit comparison on synthetic subjects",
+    "pipeline": "the whole workflow, `frames` to `tables`, on one synthetic video",
+    "real": "both Livia photo passes through the workflow (real-capture defaults)",
+}
+SKIP = {"stage", "machine", "commit", "date", "meets_target"}
+
+
+def flatten(record: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
+    """(dotted key, value) of every scalar in `record`; a list of scalars is one row."""
+    rows: list[tuple[str, Any]] = []
+    for key in sorted(record):
+        if not prefix and key in SKIP:
+            continue
+        value = record[key]
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            rows += flatten(value, f"{name}.")
+        elif isinstance(value, list) and all(not isinstance(v, (dict, list)) for v in value):
+            rows.append((name, ", ".join(fmt(v) for v in value) if value else "none"))
+        elif isinstance(value, list):
+            for i, item in enumerate(value):
+                rows += flatten(item, f"{name}[{i}].") if isinstance(item, dict) else []
+        else:
+            rows.append((name, value))
+    return rows
+
+
+def fmt(value: Any) -> str:
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "n/a"
+        return f"{value:.4g}" if abs(value) < 1e5 else f"{value:.0f}"
+    if value is None:
+        return "n/a"
+    return str(value).replace("|", "\\|").replace("\n", " ")
+
+
+def section(stage: str, record: dict[str, Any] | None) -> list[str]:
+    title = f"## {stage}: {WHAT[stage]}" if stage in WHAT else f"## {stage}"
+    script = f"`benchmarks/bench_{stage}.py`"
+    if record is None:
+        return [title, "", f"Not measured: no `results/bench/{stage}.json` ({script}).", ""]
+    machine = record.get("machine", {})
+    where = ", ".join(
+        x
+        for x in (
+            f"at commit {record['commit']}" if record.get("commit") else "",
+            f"on {record['date']}" if record.get("date") else "",
+            f"{machine.get('cpus', '?')} CPUs, Python {machine.get('python', '?')}",
+        )
+        if x
+    )
+    verdict = "meets its target" if record.get("meets_target") else "misses its target"
+    lines = [title, "", f"{script}, {where}: **{verdict}**.", "", "| figure | value |"]
+    lines.append("| --- | --- |")
+    lines += [f"| `{k}` | {fmt(v)} |" for k, v in flatten(record)]
+    return [*lines, ""]
+
+
+def render(bench: Path, cohort_tables: Path | None = None) -> str:
+    records = {}
+    for path in sorted(bench.glob("*.json")):
+        rec = json.loads(path.read_text())
+        records[rec.get("stage", path.stem)] = rec
+    stages = [*ORDER, *sorted(set(records) - set(ORDER))]
+    out = [
+        "# Benchmarks",
+        "",
+        "Written by `benchmarks/report.py` from `results/bench/*.json` (`make bench` runs",
+        "every `benchmarks/bench_*.py` and then the report); do not edit by hand. Each",
+        "section names the script, the commit and the machine that measured it; the",
+        "targets are the issues'. Seconds are wall time; `peak_mb` is the largest",
+        "resident memory of the command and its children.",
+        "",
+    ]
+    for stage in stages:
+        out += section(stage, records.get(stage))
+    if cohort_tables is not None and cohort_tables.is_file():
+        shown = (
+            cohort_tables.relative_to(ROOT) if cohort_tables.is_relative_to(ROOT) else cohort_tables
+        )
+        out += [
+            "## The benchmark cohort (`make bench-cohort`)",
+            "",
+            f"From `{shown}`:",
+            "",
+            # its headings go two levels down, under this section's
+            re.sub(r"^(#+) ", r"##\1 ", cohort_tables.read_text().rstrip(), flags=re.M),
+            "",
+        ]
+    return "\n".join(out).rstrip() + "\n"
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--bench", type=Path, default=ROOT / "results" / "bench")
+    p.add_argument(
+        "--cohort-tables",
+        type=Path,
+        default=ROOT / "results" / "bench_cohort" / "tables" / "tables.md",
+    )
+    p.add_argument("--out", type=Path, default=ROOT / "docs" / "benchmarks.md")
+    args = p.parse_args()
+    text = render(args.bench, args.cohort_tables)
+    tmp = args.out.with_name(f".{args.out.name}.tmp")
+    tmp.write_text(text)
+    tmp.replace(args.out)
+    print(f"wrote {args.out} from {len(list(args.bench.glob('*.json')))} records")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,71 @@
+"""The benchmark page: docs/benchmarks.md is written from the records in
+results/bench, every figure with the script, commit and machine that measured it."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from conftest import ROOT
+
+
+def test_the_page_shows_each_record_and_names_what_was_not_measured(tmp_path: Path):
+    bench = tmp_path / "bench"
+    bench.mkdir()
+    frames = {
+        "stage": "frames",
+        "machine": {"cpus": 2, "python": "3.11.9"},
+        "commit": "abc1234",
+        "date": "2026-12-16",
+        "seconds": 11.27,
+        "peak_mb": 112.4,
+        "n_frames": 250,
+        "target_seconds": 20.0,
+        "meets_target": True,
+    }
+    real = {
+        "stage": "real",
+        "machine": {"cpus": 2, "python": "3.11.9"},
+        "commit": "abc1234+changes",
+        "passes": {"pass1": {"registered": 38, "mask_iou": {"S_final": 0.8213}}},
+        "stage1_dropped": [],
+        "chamfer_final_mm": 10.79,
+        "meets_target": False,
+    }
+    (bench / "frames.json").write_text(json.dumps(frames))
+    (bench / "real.json").write_text(json.dumps(real))
+    tables = tmp_path / "tables.md"
+    tables.write_text("# Verdicts\n\n| video | verdict |\n| --- | --- |\n| a/b | ok |\n")
+    out = tmp_path / "benchmarks.md"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "report.py"),
+            "--bench",
+            str(bench),
+            "--cohort-tables",
+            str(tables),
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 0, proc.stderr
+    page = out.read_text()
+    frames_part = page[page.index("## frames") : page.index("## synth")]
+    assert "at commit abc1234, on 2026-12-16, 2 CPUs" in frames_part
+    assert "**meets its target**" in frames_part
+    assert "| `seconds` | 11.27 |" in frames_part and "| `n_frames` | 250 |" in frames_part
+    assert "`meets_target`" not in page  # said in words, not as a row
+    real_part = page[page.index("## real") :]
+    assert "abc1234+changes" in real_part and "**misses its target**" in real_part
+    assert "| `passes.pass1.mask_iou.S_final` | 0.8213 |" in real_part
+    assert "| `stage1_dropped` | none |" in real_part
+    # a stage without a record says so, and the cohort's tables come last
+    assert "Not measured: no `results/bench/recon.json`" in page
+    assert page.index("## real") < page.index("## The benchmark cohort")
+    assert "### Verdicts" in page and "| a/b | ok |" in page
+    assert not list(tmp_path.glob(".*.tmp"))
