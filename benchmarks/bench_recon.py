@@ -80,6 +80,7 @@ def synthetic(cache: Path) -> dict:
         "g_mean_error_mm": s_mesh["truth"]["mean_error_mm"],
         "g_median_error_mm": s_mesh["truth"]["median_error_mm"],
         "g_completeness_5mm": s_mesh["truth"]["completeness_5mm"],
+        "g_completeness_top_5mm": s_mesh["truth"].get("completeness_top_5mm"),
         "g_faces": s_mesh["faces"],
     }
 

@@ -561,3 +561,25 @@ def test_truth_alignment_is_exact_on_true_cameras(video):
     sim = truth_similarity(poses, meta, video["synth"])
     assert sim.s == pytest.approx(1 / T.s)
     np.testing.assert_allclose(sim.R, T.R.T, atol=1e-9)
+
+
+def test_completeness_over_the_top_of_the_head_counts_a_hole_there(frontal_synth):
+    """G's completeness over the top of the head: the true head itself is complete; with
+    its top cut away, the top's completeness falls to nothing while the whole head's
+    falls by the top's share only."""
+    from headfit.recon.truth import surface_errors
+
+    _, out = frontal_synth
+    tv, tf = read_mesh(out / "truth" / "mesh.ply")
+    same = Similarity(1.0, np.eye(3), np.zeros(3))
+    full = surface_errors(tv, tf, same, out)
+    assert full["completeness_5mm"] == full["completeness_top_5mm"] == 1.0
+    assert full["mean_error_mm"] < 1e-3
+    top = tv[:, 1] >= tv[:, 1].max() - 0.35 * np.ptp(tv[:, 0])
+    # cut well below the top region, so no face of the rest reaches into it
+    cut = tv[:, 1] >= tv[:, 1].max() - 0.35 * np.ptp(tv[:, 0]) - 10.0
+    holed = surface_errors(tv, tf[~cut[tf].any(axis=1)], same, out)
+    assert holed["completeness_top_5mm"] < 0.05
+    share = top.mean()
+    assert 0.02 < share < 0.5  # of the vertices (the face is denser)
+    assert holed["completeness_5mm"] == pytest.approx(1 - cut.mean(), abs=0.05)

@@ -105,7 +105,9 @@ def surface_errors(
     also holds the torso, which the true head mesh lacks, so only G's points within
     20 mm of the true head count, and not those closest to its neck region (the
     torso joins there); completeness: fraction of true head vertices within
-    `within_mm` of G.
+    `within_mm` of G; completeness_top: the same over the top of the head, the true
+    vertices within 35% of the head's breadth below its vertex (seen from an orbit
+    at head height only at grazing angles: where a bald scalp's G has its holes).
     """
     import open3d as o3d
     from scipy.spatial import cKDTree
@@ -132,10 +134,13 @@ def surface_errors(
         o3d.core.Tensor(g.astype(np.float32)), o3d.core.Tensor(mesh_faces.astype(np.uint32))
     )
     d_t = g_scene.compute_distance(o3d.core.Tensor(tv.astype(np.float32))).numpy()
+    # model space: y up, x across the head
+    top = tv[:, 1] >= tv[:, 1].max() - 0.35 * np.ptp(tv[:, 0])
     return {
         "mean_error_mm": round(float(d_g[near].mean()), 4) if near.any() else None,
         "median_error_mm": round(float(np.median(d_g[near])), 4) if near.any() else None,
         "completeness_5mm": round(float((d_t < within_mm).mean()), 4),
+        "completeness_top_5mm": round(float((d_t[top] < within_mm).mean()), 4),
         "completeness_mm_threshold": within_mm,
         "truth_to_g_mean_mm": round(float(d_t.mean()), 4),
     }
