@@ -182,16 +182,12 @@ def test_tables_average_over_the_videos_that_qc_includes(tmp_path: Path):
 
 
 @pytest.fixture(scope="module")
-def lidar_scan(tmp_path_factory):
-    """A synthetic LiDAR circle around a head (20 depth frames at 640x480) and G_lidar."""
+def lidar_scan(synth_chain):
+    """The synthetic chain's LiDAR circle around its head (30 depth frames at 640x480,
+    recorded by the synthesiser beside the video) and G_lidar."""
     from headfit.evaluate import lidar
-    from headfit.synth import synth
 
-    out = tmp_path_factory.mktemp("lidar") / "s"
-    cfg = synth.SynthConfig(
-        seed=2, n_frames=2, width=160, height=90, lidar=True, lidar_frames=20, workers=2
-    )
-    synth.run(cfg, out)
+    out = synth_chain / "results" / "synth" / "syn1" / "s1"
     return out, lidar.lidar_surface(out / "truth" / "lidar.db3")
 
 
