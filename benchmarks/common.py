@@ -59,6 +59,17 @@ def run_timed(cmd: list[str]) -> dict[str, float]:
     return {"seconds": round(seconds, 3), "peak_mb": round(peak / 2**20, 1)}
 
 
+def reference_seconds() -> float:
+    """Seconds of a fixed job in plain Python (one thread) on this machine now: the
+    same machine runs at different speeds on different days (a factor of two was
+    seen), so timings are compared together with this figure."""
+    t0 = time.perf_counter()
+    total = 0
+    for i in range(5_000_000):
+        total += i % 7
+    return round(time.perf_counter() - t0, 3)
+
+
 def commit() -> str | None:
     """The checkout's commit, with `+changes` when tracked files differ from it (the
     docs then show the figure as measured on uncommitted code); None outside git."""
@@ -84,7 +95,11 @@ def write(out_dir: Path, stage: str, record: dict[str, Any]) -> Path:
     out_dir.mkdir(parents=True, exist_ok=True)
     record = {
         "stage": stage,
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
+        "machine": {
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            "reference_seconds": reference_seconds(),
+        },
         "commit": commit(),
         "date": time.strftime("%Y-%m-%d"),
         **record,

@@ -78,6 +78,9 @@ def section(stage: str, record: dict[str, Any] | None) -> list[str]:
             f"at commit {record['commit']}" if record.get("commit") else "",
             f"on {record['date']}" if record.get("date") else "",
             f"{machine.get('cpus', '?')} CPUs, Python {machine.get('python', '?')}",
+            f"reference job {machine['reference_seconds']} s"
+            if "reference_seconds" in machine
+            else "",
         )
         if x
     )
@@ -101,7 +104,9 @@ def render(bench: Path, cohort_tables: Path | None = None) -> str:
         "every `benchmarks/bench_*.py` and then the report); do not edit by hand. Each",
         "section names the script, the commit and the machine that measured it; the",
         "targets are the issues'. Seconds are wall time; `peak_mb` is the largest",
-        "resident memory of the command and its children.",
+        "resident memory of the command and its children. The same machine runs at",
+        "different speeds on different days, so each record also times a fixed job in",
+        "plain Python (`reference job`): compare timings together with it.",
         "",
     ]
     for stage in stages:
