@@ -105,6 +105,19 @@ def qc_figures(path: Path) -> dict:
     }
 
 
+def reproducibility(results: Path) -> dict[str, float]:
+    """S_final of pass 1 against pass 2 (% of head width: head, face, scalp), computed
+    here: the cohort's tables leave out videos whose QC verdict is not `ok`."""
+    from headfit.core.meshio import read_mesh
+    from headfit.evaluate.tables import reproducibility as repro
+    from headfit.models.model import load_model
+
+    plys = {p: results / "livia" / p / "fit" / "S_final.ply" for p in PASSES}
+    if not all(ply.is_file() for ply in plys.values()):
+        return {}
+    return repro(load_model("open"), {p: read_mesh(ply)[0] for p, ply in plys.items()})
+
+
 def main() -> None:
     p = parser(__doc__.splitlines()[0])
     p.add_argument("--reuse", action="store_true", help="keep an earlier run's results")
@@ -132,8 +145,7 @@ def main() -> None:
             passes[name] = {"failed": (results / "tables" / "failures.csv").read_text()}
             continue
         passes[name] = pass_figures(results / "livia" / name)
-    summary = json.loads((results / "tables" / "summary.json").read_text())
-    repro = summary.get("reproducibility", {}).get("subjects", {}).get("livia", {})
+    repro = reproducibility(results)
     ok = [v for v in passes.values() if "failed" not in v]
     if args.from_run:
         timing["stage_seconds_sum"] = round(
