@@ -63,10 +63,13 @@ class SfmConfig:
     photo_min_pose_inlier_ratio: float = 0.1
     min_registered_fraction: float = 0.5
     seed: int = 0
-    # Map (bundle adjustment) on one thread: Ceres sums over threads in a
-    # run-dependent order, so with several the model changes by about 1e-15 between
-    # runs, and a later threshold can turn that into a different G. Features and
-    # matching use all `threads` either way (they are deterministic).
+    # Match and map on one thread. Ceres sums over threads in a run-dependent order,
+    # so with several the model changes by about 1e-15 between runs, and a later
+    # threshold can turn that into a different G. COLMAP's CPU matcher on two
+    # threads now and then writes other matches for a few pairs (two fresh demo
+    # runs: 4 of 766 pairs, 439 against 884 matches), and the whole video's result
+    # changes; on one thread it took 55 s where two took 64 s here (the machine
+    # busy). Features use all `threads` either way (they are deterministic).
     deterministic: bool = True
     threads: int = 1
 
@@ -345,7 +348,7 @@ def _matcher(db_path: Path, cfg: SfmConfig):
     import pycolmap
 
     mopt = pycolmap.FeatureMatchingOptions()
-    mopt.num_threads = cfg.threads
+    mopt.num_threads = 1 if cfg.deterministic else cfg.threads
     mopt.use_gpu = bool(pycolmap.has_cuda)
     verify = pycolmap.TwoViewGeometryOptions()
     verify.ransac.random_seed = cfg.seed
@@ -381,7 +384,7 @@ def match(db_path: Path, names: list[str], cfg: SfmConfig, work: Path, mode: str
     seq.overlap = cfg.overlap
     seq.quadratic_overlap = False  # True pairs frames 1, 2, 4, 8 ... apart
     seq.loop_detection = False  # never: it downloads a vocabulary tree, then aborts offline
-    seq.num_threads = cfg.threads
+    seq.num_threads = 1 if cfg.deterministic else cfg.threads
     run_matcher(pycolmap.match_sequential, seq, f"sequential, overlap {cfg.overlap}")
     pairs = loop_pairs(names, cfg.loop_every, cfg.overlap)
     if pairs:

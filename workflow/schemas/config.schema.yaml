@@ -263,7 +263,7 @@ properties:
       deterministic:
         type: boolean
         default: true
-        description: map on one thread, so reruns give the same model (several threads are faster but change it at 1e-15, which later thresholds can amplify)
+        description: match and map on one thread, so reruns give the same model (COLMAP's CPU matcher on several threads now and then writes other matches for a few pairs; several mapping threads change the model at 1e-15, which later thresholds can amplify)
   dense:
     type: object
     default: {}
