@@ -583,3 +583,23 @@ def test_completeness_over_the_top_of_the_head_counts_a_hole_there(frontal_synth
     share = top.mean()
     assert 0.02 < share < 0.5  # of the vertices (the face is denser)
     assert holed["completeness_5mm"] == pytest.approx(1 - cut.mean(), abs=0.05)
+
+
+def test_deterministic_sfm_matches_on_one_thread(tmp_path, monkeypatch):
+    """COLMAP's CPU matcher on several threads now and then writes other matches for
+    a few pairs, so `sfm.deterministic` runs it on one; without it, on `threads`."""
+    seen = []
+
+    def fake_matcher(db, matching_options=None, pairing_options=None, **_):
+        seen.append((matching_options.num_threads, pairing_options))
+
+    monkeypatch.setattr(pycolmap, "match_sequential", fake_matcher)
+    monkeypatch.setattr(pycolmap, "match_image_pairs", fake_matcher)
+    names = [f"{i:04d}.jpg" for i in range(40)]
+    sfm.match(tmp_path / "database.db", names, sfm.SfmConfig(threads=2), tmp_path, "sequential")
+    assert len(seen) == 2 and all(threads == 1 for threads, _ in seen)  # sequential, loops
+    assert seen[0][1].num_threads == 1 and not seen[0][1].loop_detection
+    seen.clear()
+    fast = sfm.SfmConfig(threads=2, deterministic=False)
+    sfm.match(tmp_path / "database.db", names, fast, tmp_path, "sequential")
+    assert [threads for threads, _ in seen] == [2, 2]
