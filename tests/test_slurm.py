@@ -81,7 +81,7 @@ def test_the_cohort_runs_as_slurm_jobs_and_matches_a_local_run(tmp_path: Path):
         f"rule_{r}"
         for r in (
             "synth frames sfm dense mesh silhouettes landmarks stage1 allpose stage2"
-            " overlays texture evaluate plots tables"
+            " overlays texture evaluate qc page plots tables"
         ).split()
     }
     sfm = _job(logs["rule_sfm"].stem)
