@@ -94,7 +94,10 @@ def section(stage: str, record: dict[str, Any] | None) -> list[str]:
 def render(bench: Path, cohort_tables: Path | None = None) -> str:
     records = {}
     for path in sorted(bench.glob("*.json")):
-        rec = json.loads(path.read_text())
+        try:
+            rec = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise SystemExit(f"{path}: not a benchmark record ({exc})") from exc
         records[rec.get("stage", path.stem)] = rec
     stages = [*ORDER, *sorted(set(records) - set(ORDER))]
     out = [

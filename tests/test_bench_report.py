@@ -69,3 +69,20 @@ def test_the_page_shows_each_record_and_names_what_was_not_measured(tmp_path: Pa
     assert page.index("## real") < page.index("## The benchmark cohort")
     assert "### Verdicts" in page and "| a/b | ok |" in page
     assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_a_corrupt_record_is_named_and_the_page_is_left_alone(tmp_path: Path):
+    bench = tmp_path / "bench"
+    bench.mkdir()
+    (bench / "frames.json").write_text('{"stage": "frames", "seconds": ')
+    out = tmp_path / "benchmarks.md"
+    out.write_text("the page before\n")
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "report.py"), "--bench", str(bench)]
+        + ["--out", str(out)],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode != 0
+    assert f"{bench / 'frames.json'}: not a benchmark record" in proc.stderr
+    assert out.read_text() == "the page before\n"
