@@ -80,15 +80,17 @@ def reconstruct(
     return work, video
 
 
-def fit_subject(work: Path, video: Path, options: list[str]) -> dict:
-    fit_dir = work / "fit"
+def fit_subject(work: Path, video: Path, options: list[str], fit_name: str = "fit") -> dict:
+    """Stage 1, sampling, stage 2 and the evaluation over one cached reconstruction,
+    into `work/fit_name` (another name keeps a variant beside the default fit)."""
+    fit_dir = work / fit_name
     common = ["--sfm", str(work / "sfm"), "--threads", "1", *options]
     g = paths(work, mesh="mesh/G.ply")
     t1 = run_timed(
         headfit(
             "stage1",
             *g,
-            *paths(work, landmarks="landmarks.json", out_dir="fit"),
+            *paths(work, landmarks="landmarks.json", out_dir=fit_name),
             *common,
         )
     )

@@ -88,6 +88,8 @@ def main() -> None:
         "stages": stages,
         "chamfer_final_mm": final.get("chamfer_G_mm"),
         "scalp_surface_final_mm": final.get("truth", {}).get("scalp_surface_mm"),
+        # each head registered to the synthetic LiDAR recording's G_lidar
+        "lidar": {k: m["lidar"] for k, m in metrics["meshes"].items() if "lidar" in m},
     }
     for name, s in sorted(stages.items(), key=lambda kv: -kv[1]["seconds"]):
         print(f"  {name:12s} {s['seconds']:8.1f} s {s['peak_mb']:8.0f} MB")

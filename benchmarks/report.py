@@ -19,7 +19,18 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 
 # The page's order: the pipeline's, then the whole-workflow and real-photo runs.
-ORDER = ("frames", "synth", "model", "landmarks", "recon", "fit", "texture", "pipeline", "real")
+ORDER = (
+    "frames",
+    "synth",
+    "model",
+    "landmarks",
+    "recon",
+    "fit",
+    "ablation",
+    "texture",
+    "pipeline",
+    "real",
+)
 WHAT = {
     "frames": "frame sampling: 250 of the 1800 frames of a 60 s 1080p30 H.264 video",
     "synth": "the synthesiser: 250 frames at 1080p rendered and encoded",
@@ -27,11 +38,12 @@ WHAT = {
     "landmarks": "landmarks on 250 synthetic frames at 1080p (seed 1)",
     "recon": "SfM, depth maps and mesh on 250 synthetic frames at 1080p (seed 1)",
     "fit": "stage 1, sampling and stage 2 on five synthetic subjects",
+    "ablation": "the fit's design choices, one switch at a time, on the fit's subjects",
     "texture": "the scalp texture and the visit comparison on synthetic subjects",
     "pipeline": "the whole workflow, `frames` to `tables`, on one synthetic video",
     "real": "both Livia photo passes through the workflow (real-capture defaults)",
 }
-SKIP = {"stage", "machine", "commit", "date", "meets_target"}
+SKIP = {"stage", "machine", "commit", "date", "meets_target", "table"}
 
 
 def flatten(record: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
@@ -66,6 +78,20 @@ def fmt(value: Any) -> str:
     return str(value).replace("|", "\\|").replace("\n", " ")
 
 
+def table(spec: dict[str, Any] | None) -> list[str]:
+    """A record's own summary table (`{"columns": [...], "rows": [[...], ...]}`),
+    shown before its flat list of figures."""
+    if not spec:
+        return []
+    cols = spec["columns"]
+    lines = ["| " + " | ".join(cols) + " |", "|" + " --- |" * len(cols)]
+    for row in spec["rows"]:
+        if len(row) != len(cols):
+            raise SystemExit(f"table row {row} has {len(row)} cells for {len(cols)} columns")
+        lines.append("| " + " | ".join(fmt(v) for v in row) + " |")
+    return [*lines, ""]
+
+
 def section(stage: str, record: dict[str, Any] | None) -> list[str]:
     title = f"## {stage}: {WHAT[stage]}" if stage in WHAT else f"## {stage}"
     script = f"`benchmarks/bench_{stage}.py`"
@@ -84,9 +110,13 @@ def section(stage: str, record: dict[str, Any] | None) -> list[str]:
         )
         if x
     )
-    verdict = "meets its target" if record.get("meets_target") else "misses its target"
-    lines = [title, "", f"{script}, {where}: **{verdict}**.", "", "| figure | value |"]
-    lines.append("| --- | --- |")
+    if record.get("meets_target") is None:
+        verdict = "a comparison, without a target"
+    else:
+        verdict = "meets its target" if record["meets_target"] else "misses its target"
+    lines = [title, "", f"{script}, {where}: **{verdict}**.", ""]
+    lines += table(record.get("table"))
+    lines += ["| figure | value |", "| --- | --- |"]
     lines += [f"| `{k}` | {fmt(v)} |" for k, v in flatten(record)]
     return [*lines, ""]
 

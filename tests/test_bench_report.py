@@ -34,7 +34,14 @@ def test_the_page_shows_each_record_and_names_what_was_not_measured(tmp_path: Pa
         "chamfer_final_mm": 10.79,
         "meets_target": False,
     }
+    ablation = {
+        "stage": "ablation",
+        "table": {"columns": ["variant", "S_final scalp (mm)"], "rows": [["default", 1.2912]]},
+        "variants": {"default": {"scalp_surface_mm": 1.2912}},
+        "meets_target": None,
+    }
     (bench / "frames.json").write_text(json.dumps(frames))
+    (bench / "ablation.json").write_text(json.dumps(ablation))
     (bench / "real.json").write_text(json.dumps(real))
     tables = tmp_path / "tables.md"
     tables.write_text("# Verdicts\n\n| video | verdict |\n| --- | --- |\n| a/b | ok |\n")
@@ -60,6 +67,11 @@ def test_the_page_shows_each_record_and_names_what_was_not_measured(tmp_path: Pa
     assert "**meets its target**" in frames_part
     assert "| `seconds` | 11.27 |" in frames_part and "| `n_frames` | 250 |" in frames_part
     assert "`meets_target`" not in page  # said in words, not as a row
+    # a comparison has no target, and its own table comes before its figures
+    abl = page[page.index("## ablation") : page.index("## texture")]
+    assert "**a comparison, without a target**" in abl
+    assert "| variant | S_final scalp (mm) |\n| --- | --- |\n| default | 1.291 |" in abl
+    assert "| `variants.default.scalp_surface_mm` | 1.291 |" in abl and "`table" not in abl
     real_part = page[page.index("## real") :]
     assert "abc1234+changes" in real_part and "**misses its target**" in real_part
     assert "| `passes.pass1.mask_iou.S_final` | 0.8213 |" in real_part
