@@ -304,6 +304,11 @@ def test_views_weigh_less_near_the_outline():
     w = edge_weight(D, px, 1600, 0.01)
     assert w[0] == 1.0 and w[1] < 0.5 and 0.5 < w[2] <= 1.0
     np.testing.assert_array_equal(edge_weight(D, px, 1600, 0.0), 1.0)
+    # a view from outside the (shrunk) outline: the floor, 0 when the outline is inset
+    out = np.array([[800.0 + 8 * 45, 400.0]])
+    assert edge_weight(D, out, 1600, 0.01)[0] == 0.05
+    assert edge_weight(D, out, 1600, 0.01, floor=0.0)[0] == 0.0
+    assert edge_weight(D, out, 1600, 0.0, floor=0.0)[0] == 0.0
 
 
 def test_bad_inputs_name_the_file(visits, tmp_path):
@@ -361,3 +366,35 @@ def test_config_schema_defaults_equal_the_dataclasses():
         props = schema["properties"][section]["properties"]
         want = {f.name: f.default for f in dataclasses.fields(cls)}
         assert {k: v["default"] for k, v in props.items()} == want, section
+
+
+def test_the_outline_that_weighs_views_is_s_final_shrunk():
+    """A view takes no weight where its ray misses S_final shrunk by
+    `outline_inset_mm`: on a sphere of radius 80 mm seen from 500 mm, the outline
+    disc shrinks by the inset (to within a depth pixel)."""
+    import pycolmap
+    import trimesh
+
+    from headfit.texture.texture import FramePose, Projector, TextureConfig
+
+    sphere = trimesh.creation.icosphere(subdivisions=5, radius=80.0)
+    v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    cam = pycolmap.Camera.create_from_model_name(1, "PINHOLE", 1000.0, 800, 800)
+    # model mm -> camera (SfM units = mm here): looking down +z from z = -500
+    fp = FramePose("f.png", np.eye(3), np.array([0.0, 0.0, 500.0]), cam)
+    radius_px = {}
+    for inset in (0.0, 3.0, 10.0):
+        proj = Projector(v, f, TextureConfig(outline_inset_mm=inset, depth_scale=1.0))
+        mask = np.isfinite(proj.outline_depth(fp))
+        # the disc's area gives its radius in frame pixels
+        radius_px[inset] = float(np.sqrt(mask.sum() / np.pi))
+
+    # a sphere of radius r at distance d projects to f * r / sqrt(d^2 - r^2)
+    def expect(r: float) -> float:
+        return 1000.0 * r / np.sqrt(500.0**2 - r**2)
+
+    for inset, r in radius_px.items():
+        assert r == pytest.approx(expect(80.0 - inset), abs=1.0), inset
+    assert np.isfinite(Projector(v, f, TextureConfig(depth_scale=1.0)).depth(fp)).sum() == (
+        pytest.approx(np.pi * expect(80.0) ** 2, rel=0.01)
+    )

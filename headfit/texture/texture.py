@@ -82,6 +82,10 @@ class TextureConfig:
     delight: str = "lambert"  # or "none"
     gain_texel_step: int = 48  # subsample for the gains and the light fit
     edge_margin: float = 0.006  # views nearer S_final's outline weigh less (frame widths)
+    # Views whose ray through the texel misses S_final shrunk by this much (mm) take
+    # no weight: a surface standing a few mm proud of the head (the crown seen edge
+    # on, where G is fused from grazing views) shows the room behind the head there.
+    outline_inset_mm: float = 3.0
     onto_g_mm: float = 6.0  # colours from G along each texel's normal, this far at most
     scalp_map_size: int = 512
     scalp_map_max_deg: float = 90.0  # angular radius of the scalp map
@@ -104,6 +108,8 @@ class TextureConfig:
             raise ConfigError("texture: onto_g_mm must be in [0, 30]")
         if not 0 <= self.edge_margin <= 0.1:
             raise ConfigError("texture: edge_margin must be in [0, 0.1]")
+        if not 0 <= self.outline_inset_mm <= 15:
+            raise ConfigError("texture: outline_inset_mm must be in [0, 15]")
         if not 10 <= self.scalp_map_max_deg <= 120:
             raise ConfigError("texture: scalp_map_max_deg must be in [10, 120]")
 
@@ -228,11 +234,22 @@ class Projector:
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, cfg: TextureConfig):
         import open3d as o3d
 
+        from headfit.models.uv import vertex_normals
+
         self.cfg = cfg
-        self.scene = o3d.t.geometry.RaycastingScene(nthreads=max(1, cfg.threads))
-        self.scene.add_triangles(
-            o3d.core.Tensor(vertices.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32))
-        )
+
+        def scene_of(v: np.ndarray):
+            scene = o3d.t.geometry.RaycastingScene(nthreads=max(1, cfg.threads))
+            scene.add_triangles(
+                o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32))
+            )
+            return scene
+
+        self.scene = scene_of(vertices)
+        self.inset_scene = None
+        if cfg.outline_inset_mm > 0:
+            inset = vertices - cfg.outline_inset_mm * vertex_normals(vertices, faces)
+            self.inset_scene = scene_of(inset)
         self._dirs: dict[int, np.ndarray] = {}
 
     def _grid_dirs(self, camera) -> tuple[np.ndarray, int, int]:
@@ -252,6 +269,14 @@ class Projector:
 
     def depth(self, fp: FramePose) -> np.ndarray:
         """Distance (model mm) from the camera centre to S_final along each grid ray."""
+        return self._cast(self.scene, fp)
+
+    def outline_depth(self, fp: FramePose) -> np.ndarray:
+        """The depth map whose outline weighs the views: S_final shrunk by
+        `outline_inset_mm`, or S_final itself when that is 0."""
+        return self.depth(fp) if self.inset_scene is None else self._cast(self.inset_scene, fp)
+
+    def _cast(self, scene, fp: FramePose) -> np.ndarray:
         import open3d as o3d
 
         d_cam, h, w = self._grid_dirs(fp.camera)
@@ -260,7 +285,7 @@ class Projector:
         rays = np.empty((len(d), 6), np.float32)
         rays[:, :3] = fp.centre
         rays[:, 3:] = d
-        t = self.scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+        t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
         return t.reshape(h, w)
 
     def observe(
@@ -496,6 +521,7 @@ class _BlendJob:
     fps: list[FramePose]
     surf: Surface
     depths: list[np.ndarray]
+    outlines: list[np.ndarray]
     gains: np.ndarray | None = None
     sharp_w: np.ndarray | None = None
     d_ref: float = 1.0
@@ -533,21 +559,25 @@ def _map(fn, strides: list[list[int]]) -> list:
     return out
 
 
-def edge_weight(D: np.ndarray, px: np.ndarray, width: int, margin: float) -> np.ndarray:
-    """(M,) weight in [0.05, 1] of views at pixels `px` (COLMAP convention) of a
-    frame `width` pixels wide whose depth map of S_final is `D`: it falls towards
-    S_final's outline in the frame, where a fitted surface slightly larger than the
-    head (ears, the crown in profile) takes the background's colour. `margin`:
-    the distance to the outline, as a fraction of the frame's width, beyond which
-    the weight is 1."""
-    if margin <= 0:
-        return np.ones(len(px))
+def edge_weight(
+    D: np.ndarray, px: np.ndarray, width: int, margin: float, floor: float = 0.05
+) -> np.ndarray:
+    """(M,) weight in [floor, 1] of views at pixels `px` (COLMAP convention) of a
+    frame `width` pixels wide whose outline depth map is `D` (S_final's, or S_final
+    shrunk, see `Projector.outline_depth`): it falls towards that outline in the
+    frame, where a fitted surface slightly larger than the head (ears, the crown in
+    profile) takes the background's colour. `margin`: the distance to the outline,
+    as a fraction of the frame's width, beyond which the weight is 1. Outside the
+    outline the weight is `floor`."""
     h, w = D.shape
     inside = np.isfinite(D).astype(np.uint8)
+    if margin <= 0:
+        at = remap_points(inside.astype(np.float32), px * (w / width) - 0.5, cv2.INTER_NEAREST)
+        return np.where(at[:, 0] > 0, 1.0, floor)
     inside = cv2.copyMakeBorder(inside, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
     dt = cv2.distanceTransform(inside, cv2.DIST_L2, 3)[1:-1, 1:-1]
     d = remap_points(dt, px * (w / width) - 0.5, cv2.INTER_LINEAR)[:, 0]
-    return np.clip(d / (margin * w), 0.05, 1.0)
+    return np.clip(d / max(margin * w, 1e-9), floor, 1.0)
 
 
 def view_weight(cos: np.ndarray, dist: np.ndarray, d_ref: float, edge: np.ndarray) -> np.ndarray:
@@ -565,7 +595,9 @@ def _frames_seen(job: _BlendJob, ids: list[int], reduced: bool):
         D = job.depths[i]
         vis, px, cos, dist = observe(fp, job.surf, D, job.cfg)
         if len(vis):
-            ew = edge_weight(D, px, fp.camera.width, job.cfg.edge_margin)
+            # S_final shrunk: a view from outside its outline sees no skin (weight 0)
+            floor = 0.0 if job.cfg.outline_inset_mm > 0 else 0.05
+            ew = edge_weight(job.outlines[i], px, fp.camera.width, job.cfg.edge_margin, floor)
             yield i, fp, vis, px, cos, dist, ew, _read(job.frames_dir / fp.name, reduced)
 
 
@@ -681,10 +713,11 @@ def run(
     # Pass 1: gains, sharpness and the light, on a subsample and half-size frames.
     sub = np.arange(0, len(points), cfg.gain_texel_step)
     depths = [proj.depth(fp) for fp in fps]  # kept for pass 2
+    outlines = [proj.outline_depth(fp) for fp in fps]
     T = max(1, min(cfg.threads, len(fps)))
     strides = [list(range(k, len(fps), T)) for k in range(T)]
     global _BLEND_JOB
-    _BLEND_JOB = _BlendJob(cfg, frames_dir, fps, surf.subset(sub), depths)
+    _BLEND_JOB = _BlendJob(cfg, frames_dir, fps, surf.subset(sub), depths, outlines)
     try:
         obs = _map(_observe_sub, strides)
     finally:
@@ -721,7 +754,7 @@ def run(
 
     # Pass 2: every texel, full-size frames; frames split over threads by a fixed
     # stride and summed in order, so the result does not depend on scheduling.
-    _BLEND_JOB = _BlendJob(cfg, frames_dir, fps, surf, depths, gains, sharp_w, d_ref)
+    _BLEND_JOB = _BlendJob(cfg, frames_dir, fps, surf, depths, outlines, gains, sharp_w, d_ref)
     try:
         parts = _map(_accumulate, strides)
     finally:

@@ -587,6 +587,12 @@ properties:
         maximum: 0.1
         default: 0.006
         description: views weigh less within this distance of S_final's outline (fraction of the frame width)
+      outline_inset_mm:
+        type: number
+        minimum: 0
+        maximum: 15
+        default: 3.0
+        description: views whose ray misses S_final shrunk by this much take no weight (mm; 0 weighs them by S_final's own outline)
       onto_g_mm:
         type: number
         minimum: 0
