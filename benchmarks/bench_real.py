@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import BIN, parser, run_timed, write  # noqa: E402
+from common import BIN, commit, parser, run_timed, write  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 LIVIA = ROOT.parent / "shared" / "data" / "livia"
@@ -134,7 +134,8 @@ def main() -> None:
         return
     if args.from_run:
         results = args.from_run / "results"
-        timing = {"from_run": str(args.from_run.resolve())}
+        # the figures are the code's that made the run: name that checkout's commit
+        timing = {"from_run": str(args.from_run.resolve()), "commit": commit(args.from_run)}
     else:
         work = args.cache / "livia"
         timing = workflow(work, args.reuse)

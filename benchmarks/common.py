@@ -70,10 +70,11 @@ def reference_seconds() -> float:
     return round(time.perf_counter() - t0, 3)
 
 
-def commit() -> str | None:
-    """The checkout's commit, with `+changes` when tracked files differ from it (the
-    docs then show the figure as measured on uncommitted code); None outside git."""
-    root = Path(__file__).resolve().parents[1]
+def commit(root: Path | None = None) -> str | None:
+    """The commit of the checkout at `root` (default: this one), with `+changes`
+    when tracked files differ from it (the docs then show the figure as measured
+    on uncommitted code); None outside git."""
+    root = Path(__file__).resolve().parents[1] if root is None else root
     try:
         head = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True
