@@ -107,7 +107,8 @@ def write(out_dir: Path, stage: str, record: dict[str, Any]) -> Path:
     }
     path = out_dir / f"{stage}.json"
     path.write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
-    verdict = "PASS" if record.get("meets_target") else "MISS"
+    target = record.get("meets_target")
+    verdict = "NO TARGET" if target is None else "PASS" if target else "MISS"
     print(f"{stage}: {json.dumps({k: v for k, v in record.items() if k != 'machine'})}")
     print(f"{stage}: {verdict} -> {path}")
     return path
