@@ -100,6 +100,9 @@ def write(out_dir: Path, stage: str, record: dict[str, Any]) -> Path:
             "cpus": os.cpu_count(),
             "python": platform.python_version(),
             "reference_seconds": reference_seconds(),
+            # other work on the machine as the record is written: a timing taken
+            # beside another job reads slower than the code is
+            "load_avg_1min": round(os.getloadavg()[0], 2),
         },
         "commit": commit(),
         "date": time.strftime("%Y-%m-%d"),

@@ -107,6 +107,9 @@ def section(stage: str, record: dict[str, Any] | None) -> list[str]:
             f"reference job {machine['reference_seconds']} s"
             if "reference_seconds" in machine
             else "",
+            f"load average {machine['load_avg_1min']} when written"
+            if "load_avg_1min" in machine
+            else "",
         )
         if x
     )
@@ -139,7 +142,8 @@ def render(bench: Path, cohort_tables: Path | None = None) -> str:
         "targets are the issues'. Seconds are wall time; `peak_mb` is the largest",
         "resident memory of the command and its children. The same machine runs at",
         "different speeds on different days, so each record also times a fixed job in",
-        "plain Python (`reference job`): compare timings together with it.",
+        "plain Python (`reference job`) and the load average as it was written (other jobs",
+        "on the machine slow a timing down): compare timings together with them.",
         "",
     ]
     for stage in stages:

@@ -16,7 +16,7 @@ def test_the_page_shows_each_record_and_names_what_was_not_measured(tmp_path: Pa
     bench.mkdir()
     frames = {
         "stage": "frames",
-        "machine": {"cpus": 2, "python": "3.11.9"},
+        "machine": {"cpus": 2, "python": "3.11.9", "load_avg_1min": 2.31},
         "commit": "abc1234",
         "date": "2026-12-16",
         "seconds": 11.27,
@@ -64,6 +64,7 @@ def test_the_page_shows_each_record_and_names_what_was_not_measured(tmp_path: Pa
     page = out.read_text()
     frames_part = page[page.index("## frames") : page.index("## synth")]
     assert "at commit abc1234, on 2026-12-16, 2 CPUs" in frames_part
+    assert "load average 2.31 when written" in frames_part
     assert "**meets its target**" in frames_part
     assert "| `seconds` | 11.27 |" in frames_part and "| `n_frames` | 250 |" in frames_part
     assert "`meets_target`" not in page  # said in words, not as a row
