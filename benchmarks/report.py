@@ -113,7 +113,9 @@ def section(stage: str, record: dict[str, Any] | None) -> list[str]:
         )
         if x
     )
-    if record.get("meets_target") is None:
+    if "meets_target" not in record:
+        verdict = "no verdict against its target in the record"
+    elif record["meets_target"] is None:
         verdict = "a comparison, without a target"
     else:
         verdict = "meets its target" if record["meets_target"] else "misses its target"
