@@ -577,7 +577,7 @@ def edge_weight(
     inside = cv2.copyMakeBorder(inside, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
     dt = cv2.distanceTransform(inside, cv2.DIST_L2, 3)[1:-1, 1:-1]
     d = remap_points(dt, px * (w / width) - 0.5, cv2.INTER_LINEAR)[:, 0]
-    return np.clip(d / max(margin * w, 1e-9), floor, 1.0)
+    return np.clip(d / (margin * w), floor, 1.0)
 
 
 def view_weight(cos: np.ndarray, dist: np.ndarray, d_ref: float, edge: np.ndarray) -> np.ndarray:
@@ -713,7 +713,8 @@ def run(
     # Pass 1: gains, sharpness and the light, on a subsample and half-size frames.
     sub = np.arange(0, len(points), cfg.gain_texel_step)
     depths = [proj.depth(fp) for fp in fps]  # kept for pass 2
-    outlines = [proj.outline_depth(fp) for fp in fps]
+    # without an inset the outline is S_final's own: no second cast
+    outlines = depths if proj.inset_scene is None else [proj.outline_depth(fp) for fp in fps]
     T = max(1, min(cfg.threads, len(fps)))
     strides = [list(range(k, len(fps), T)) for k in range(T)]
     global _BLEND_JOB
@@ -743,7 +744,10 @@ def run(
     else:
         gains = np.ones((len(fps), 3))
         sub_colour = _blend(idx, rgb, w, len(sub))
-    seen_sub = np.bincount(idx, minlength=len(sub)) > 0
+    # seen with some weight: a view from outside the inset outline has none
+    seen_sub = np.bincount(idx, weights=w, minlength=len(sub)) > 0
+    if not seen_sub.any():
+        raise InputError(poses_json, "no frame sees S_final inside its outline")
     light = None
     if cfg.delight == "lambert":
         cos_all = np.concatenate([o[3] for o in obs])
