@@ -241,9 +241,10 @@ def cmd_mesh(args: argparse.Namespace) -> None:
 
 
 def cmd_silhouettes(args: argparse.Namespace) -> None:
-    from headfit.recon.silhouettes import run
+    from headfit.recon.silhouettes import run, sampled_frames
 
-    run(args.mesh, args.sfm, args.out_dir, threads=args.threads)
+    frames = sampled_frames(args.allpose) if args.allpose else None
+    run(args.mesh, args.sfm, args.out_dir, threads=args.threads, frames=frames)
 
 
 def cmd_import(args: argparse.Namespace) -> None:
@@ -550,10 +551,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_options(p, MeshConfig)
     p.set_defaults(func=cmd_mesh)
 
-    p = sub.add_parser("silhouettes", help="mask of G in every registered frame (PNG)")
+    p = sub.add_parser("silhouettes", help="mask of G in the sampled (or every registered) frame")
     _add_common(p)
     p.add_argument("--mesh", type=Path, required=True, help="mesh/G.ply")
     p.add_argument("--sfm", type=Path, required=True, help="the sfm/ folder")
+    p.add_argument(
+        "--allpose",
+        type=Path,
+        default=None,
+        help="fit/allpose.json: cast only its sampled frames (default: every registered frame)",
+    )
     p.add_argument("--out-dir", type=Path, required=True, help="the silhouettes/ folder")
     p.add_argument("--threads", type=int, default=1)
     p.set_defaults(func=cmd_silhouettes)

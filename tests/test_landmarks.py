@@ -150,7 +150,8 @@ def test_missed_frames_between_detections_are_tracked(video: Path, tmp_path: Pat
         return [] if next(calls) in miss else real(*a, **k)
 
     monkeypatch.setattr(landmarks, "detect_candidates", detect)
-    rec = json.loads(landmarks.run(video / "frames", tmp_path / "b.json").read_text())
+    every = landmarks.LandmarksConfig(scan_step=1)  # the detector's calls in frame order
+    rec = json.loads(landmarks.run(video / "frames", tmp_path / "b.json", every).read_text())
     i = next(iter(miss))
     got = rec["frames"][i]
     assert got["n_faces"] == 0 and got["face"]["tracked"] and got["frontal"]
@@ -164,13 +165,13 @@ def test_missed_frames_between_detections_are_tracked(video: Path, tmp_path: Pat
     assert got["file"] in rec["frontal"]
     # the same miss with tracking off, and a gap longer than track_gap: no face
     calls = iter(range(1000))
-    cfg = landmarks.LandmarksConfig(track_gap=0)
+    cfg = landmarks.LandmarksConfig(track_gap=0, scan_step=1)
     rec = json.loads(landmarks.run(video / "frames", tmp_path / "c.json", cfg).read_text())
     assert rec["frames"][i]["face"] is None
     j = runs[len(runs) // 2]
     miss = {j - 1, j, j + 1}
     calls = iter(range(1000))
-    cfg = landmarks.LandmarksConfig(track_gap=2)
+    cfg = landmarks.LandmarksConfig(track_gap=2, scan_step=1)
     rec = json.loads(landmarks.run(video / "frames", tmp_path / "d.json", cfg).read_text())
     assert all(rec["frames"][k]["face"] is None for k in miss)
 
@@ -204,17 +205,58 @@ def test_weak_detections_get_their_box_redrawn(video: Path, tmp_path: Path, monk
         return [{"box": bad, "score": 0.05, "points": np.round(pts, 2).tolist()}]
 
     monkeypatch.setattr(landmarks, "detect_candidates", detect)
-    rec = json.loads(landmarks.run(video / "frames", tmp_path / "b.json").read_text())
+    every = landmarks.LandmarksConfig(scan_step=1)  # the detector's calls in frame order
+    rec = json.loads(landmarks.run(video / "frames", tmp_path / "b.json", every).read_text())
     got = rec["frames"][i]["face"]
     assert got["refined"] and got["score"] == 0.05
     assert rms(got["points"]) < 0.06
     calls = iter(range(1000))
-    cfg = landmarks.LandmarksConfig(weak_score=0.0)
+    cfg = landmarks.LandmarksConfig(weak_score=0.0, scan_step=1)
     rec = json.loads(landmarks.run(video / "frames", tmp_path / "c.json", cfg).read_text())
     kept = rec["frames"][i]["face"]
     print(f"weak box: {rms(kept['points']):.3f} IOD, redrawn: {rms(got['points']):.3f}")
     assert "refined" not in kept
     assert rms(kept["points"]) > rms(got["points"]) + 0.02  # the redrawn box mattered
+
+
+def test_scan_skips_frames_far_from_any_face(video: Path, tmp_path: Path, monkeypatch):
+    """A video whose second half shows no face (the back of an orbit): the scan reads
+    every 4th frame there and nothing between, and the faces it keeps are those of a
+    run that reads every frame."""
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    shot = sorted((video / "frames").glob("*.jpg"))
+    for k, f in enumerate(shot):  # 12 frames with the face, then 12 of an empty room
+        (folder / f"{k:04d}.jpg").write_bytes(f.read_bytes())
+    room = np.full_like(cv2.imread(str(shot[0])), 90)
+    for k in range(12, 24):
+        cv2.imwrite(str(folder / f"{k:04d}.jpg"), room)
+    every = json.loads(
+        landmarks.run(folder, tmp_path / "a.json", landmarks.LandmarksConfig(scan_step=1))
+        .read_text()
+    )
+    calls = []
+    real = landmarks.detect_candidates
+    monkeypatch.setattr(
+        landmarks, "detect_candidates", lambda *a, **k: calls.append(1) or real(*a, **k)
+    )
+    scan = json.loads(landmarks.run(folder, tmp_path / "b.json").read_text())  # step 4
+    unread = [r["index"] for r in scan["frames"] if not r["detected"]]
+    assert unread == [13, 14, 15, 17, 18, 19, 21, 22]
+    assert len(calls) == 24 - len(unread)
+    assert [r["face"] for r in scan["frames"]] == [r["face"] for r in every["frames"]]
+    assert scan["frontal"] == every["frontal"]
+
+
+def test_scan_order_and_neighbours():
+    assert landmarks.scan_order(10, 4) == [0, 4, 8, 9]
+    assert landmarks.scan_order(9, 4) == [0, 4, 8]
+    assert landmarks.scan_order(5, 1) == [0, 1, 2, 3, 4]
+    face = [False] * 10
+    face[4] = True
+    assert landmarks.scan_neighbours(face, [0, 4, 8, 9], 4) == [1, 2, 3, 5, 6, 7]
+    face[4], face[9] = False, True
+    assert landmarks.scan_neighbours(face, [0, 4, 8, 9], 4) == [6, 7]
 
 
 def test_gap_boxes_interpolate_only_between_detections():

@@ -150,7 +150,10 @@ def test_synth_rows_run_through_every_stage(synth_chain: Path):
     assert sfm["registered_fraction"] >= 0.9 and "truth" in sfm
     assert (out / "dense/mesh_raw.ply").is_file() and (out / "mesh/G.ply").is_file()
     assert "truth" in json.loads((out / "mesh/summary.json").read_text())
-    assert len(list((out / "silhouettes").glob("*.png"))) == sfm["registered"]
+    # masks only for the frames stage 2 fits: the all-pose sample
+    sampled = {s["file"] for s in json.loads((out / "fit/allpose.json").read_text())["sampled"]}
+    pngs = {p.stem for p in (out / "silhouettes").glob("*.png")}
+    assert pngs == {Path(n).stem for n in sampled} and 0 < len(pngs) <= sfm["registered"]
     assert "registered" in (out / "logs/sfm.log").read_text()  # COLMAP's log goes there
     lm = json.loads((workdir / "results/syn1/s1/landmarks.json").read_text())
     assert len(lm["frames"]) == 30 and len(lm["frontal"]) >= 20

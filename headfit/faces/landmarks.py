@@ -55,6 +55,11 @@ class LandmarksConfig:
     # Frames the detector misses between two of the subject's detections at most
     # this many frames apart get the predictor on the interpolated box (0: off).
     track_gap: int = 3
+    # Videos: the detector first runs on every `scan_step`-th frame, then on every
+    # frame within `scan_step` of one where it found a face; frames between two scanned
+    # frames without a face (the back and top of the orbit) are never read. 1: every
+    # frame. Photo sets are always detected in every photo.
+    scan_step: int = 4
     # A detection scored below `weak_score`, of a face within `refine_max_yaw` degrees
     # of frontal, gets its box redrawn twice around its own points (as the detector
     # draws boxes on this video's strong detections) and the predictor run again:
@@ -87,6 +92,8 @@ class LandmarksConfig:
             raise ConfigError("landmarks.min_frontal and min_frontal_photos must be at least 1")
         if not 0 <= self.track_gap <= 30:
             raise ConfigError("landmarks.track_gap must be in [0, 30]")
+        if not 1 <= self.scan_step <= 30:
+            raise ConfigError("landmarks.scan_step must be in [1, 30]")
 
 
 def _detector(kind: str):
@@ -395,6 +402,26 @@ def pnp_yaw(
     return yaw, rms
 
 
+def scan_order(n: int, step: int) -> list[int]:
+    """The frames the detector reads first: every `step`-th and the last."""
+    first = list(range(0, n, step))
+    if n and first[-1] != n - 1:
+        first.append(n - 1)
+    return first
+
+
+def scan_neighbours(has_face: list[bool], scanned: list[int], step: int) -> list[int]:
+    """Frames not yet read that lie within `step` of a scanned frame with a face: the
+    run of faces around it is then read in full up to the next scanned frame on
+    either side."""
+    done = set(scanned)
+    out = set()
+    for i in scanned:
+        if has_face[i]:
+            out.update(j for j in range(i - step + 1, i + step) if 0 <= j < len(has_face))
+    return sorted(out - done)
+
+
 def run(
     frames_dir: Path | str,
     out_path: Path | str,
@@ -426,28 +453,39 @@ def run(
         log.info("landmarks: %d frames' detections from an earlier run", len(cache))
     detector = _detector(cfg.detector)
     predictor = OnnxLandmarks(cfg) if cfg.backend == "onnx" else shape_predictor()
-    candidates: list[list[dict[str, Any]]] = []
-    sizes: list[tuple[int, int]] = []
-    progress = Progress("landmarks: frames", len(files))
+    candidates: list[list[dict[str, Any]]] = [[] for _ in files]
+    sizes: list[tuple[int, int] | None] = [None] * len(files)
+    step = cfg.scan_step if video else 1
     with cache_path.open("a") as fh:
         if cache_path.stat().st_size == 0:
             fh.write(json.dumps({"config": _cache_key(cfg)}) + "\n")
-        for f in files:
+
+        def detect(i: int, progress: Progress) -> None:
+            f = files[i]
             progress.step()
             img = cv2.imread(str(f), cv2.IMREAD_COLOR)
             if img is None:
                 raise InputError(f, "not a readable frame")
-            sizes.append((img.shape[1], img.shape[0]))
+            sizes[i] = (img.shape[1], img.shape[0])
             key = f"{f.name}:{f.stat().st_size}"
             if key in cache:
-                candidates.append(cache[key])
-                continue
-            cands = detect_candidates(
+                candidates[i] = cache[key]
+                return
+            candidates[i] = detect_candidates(
                 cv2.cvtColor(img, cv2.COLOR_BGR2RGB), cfg, detector, predictor
             )
-            candidates.append(cands)
-            fh.write(json.dumps({"key": key, "candidates": cands}) + "\n")
+            fh.write(json.dumps({"key": key, "candidates": candidates[i]}) + "\n")
             fh.flush()
+
+        scanned = scan_order(len(files), step)
+        progress = Progress("landmarks: frames" if step == 1 else "landmarks: scan", len(scanned))
+        for i in scanned:
+            detect(i, progress)
+        near = scan_neighbours([bool(c) for c in candidates], scanned, step)
+        progress = Progress("landmarks: frames near faces", len(near))
+        for i in near:
+            detect(i, progress)
+    read = [s is not None for s in sizes]
     choice = choose_subject(candidates, cfg.jump_weight, video)
     model_lm = load_model("open").landmarks()
     tracked = {}
@@ -463,6 +501,7 @@ def run(
 
     for i, box in gaps.items():
         rgb = cv2.cvtColor(cv2.imread(str(files[i]), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        sizes[i] = (rgb.shape[1], rgb.shape[0])
         box, pts = redraw(rgb, predict_in_box(rgb, box, predictor))
         tracked[i] = {"box": box, "score": None, "points": np.round(pts, 2).tolist()}
     refined = {}
@@ -483,6 +522,7 @@ def run(
             "file": f.name,
             "index": i,
             "n_faces": len(cands),
+            "detected": read[i],  # False: skipped by the scan, no face near it
             "face": None,
             "frontal": False,
             # every face found, for the check against the reconstruction
@@ -533,10 +573,11 @@ def run(
         },
     )
     log.info(
-        "%s: faces in %d of %d frames, %d frontal (%d fit, %d withheld) in %.1f s",
+        "%s: faces in %d of %d frames (%d read), %d frontal (%d fit, %d withheld) in %.1f s",
         name,
         with_face,
         len(files),
+        sum(read),
         len(frontal),
         len(fit),
         len(withheld),
@@ -567,6 +608,7 @@ def _cache_key(cfg: LandmarksConfig) -> dict[str, Any]:
         "max_pnp_error",
         "jump_weight",
         "track_gap",
+        "scan_step",
         "weak_score",
         "refine_max_yaw",
     ):

@@ -1,4 +1,5 @@
-"""Silhouettes: the mask of G in every registered frame, at full frame resolution.
+"""Silhouettes: the mask of G at full frame resolution, in the frames stage 2 fits
+(the all-pose sample, about 24 frames) or, without a sample, in every registered frame.
 
 Ray casting with Open3D (no OpenGL). Casting every pixel of a 1080p frame is
 2 million rays; instead the mask is cast at half resolution, upsampled, and only
@@ -16,8 +17,8 @@ from typing import Any
 
 import cv2
 
-from headfit.core.atomic import atomic_dir, write_json
-from headfit.core.errors import HeadfitError
+from headfit.core.atomic import atomic_dir, read_json, write_json
+from headfit.core.errors import HeadfitError, InputError
 from headfit.core.log import Progress, get_logger
 from headfit.core.meshio import read_mesh
 from headfit.core.render import make_scene, silhouette
@@ -25,8 +26,24 @@ from headfit.core.render import make_scene, silhouette
 log = get_logger()
 
 
-def run(mesh_path: Path | str, sfm_dir: Path | str, out_dir: Path | str, threads: int = 1) -> dict:
-    """Write `silhouettes/NNNN.png` for every registered frame, and a summary."""
+def sampled_frames(allpose_json: Path | str) -> list[str]:
+    """The frames of the all-pose sample (`fit/allpose.json`), the only ones stage 2
+    reads a silhouette of."""
+    rec = read_json(allpose_json)
+    if "sampled" not in rec:
+        raise InputError(allpose_json, "all-pose sample: no 'sampled' frames")
+    return [s["file"] for s in rec["sampled"]]
+
+
+def run(
+    mesh_path: Path | str,
+    sfm_dir: Path | str,
+    out_dir: Path | str,
+    threads: int = 1,
+    frames: list[str] | None = None,
+) -> dict:
+    """Write `silhouettes/NNNN.png` for each of `frames` that SfM registered (every
+    registered frame when `frames` is None), and a summary."""
     from headfit.core.cameras import load_model
 
     out_dir = Path(out_dir)
@@ -36,6 +53,11 @@ def run(mesh_path: Path | str, sfm_dir: Path | str, out_dir: Path | str, threads
     t0 = time.perf_counter()
     coverage: dict[str, Any] = {}
     images = [im for im in sorted(rec.images.values(), key=lambda i: i.name) if im.has_pose]
+    if frames is not None:
+        wanted = set(frames)
+        images = [im for im in images if im.name in wanted]
+        if not images:
+            raise HeadfitError(f"{sfm_dir}: none of the {len(wanted)} sampled frames is registered")
     progress = Progress("silhouettes", len(images))
     with atomic_dir(out_dir) as tmp:
         for im in images:
@@ -51,6 +73,7 @@ def run(mesh_path: Path | str, sfm_dir: Path | str, out_dir: Path | str, threads
             {
                 "frames": coverage,
                 "mesh": str(mesh_path),
+                "sampled_only": frames is not None,
                 "seconds": round(time.perf_counter() - t0, 2),
             },
         )

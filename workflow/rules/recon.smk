@@ -109,10 +109,11 @@ rule mesh:
 
 
 rule silhouettes:
-    """The mask of G in every registered frame."""
+    """The mask of G in the frames stage 2 fits (the all-pose sample)."""
     input:
         G=f"{RESULTS}/{{subject}}/{{video}}/mesh/G.ply",
         sfm=f"{RESULTS}/{{subject}}/{{video}}/sfm/summary.json",
+        allpose=f"{RESULTS}/{{subject}}/{{video}}/fit/allpose.json",
     output:
         directory(f"{RESULTS}/{{subject}}/{{video}}/silhouettes"),
     log:
@@ -130,5 +131,5 @@ rule silhouettes:
     message:
         "silhouettes: {wildcards.subject}/{wildcards.video}"
     shell:
-        "headfit silhouettes --mesh {input.G:q} --sfm {params.sfm_dir:q} --out-dir {output:q}"
-        " --threads {threads} > {log:q} 2>&1"
+        "headfit silhouettes --mesh {input.G:q} --sfm {params.sfm_dir:q} --allpose {input.allpose:q}"
+        " --out-dir {output:q} --threads {threads} > {log:q} 2>&1"

@@ -81,6 +81,12 @@ properties:
         maximum: 30
         default: 3
         description: frames the detector misses between two detections at most this far apart get the predictor on the interpolated box (0 off)
+      scan_step:
+        type: integer
+        minimum: 1
+        maximum: 30
+        default: 4
+        description: videos are detected on every scan_step-th frame first, then on every frame within scan_step of a face; frames between two scanned frames without a face are not read (1 every frame; photo sets are always read in full)
       weak_score:
         type: number
         default: 0.35
