@@ -26,6 +26,9 @@ from headfit.core.log import get_logger
 
 log = get_logger()
 
+# Frame-to-frame ICP, coarse to fine: (voxel of the clouds, correspondence distance), m
+ICP_LEVELS = ((0.009, 0.03), (0.005, 0.01), (0.003, 0.004))
+
 
 @dataclass
 class LidarSurface:
@@ -60,9 +63,17 @@ def lidar_surface(
         v, u = np.nonzero((d > 0) & (d < depth_max_m))
         z = d[v, u].astype(np.float64)
         p = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], axis=1)
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p)).voxel_down_sample(0.003)
-        pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.01, max_nn=30))
-        return pc
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
+        # one cloud per ICP level, coarse first: the coarse levels only need to bring
+        # the fine one within its reach, on a fraction of the points
+        levels = []
+        for voxel, _ in ICP_LEVELS:
+            c = pc.voxel_down_sample(voxel)
+            c.estimate_normals(
+                o3d.geometry.KDTreeSearchParamHybrid(radius=max(0.01, 3 * voxel), max_nn=30)
+            )
+            levels.append(c)
+        return levels
 
     # Frame-to-frame point-to-plane ICP, coarse to fine, started from the previous
     # step's motion (a capture moves smoothly): on the synthetic arc it drifts 4 mm
@@ -99,11 +110,11 @@ def _track(rec, cloud, depth_max_m: float, path) -> list[np.ndarray]:
     estimate = o3d.pipelines.registration.TransformationEstimationPointToPlane()
     for i in range(1, len(rec.depth_m)):
         cur = cloud(i)
-        if len(cur.points) < 500 or len(prev.points) < 500:
+        if len(cur[-1].points) < 500 or len(prev[-1].points) < 500:
             raise HeadfitError(f"{path}: frame {i} has too few depth points within {depth_max_m} m")
         T = delta
-        for dist in (0.03, 0.01, 0.004):
-            res = o3d.pipelines.registration.registration_icp(prev, cur, dist, T, estimate)
+        for (_, dist), a, b in zip(ICP_LEVELS, prev, cur, strict=True):
+            res = o3d.pipelines.registration.registration_icp(a, b, dist, T, estimate)
             T = res.transformation
         if res.fitness < 0.3:
             raise HeadfitError(f"{path}: ICP lost track at frame {i} (overlap {res.fitness:.2f})")
