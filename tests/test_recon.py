@@ -134,6 +134,47 @@ def test_sfm_registers_the_frames_between_keyframes_by_tracking(tmp_path):
     db = pycolmap.Database.open(str(out / "sfm" / "database.db"))
     assert db.num_images() == 20
     db.close()
+    # the tracked poses do not depend on the thread count: the frames between the
+    # keyframes again (under new names), on one thread and on three
+    from headfit.recon.sfm_track import TrackConfig, register_between
+
+    again = tmp_path / "again"
+    again.mkdir()
+    order = sorted(p.name for p in (out / "frames").glob("*.jpg"))
+    keys = order[::2]
+    names = [n if n in keys else "x" + n for n in order]
+    for n, new in zip(order, names, strict=True):
+        (again / new).symlink_to(out / "frames" / n)
+    poses = []
+    for threads in (1, 3):
+        model = cameras.load_model(out / "sfm")
+        got = register_between(model, again, names, keys, TrackConfig(work_max_side=640), threads)
+        assert got == {"tracked": 20, "not_tracked": []}
+        poses.append(
+            {
+                im.name: im.cam_from_world().matrix()
+                for im in model.images.values()
+                if im.name.startswith("x")
+            }
+        )
+    assert poses[0].keys() == poses[1].keys() and len(poses[0]) == 20
+    assert all(np.array_equal(poses[0][n], poses[1][n]) for n in poses[0])
+    stored = rec.find_image_with_name("0001.jpg").cam_from_world().matrix()
+    assert np.allclose(poses[0]["x0001.jpg"], stored, atol=1e-9)
+
+
+def test_tracking_spreads_its_points_over_the_frame():
+    from headfit.recon.sfm_track import _spread
+
+    rng = np.random.default_rng(0)
+    # 2000 points crowded in one corner, 100 spread over the rest of the frame
+    xy = np.r_[rng.uniform(0, 100, (2000, 2)), rng.uniform(0, 1000, (100, 2))]
+    keep = _spread(xy, 300, seed=5)
+    assert len(keep) == 300 and len(set(keep.tolist())) == 300
+    assert np.array_equal(keep, _spread(xy, 300, seed=5))  # seeded
+    # a uniform subset would keep about 14 of the 100; the grid keeps most of them
+    assert (keep >= 2000).sum() >= 50
+    assert np.array_equal(_spread(xy[:200], 300, seed=5), np.arange(200))
 
 
 def test_tracking_names_an_unreadable_frame(tmp_path):

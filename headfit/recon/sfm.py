@@ -542,6 +542,7 @@ def run(
                     # every frame has a keyframe within half a step; look a step away
                     max_keyframe_gap=max(4, math.ceil(len(names) / len(keys))),
                 ),
+                threads=cfg.threads,
             )
             timings["tracking_s"] = round(time.perf_counter() - t0, 2)
             log.info(

@@ -39,6 +39,9 @@ class TrackConfig:
     max_error_px: float = 4.0  # PnP RANSAC inlier threshold (px, frame size)
     min_inliers: int = 40
     min_inlier_ratio: float = 0.5
+    # Tracked points per keyframe, spread over the frame: PnP needs a few hundred,
+    # and tracking cost grows with their number (a keyframe holds about 1800).
+    max_points: int = 600
     seed: int = 0
 
 
@@ -99,29 +102,54 @@ def _track(
     return q.astype(np.float64), ok
 
 
-def register_between(
-    rec, frames_dir: Path, names: list[str], keyframes: list[str], cfg: TrackConfig
-) -> dict[str, Any]:
-    """Add the frames of `names` that are not keyframes to the model `rec` (in
-    place); returns counts of what was registered and what was not."""
+def _spread(xy: np.ndarray, n: int, seed: int) -> np.ndarray:
+    """Indices of at most `n` of the points `xy`, spread over the frame: one per cell
+    of a grid first (cells in a seeded random order), then the rest at random."""
+    if len(xy) <= n:
+        return np.arange(len(xy))
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(len(xy))
+    side = max(1, int(np.sqrt(n)))
+    span = np.ptp(xy, axis=0) + 1e-9
+    cell = np.floor((xy[order] - xy.min(axis=0)) / span * (side - 1e-9)).astype(np.int64)
+    key = cell[:, 0] * side + cell[:, 1]
+    _, first = np.unique(key, return_index=True)
+    first = np.sort(first)
+    rest = np.setdiff1d(np.arange(len(order)), first, assume_unique=True)
+    pick = np.concatenate([first, rest])[:n]
+    return np.sort(order[pick])
+
+
+@dataclass
+class _Solved:
+    name: str
+    xy: np.ndarray  # (N, 2) frame px, the PnP inliers
+    ids: np.ndarray  # (N,) their 3D points
+    pose: Any  # pycolmap.Rigid3d cam_from_world
+    camera_id: int
+
+
+def _solve_chunk(
+    rec,
+    frames_dir: Path,
+    names: list[str],
+    todo: list[int],
+    key_pos: list[int],
+    registered: dict[str, Any],
+    cfg: TrackConfig,
+) -> list[_Solved | str]:
+    """Poses of the frames `todo` (indices into `names`, in order), each a `_Solved`
+    or, where it fails, the frame's name. Reads `rec` only."""
     import pycolmap
 
     frames = _Frames(frames_dir, cfg.work_max_side)
-    registered = {im.name: im for im in rec.images.values() if im.has_pose}
-    is_key = set(keyframes)
-    pos = {n: i for i, n in enumerate(names)}
-    key_pos = sorted(pos[k] for k in keyframes if k in registered)
-    if not key_pos:
-        return {"tracked": 0, "not_tracked": []}
-    next_id = max(rec.images) + 1
     est = pycolmap.AbsolutePoseEstimationOptions()
     est.ransac.max_error = cfg.max_error_px
     est.ransac.random_seed = cfg.seed
     obs_cache: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-    tracked, failed = 0, []
-    for i, name in enumerate(names):
-        if name in is_key:
-            continue
+    out: list[_Solved | str] = []
+    for i in todo:
+        name = names[i]
         near = sorted(
             (k for k in key_pos if abs(k - i) <= cfg.max_keyframe_gap),
             key=lambda k: (abs(k - i), k),
@@ -132,7 +160,10 @@ def register_between(
         for k in near:
             kname = names[k]
             if kname not in obs_cache:
-                obs_cache[kname] = _observations(rec, registered[kname])
+                xy, ids, xyz = _observations(rec, registered[kname])
+                # the same subset whichever frame asks first: seeded by the keyframe
+                keep = _spread(xy, cfg.max_points, cfg.seed * 100003 + k)
+                obs_cache[kname] = (xy[keep], ids[keep], xyz[keep])
                 if len(obs_cache) > 6:
                     obs_cache.pop(next(iter(obs_cache)))
             xy, ids, xyz = obs_cache[kname]
@@ -152,11 +183,11 @@ def register_between(
         camera = rec.cameras[camera_id] if near else None
         size = (round(grey.shape[1] / sx), round(grey.shape[0] / sy))
         if camera is None or (camera.width, camera.height) != size:
-            failed.append(name)
+            out.append(name)
             log.info("tracking: %s: no registered keyframe of its size nearby", name)
             continue
         if n < cfg.min_inliers:
-            failed.append(name)
+            out.append(name)
             log.info("tracking: %s: %d points tracked from keyframes %s", name, n, near)
             continue
         xy = np.concatenate(xy_all)
@@ -165,12 +196,60 @@ def register_between(
         ans = pycolmap.estimate_and_refine_absolute_pose(xy, xyz, camera, est)
         inl = np.asarray(ans["inlier_mask"], bool) if ans else np.zeros(len(xy), bool)
         if inl.sum() < max(cfg.min_inliers, cfg.min_inlier_ratio * len(xy)):
-            failed.append(name)
+            out.append(name)
             log.info("tracking: %s: PnP kept %d of %d points", name, int(inl.sum()), len(xy))
             continue
-        image = pycolmap.Image(name=name, keypoints=xy[inl], camera_id=camera_id, image_id=next_id)
-        rec.add_image_with_trivial_frame(image, ans["cam_from_world"])
-        for j, pid in enumerate(ids[inl]):
+        out.append(_Solved(name, xy[inl], ids[inl], ans["cam_from_world"], camera_id))
+    return out
+
+
+def register_between(
+    rec,
+    frames_dir: Path,
+    names: list[str],
+    keyframes: list[str],
+    cfg: TrackConfig,
+    threads: int = 1,
+) -> dict[str, Any]:
+    """Add the frames of `names` that are not keyframes to the model `rec` (in
+    place); returns counts of what was registered and what was not.
+
+    The frames are solved in `threads` contiguous runs at once (each frame's pose
+    depends only on the keyframes), then joined to the model in name order, so
+    the model is the same for any number of threads."""
+    import pycolmap
+
+    registered = {im.name: im for im in rec.images.values() if im.has_pose}
+    is_key = set(keyframes)
+    pos = {n: i for i, n in enumerate(names)}
+    key_pos = sorted(pos[k] for k in keyframes if k in registered)
+    if not key_pos:
+        return {"tracked": 0, "not_tracked": []}
+    todo = [i for i, n in enumerate(names) if n not in is_key]
+    chunks = [c.tolist() for c in np.array_split(np.array(todo, int), max(1, threads)) if len(c)]
+    if len(chunks) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=len(chunks)) as pool:
+            parts = list(
+                pool.map(
+                    lambda c: _solve_chunk(rec, frames_dir, names, c, key_pos, registered, cfg),
+                    chunks,
+                )
+            )
+    else:
+        parts = [_solve_chunk(rec, frames_dir, names, todo, key_pos, registered, cfg)]
+    next_id = max(rec.images) + 1
+    tracked, failed = 0, []
+    for res in (r for part in parts for r in part):
+        if isinstance(res, str):
+            failed.append(res)
+            continue
+        image = pycolmap.Image(
+            name=res.name, keypoints=res.xy, camera_id=res.camera_id, image_id=next_id
+        )
+        rec.add_image_with_trivial_frame(image, res.pose)
+        for j, pid in enumerate(res.ids):
             rec.add_observation(int(pid), pycolmap.TrackElement(next_id, j))
         next_id += 1
         tracked += 1
