@@ -343,17 +343,20 @@ def backproject(depth: np.ndarray, view: View) -> np.ndarray:
 def consistency_filter(
     depths: dict[int, np.ndarray], views: list[View], roi: Roi, cfg: DenseConfig
 ) -> dict[int, np.ndarray]:
-    """Keep a depth only where `min_consistent` other maps see the same surface."""
+    """Keep a depth only where `min_consistent` other maps see the same surface.
+    Each map is checked on its own (on `cfg.threads` threads): the result does not
+    depend on the thread count."""
     refs = sorted(depths)
-    out = {}
     d_dirs = {
         r: (views[r].centre - roi.centre) / np.linalg.norm(views[r].centre - roi.centre)
         for r in refs
     }
-    for r in refs:
+
+    def check(r: int) -> np.ndarray:
         d = depths[r]
-        pts = backproject(d, views[r]).reshape(-1, 3)
         has = d.ravel() > 0
+        pts = backproject(d, views[r]).reshape(-1, 3)[has]
+        idx = np.flatnonzero(has)
         count = np.zeros(has.shape, np.int32)
         for o in refs:
             if o == r:
@@ -361,17 +364,18 @@ def consistency_filter(
             ang = np.degrees(np.arccos(np.clip(d_dirs[r] @ d_dirs[o], -1, 1)))
             if ang > 2 * cfg.max_angle_deg:
                 continue
-            uv, z, inside = project(pts[has], views[o])
+            uv, z, inside = project(pts, views[o])
             ui = np.floor(np.where(inside, uv[:, 0], 0)).astype(np.int64)
             vi = np.floor(np.where(inside, uv[:, 1], 0)).astype(np.int64)
             zo = np.zeros_like(z)
             zo[inside] = depths[o][vi[inside], ui[inside]]
             ok = inside & (zo > 0) & (np.abs(zo - z) <= cfg.consistency_rel * z)
-            idx = np.flatnonzero(has)
             count[idx[ok]] += 1
         keep = (count >= cfg.min_consistent).reshape(d.shape)
-        out[r] = np.where(keep, d, 0).astype(np.float32)
-    return out
+        return np.where(keep, d, 0).astype(np.float32)
+
+    with ThreadPoolExecutor(max_workers=max(1, cfg.threads)) as pool:
+        return dict(zip(refs, pool.map(check, refs), strict=True))
 
 
 def fuse_tsdf(
