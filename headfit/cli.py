@@ -260,8 +260,6 @@ def cmd_import(args: argparse.Namespace) -> None:
 
 
 def _fit_config(args: argparse.Namespace):
-    from headfit.fit.stages import FitConfig
-
     return _options(FitConfig, args)
 
 
@@ -425,10 +423,21 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log", type=Path, default=None, help="also log to this file")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The CLI. With `only`, the config options of that command alone: each stage's
+    config lives beside its code, whose imports (SciPy, pycolmap, Open3D) would
+    otherwise cost every command a few seconds."""
+    import importlib
+
     parser = argparse.ArgumentParser(
         prog="headfit", description="Full-head morphable model fitting from one video."
     )
+
+    def options(p: argparse.ArgumentParser, ref: str) -> None:
+        if only is None or p.prog.split()[-1] == only:
+            module, cls = ref.split(":")
+            _add_options(p, getattr(importlib.import_module(module), cls))
+
     parser.add_argument("--version", action="version", version=f"headfit {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -449,9 +458,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=Path, required=True, help="the frames/ folder")
     p.add_argument("--out", type=Path, required=True, help="landmarks.json")
     p.add_argument("--video", default="", help="name used in messages (subject/video)")
-    from headfit.faces.landmarks import LandmarksConfig
-
-    _add_options(p, LandmarksConfig)
+    options(p, "headfit.faces.landmarks:LandmarksConfig")
     p.set_defaults(func=cmd_landmarks)
 
     p = sub.add_parser(
@@ -518,10 +525,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lesion", type=float, default=0.0, help="radius (mm) of a crown lesion")
     p.set_defaults(func=cmd_synth)
 
-    from headfit.recon.dense import DenseConfig
-    from headfit.recon.mesh import MeshConfig
-    from headfit.recon.sfm import SfmConfig
-
     p = sub.add_parser("sfm", help="structure from motion (resumable): sfm/model, summary.json")
     _add_common(p)
     p.add_argument("--frames", type=Path, required=True, help="the frames/ folder")
@@ -529,7 +532,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--video", default="", help="name used in messages (subject/video)")
     p.add_argument("--ground-truth", default="", help="synthetic truth folder: pose errors")
     p.add_argument("--stop-after", choices=["", "features", "matches"], default="")
-    _add_options(p, SfmConfig)
+    options(p, "headfit.recon.sfm:SfmConfig")
     p.set_defaults(func=cmd_sfm)
 
     p = sub.add_parser("dense", help="depth maps (resumable), fused.ply, mesh_raw.ply")
@@ -538,7 +541,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sfm", type=Path, required=True, help="the sfm/ folder")
     p.add_argument("--out-dir", type=Path, required=True, help="the dense/ folder")
     p.add_argument("--ground-truth", default="", help="synthetic truth folder: mesh errors")
-    _add_options(p, DenseConfig)
+    options(p, "headfit.recon.dense:DenseConfig")
     p.set_defaults(func=cmd_dense)
 
     p = sub.add_parser("mesh", help="filter mesh_raw.ply into G (pymeshlab)")
@@ -548,7 +551,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sfm", type=Path, default=None, help="the sfm/ folder (for --ground-truth)")
     p.add_argument("--frames-meta", type=Path, default=None, help="frames.json (ground truth)")
     p.add_argument("--ground-truth", default="", help="synthetic truth folder: G's errors")
-    _add_options(p, MeshConfig)
+    options(p, "headfit.recon.mesh:MeshConfig")
     p.set_defaults(func=cmd_mesh)
 
     p = sub.add_parser("silhouettes", help="mask of G in the sampled (or every registered) frame")
@@ -574,15 +577,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ground-truth", default="")
     p.set_defaults(func=cmd_import)
 
-    from headfit.fit.stages import FitConfig
-
     def fit_parser(name: str, help_: str) -> argparse.ArgumentParser:
         q = sub.add_parser(name, help=help_)
         _add_common(q)
         q.add_argument("--sfm", type=Path, required=True, help="the sfm/ folder")
         q.add_argument("--video", default="", help="name used in messages (subject/video)")
         q.add_argument("--threads", type=int, default=1)
-        _add_options(q, FitConfig)
+        options(q, "headfit.fit.stages:FitConfig")
         return q
 
     p = fit_parser("stage1", "fit on the frontal landmarks: fit/stage1.json, S_front.ply")
@@ -617,9 +618,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=1)
     p.set_defaults(func=cmd_overlays)
 
-    from headfit.texture.compare import CompareConfig
-    from headfit.texture.texture import TextureConfig
-
     p = sub.add_parser("texture", help="the video's colour on S_final: texture/ (OBJ, maps)")
     _add_common(p)
     p.add_argument("--mesh", type=Path, required=True, help="fit/S_final.ply (model space)")
@@ -629,7 +627,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--g-mesh", type=Path, help="mesh/G.ply: colours where G crosses each texel's normal"
     )
-    _add_options(p, TextureConfig)
+    options(p, "headfit.texture.texture:TextureConfig")
     p.set_defaults(func=cmd_texture)
 
     p = sub.add_parser("texture-truth", help="a texture against a synthetic true albedo")
@@ -662,7 +660,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="its eval/metrics.json (registration residual)",
     )
     p.add_argument("--out-dir", type=Path, required=True)
-    _add_options(p, CompareConfig)
+    options(p, "headfit.texture.compare:CompareConfig")
     p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("evaluate", help="the paper's metrics for one video: eval/metrics.json")
@@ -681,15 +679,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--video", default="")
     p.set_defaults(func=cmd_evaluate)
 
-    from headfit.evaluate.qc import QcConfig
-
     p = sub.add_parser("qc", help="a verdict for one video (ok, check, failed): qc.json")
     _add_common(p)
     p.add_argument("--video-dir", type=Path, required=True, help="results/SUBJECT/VIDEO")
     p.add_argument("--out", type=Path, required=True, help="qc.json")
     p.add_argument("--model", default="open")
     p.add_argument("--video", default="")
-    _add_options(p, QcConfig)
+    options(p, "headfit.evaluate.qc:QcConfig")
     p.set_defaults(func=cmd_qc)
 
     p = sub.add_parser("page", help="one video's report page (verdict, figures, 3D view)")
@@ -746,7 +742,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(only=command)
     args = parser.parse_args(argv)
     configure(args.verbose, args.log)
     func: Callable[[argparse.Namespace], object] = args.func

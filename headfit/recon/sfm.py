@@ -497,7 +497,7 @@ def run(
             "keyframes: %d of %d frames (every %d-th)",
             len(keys),
             len(names),
-            len(names) // len(keys),
+            math.ceil(len(names) / cfg.max_keyframes),
         )
     t0 = time.perf_counter()
     n_new = extract(db_path, frames_dir, keys, meta, cfg)
