@@ -260,6 +260,8 @@ def cmd_import(args: argparse.Namespace) -> None:
 
 
 def _fit_config(args: argparse.Namespace):
+    from headfit.fit.stages import FitConfig
+
     return _options(FitConfig, args)
 
 
