@@ -82,7 +82,8 @@ def s_final_mesh(fit_dir: Path, texture_dir: Path | None, texture_max_side: int 
 
 def g_in_model_space(g_path: Path, stage2: dict[str, Any], head, g_max_faces: int):
     """G mapped into model space (mm) by stage 2's T, cut to within 1.6 head radii
-    of S_final's centre and simplified (quadric decimation) to `g_max_faces`."""
+    of S_final's centre and simplified (vertex clustering, then quadric decimation) to
+    `g_max_faces`."""
     import open3d as o3d
     import trimesh
 
@@ -101,6 +102,11 @@ def g_in_model_space(g_path: Path, stage2: dict[str, Any], head, g_max_faces: in
         o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(gf[keep])
     )
     m.remove_unreferenced_vertices()
+    if len(m.triangles) > 4 * g_max_faces:
+        # vertex clustering to about twice the target first (a cell of the side that
+        # leaves ~2 faces per cell area), then quadric decimation: the same viewer
+        # mesh in a fraction of the time quadric decimation takes on all of G
+        m = m.simplify_vertex_clustering(float(np.sqrt(m.get_surface_area() / g_max_faces)))
     if len(m.triangles) > g_max_faces:
         m = m.simplify_quadric_decimation(g_max_faces)
     m.compute_vertex_normals()
