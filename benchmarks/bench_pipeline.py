@@ -1,6 +1,8 @@
 """The whole workflow on one synthetic video (250 frames at 1080p, the benchmark
 config), as `snakemake --cores 2` runs it: per-stage wall time and peak memory from
-the rules' `benchmark:` files, and the total against the target of 5 minutes.
+the rules' `benchmark:` files, the total against [speed]'s target (3 minutes, 2 GB),
+and the accuracy figures a faster pipeline must hold (S_final's scalp error to the
+true surface, G's error and completeness, the cameras' error against the truth).
 
 The synthetic video itself is rendered once and cached (it is the input, not part
 of processing a capture); every rule from `frames` on is run again each time.
@@ -22,7 +24,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 from common import BIN, parser, write  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-TARGET_S = 300.0
+TARGET_S = 180.0
+TARGET_PEAK_MB = 2048.0
 SUBJECT, VIDEO = "pipe01", "session1"
 
 
@@ -76,18 +79,29 @@ def main() -> None:
         snakemake(work, video)
     seconds = snakemake(work, "--forcerun", "frames")
     stages = stage_figures(work)
-    metrics = json.loads((work / "results" / SUBJECT / VIDEO / "eval" / "metrics.json").read_text())
+    out = work / "results" / SUBJECT / VIDEO
+    metrics = json.loads((out / "eval" / "metrics.json").read_text())
     final = metrics["meshes"]["S_final"]
+    sfm = json.loads((out / "sfm" / "summary.json").read_text())
+    g = json.loads((out / "mesh" / "summary.json").read_text())["truth"]
+    peak = max(s["peak_mb"] for s in stages.values())
     record = {
         "video": "synthetic, 250 frames at 1920x1080",
         "seconds": round(seconds, 1),
         "target_seconds": TARGET_S,
-        "meets_target": seconds <= TARGET_S,
+        "target_peak_mb": TARGET_PEAK_MB,
+        "meets_target": seconds <= TARGET_S and peak <= TARGET_PEAK_MB,
         "stage_seconds_sum": round(sum(s["seconds"] for s in stages.values()), 1),
-        "peak_mb": max(s["peak_mb"] for s in stages.values()),
+        "peak_mb": peak,
         "stages": stages,
         "chamfer_final_mm": final.get("chamfer_G_mm"),
         "scalp_surface_final_mm": final.get("truth", {}).get("scalp_surface_mm"),
+        "registered_fraction": sfm["registered_fraction"],
+        "camera_centre_error_median_rel": sfm["truth"]["centre_error_median_rel"],
+        "camera_rotation_error_median_deg": sfm["truth"]["rotation_error_median_deg"],
+        "g_mean_error_mm": g["mean_error_mm"],
+        "g_completeness_5mm": g["completeness_5mm"],
+        "g_completeness_top_5mm": g.get("completeness_top_5mm"),
         # each head registered to the synthetic LiDAR recording's G_lidar
         "lidar": {k: m["lidar"] for k, m in metrics["meshes"].items() if "lidar" in m},
     }
