@@ -13,6 +13,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -77,6 +78,9 @@ def main() -> None:
     if not (work / video).is_file():
         print(f"rendering the synthetic video once into {work} ...")
         snakemake(work, video)
+    # a cold run: the last run's checkpoints (SfM database, depth maps, the landmarks
+    # cache) would otherwise let this one skip work
+    shutil.rmtree(work / "results" / SUBJECT, ignore_errors=True)
     seconds = snakemake(work, "--forcerun", "frames")
     stages = stage_figures(work)
     out = work / "results" / SUBJECT / VIDEO
