@@ -45,7 +45,10 @@ class SfmConfig:
     first_octave: int = 0  # COLMAP default -1 doubles the image first: 4x the work
     focal_factor: float = 0.8  # initial focal = factor * long side, without metadata
     matching: str = "auto"  # auto: exhaustive for photo folders of <= 200, else sequential
-    overlap: int = 10  # sequential matching: each frame with the next `overlap`
+    # sequential matching: each frame with the next `overlap` (the benchmark's
+    # keyframes are 2.9 degrees apart: 6 spans 17 degrees; 10 took 70 s more for
+    # matching and mapping with no gain in the cameras' accuracy)
+    overlap: int = 6
     loop_every: int = 10  # loop closing: exhaustive among every k-th frame (0: off)
     mapper: str = "incremental"  # or "global" (GLOMAP in COLMAP); see the README
     ba_global_ratio: float = 1.6  # incremental: global BA when the model grew by 60%

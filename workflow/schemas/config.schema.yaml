@@ -201,7 +201,7 @@ properties:
         description: auto is exhaustive for photo folders of at most 200 images, else sequential plus loop closing
       overlap:
         type: integer
-        default: 10
+        default: 6
         description: 'sequential matching: each frame with the next N'
         minimum: 0
       loop_every:
