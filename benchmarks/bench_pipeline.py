@@ -1,6 +1,7 @@
 """The whole workflow on one synthetic video (250 frames at 1080p, the benchmark
 config), as `snakemake --cores 2` runs it: per-stage wall time and peak memory from
 the rules' `benchmark:` files, the total against [speed]'s target (3 minutes, 2 GB),
+the same at 500 frames (its cost at most 2.1 times the 250-frame run's),
 and the accuracy figures a faster pipeline must hold (S_final's scalp error to the
 true surface, G's error and completeness, the cameras' error against the truth).
 
@@ -27,10 +28,11 @@ from common import BIN, parser, write  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 TARGET_S = 180.0
 TARGET_PEAK_MB = 2048.0
+TARGET_RATIO_500 = 2.1  # 500 frames against 250: cost linear in the video's length
 SUBJECT, VIDEO = "pipe01", "session1"
 
 
-def prepare(work: Path, seed: int) -> None:
+def prepare(work: Path, seed: int, n_frames: int) -> None:
     (work / "config").mkdir(parents=True, exist_ok=True)
     synth = f"results/synth/{SUBJECT}/{VIDEO}"
     rows = [
@@ -41,6 +43,7 @@ def prepare(work: Path, seed: int) -> None:
     (work / "config" / "samples.tsv").write_text("\n".join(rows) + "\n")
     cfg = yaml.safe_load((ROOT / "config" / "bench" / "config.yaml").read_text())
     cfg.update(samples="config/samples.tsv", results="results")
+    cfg["frames"]["n_frames"] = cfg["synth"]["n_frames"] = n_frames
     (work / "config" / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
 
 
@@ -68,12 +71,11 @@ def stage_figures(work: Path) -> dict[str, dict[str, float]]:
     return out
 
 
-def main() -> None:
-    p = parser(__doc__)
-    p.add_argument("--seed", type=int, default=1)
-    args = p.parse_args()
-    work = (args.cache / f"pipeline_seed{args.seed}").resolve()
-    prepare(work, args.seed)
+def run(args, n_frames: int) -> dict:
+    """One cold run of the workflow on the seed's video at `n_frames`: its record."""
+    name = f"pipeline_seed{args.seed}" + ("" if n_frames == 250 else f"_f{n_frames}")
+    work = (args.cache / name).resolve()
+    prepare(work, args.seed, n_frames)
     video = f"results/synth/{SUBJECT}/{VIDEO}/video.mp4"
     if not (work / video).is_file():
         print(f"rendering the synthetic video once into {work} ...")
@@ -90,7 +92,7 @@ def main() -> None:
     g = json.loads((out / "mesh" / "summary.json").read_text())["truth"]
     peak = max(s["peak_mb"] for s in stages.values())
     record = {
-        "video": "synthetic, 250 frames at 1920x1080",
+        "video": f"synthetic, {n_frames} frames at 1920x1080",
         "seconds": round(seconds, 1),
         "target_seconds": TARGET_S,
         "target_peak_mb": TARGET_PEAK_MB,
@@ -109,10 +111,46 @@ def main() -> None:
         # each head registered to the synthetic LiDAR recording's G_lidar
         "lidar": {k: m["lidar"] for k, m in metrics["meshes"].items() if "lidar" in m},
     }
-    for name, s in sorted(stages.items(), key=lambda kv: -kv[1]["seconds"]):
-        print(f"  {name:12s} {s['seconds']:8.1f} s {s['peak_mb']:8.0f} MB")
-    print(f"  {'total':12s} {seconds:8.1f} s (target {TARGET_S:.0f} s)")
-    write(args.out, "pipeline", record)
+    for stage, s in sorted(stages.items(), key=lambda kv: -kv[1]["seconds"]):
+        print(f"  {stage:12s} {s['seconds']:8.1f} s {s['peak_mb']:8.0f} MB")
+    print(f"  {'total':12s} {seconds:8.1f} s at {n_frames} frames (target {TARGET_S:.0f} s)")
+    return record
+
+
+def main() -> None:
+    p = parser(__doc__)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument(
+        "--lengths",
+        type=int,
+        nargs="+",
+        default=[250, 500],
+        help="frame counts to run (250: pipeline.json; 500: pipeline_500.json, whose "
+        "ratio is taken against the 250-frame record in --out)",
+    )
+    args = p.parse_args()
+    for n in args.lengths:
+        record = run(args, n)
+        if n == 250:
+            write(args.out, "pipeline", record)
+            continue
+        # the 500-frame run is judged on its cost against the 250-frame one
+        ref_path = args.out / "pipeline.json"
+        ref = json.loads(ref_path.read_text()) if ref_path.is_file() else None
+        record["target_seconds"] = None
+        if ref:
+            ratio = record["seconds"] / ref["seconds"]
+            record["reference_250"] = {
+                "commit": ref.get("commit"),
+                "seconds": ref["seconds"],
+                "reference_seconds": ref.get("machine", {}).get("reference_seconds"),
+            }
+            record["ratio_to_250"] = round(ratio, 3)
+            record["target_ratio_to_250"] = TARGET_RATIO_500
+            record["meets_target"] = ratio <= TARGET_RATIO_500
+        else:
+            record["meets_target"] = None
+        write(args.out, f"pipeline_{n}", record)
 
 
 if __name__ == "__main__":

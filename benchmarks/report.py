@@ -29,6 +29,7 @@ ORDER = (
     "ablation",
     "texture",
     "pipeline",
+    "pipeline_500",
     "real",
 )
 WHAT = {
@@ -41,6 +42,7 @@ WHAT = {
     "ablation": "the fit's design choices, one switch at a time, on the fit's subjects",
     "texture": "the scalp texture and the visit comparison on synthetic subjects",
     "pipeline": "the whole workflow, `frames` to `tables`, on one synthetic video",
+    "pipeline_500": "the same workflow on the same head at 500 frames (cost against length)",
     "real": "both Livia photo passes through the workflow (real-capture defaults)",
 }
 SKIP = {"stage", "machine", "commit", "date", "meets_target", "table"}
