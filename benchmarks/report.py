@@ -45,6 +45,7 @@ WHAT = {
     "pipeline_500": "the same workflow on the same head at 500 frames (cost against length)",
     "real": "both Livia photo passes through the workflow (real-capture defaults)",
 }
+SCRIPT = {"pipeline_500": "pipeline"}  # records written by another stage's script
 SKIP = {"stage", "machine", "commit", "date", "meets_target", "table"}
 
 
@@ -96,7 +97,7 @@ def table(spec: dict[str, Any] | None) -> list[str]:
 
 def section(stage: str, record: dict[str, Any] | None) -> list[str]:
     title = f"## {stage}: {WHAT[stage]}" if stage in WHAT else f"## {stage}"
-    script = f"`benchmarks/bench_{stage}.py`"
+    script = f"`benchmarks/bench_{SCRIPT.get(stage, stage)}.py`"
     if record is None:
         return [title, "", f"Not measured: no `results/bench/{stage}.json` ({script}).", ""]
     machine = record.get("machine", {})
