@@ -181,6 +181,27 @@ def test_a_corrupt_mesh(tmp_path: Path, synth_chain: Path):
     )
 
 
+def test_a_sample_with_no_registered_frame(tmp_path: Path, synth_chain: Path):
+    """An all-pose sample whose frames SfM never registered (another video's): the
+    silhouettes stop with one line naming the SfM folder, and write nothing."""
+    v = synth_chain / "results/syn1/s1"
+    sample = tmp_path / "allpose.json"
+    sample.write_text(json.dumps({"sampled": [{"file": "9999.jpg"}]}))
+    out = tmp_path / "silhouettes"
+    args = ["silhouettes", "--mesh", str(v / "mesh/G.ply"), "--sfm", str(v / "sfm")]
+    expect_error(
+        [*args, "--allpose", str(sample), "--out-dir", str(out)],
+        "none of the 1 sampled frames is registered",
+        absent=(out,),
+    )
+    sample.write_text(json.dumps({"frames": []}))
+    expect_error(
+        [*args, "--allpose", str(sample), "--out-dir", str(out)],
+        "no 'sampled' frames",
+        absent=(out,),
+    )
+
+
 def test_an_empty_raw_mesh(tmp_path: Path, synth_chain: Path):
     bad = tmp_path / "mesh_raw.ply"
     bad.write_bytes(b"")
