@@ -156,6 +156,7 @@ def cmd_synth(args: argparse.Namespace) -> None:
         azimuth_span_deg=args.azimuth_span,
         out_of_span_mm=args.out_of_span,
         hair=args.hair,
+        scalp=args.scalp,
         motion_blur=args.motion_blur,
         noise_sd=args.noise,
         exposure_drift=args.exposure_drift,
@@ -519,6 +520,12 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--azimuth-span", type=float, default=360.0, help="degrees of orbit")
     p.add_argument("--out-of-span", type=float, default=3.0, help="RMS mm of deformation")
     p.add_argument("--hair", choices=["bald", "short"], default="bald")
+    p.add_argument(
+        "--scalp",
+        choices=["textured", "bald_skin"],
+        default="textured",
+        help="the scalp's texture: the face's skin texture, or low-contrast bald skin",
+    )
     p.add_argument("--motion-blur", action="store_true")
     p.add_argument("--noise", type=float, default=0.0, help="sensor noise sd (8-bit levels)")
     p.add_argument("--exposure-drift", type=float, default=0.0)

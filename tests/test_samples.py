@@ -81,6 +81,14 @@ def test_synth_rows_need_no_existing_video(tmp_path: Path):
     with pytest.raises(ConfigError, match="needs a seed"):
         load_samples(sheet, base=tmp_path)
     assert parse_synth_spec("seed=3; session=2") == {"seed": 3, "session": 2}
+    assert parse_synth_spec("seed=3;scalp=bald_skin") == {"seed": 3, "scalp": "bald_skin"}
+    for spec, msg in {
+        "seed=3;scalp=shiny": "scalp must be one of textured, bald_skin",
+        "seed=3;lighting=2": "unknown key 'lighting'",
+        "seed=x": "seed must be an integer",
+    }.items():
+        with pytest.raises(ConfigError, match=msg):
+            parse_synth_spec(spec)
 
 
 def test_cli_check_reports_the_line(videos: Path):

@@ -135,6 +135,22 @@ def test_cli_rejects_bad_options(tmp_path):
     proc = run_cli("synth", "--seed", "1", "--out", str(tmp_path / "x"), "--frames", "1")
     assert proc.returncode == 2 and "at least 2 frames" in proc.stderr
     assert not (tmp_path / "x").exists()
+    proc = run_cli(
+        "synth", "--out", str(tmp_path / "y"), "--hair", "short", "--scalp", "bald_skin"
+    )
+    assert proc.returncode == 2 and "scalp 'bald_skin' needs hair 'bald'" in proc.stderr
+    assert not (tmp_path / "y").exists()
+
+
+def test_bald_skin_lowers_the_scalp_contrast_only():
+    """The bald-skin scalp has a fraction of the face's fine-scale contrast; the face
+    (and a textured subject's scalp, like its face) are as before."""
+    small = {"seed": 3, "width": 960, "height": 540}
+    textured = synth.region_contrast(synth.SynthConfig(**small))
+    bald = synth.region_contrast(synth.SynthConfig(**small, scalp="bald_skin"))
+    assert bald["face"] == textured["face"] > 0.02
+    assert 0.6 < textured["scalp"] / textured["face"] < 1.6
+    assert bald["scalp"] < 0.35 * bald["face"]
 
 
 def test_bad_annotation_file_is_named(tmp_path):

@@ -45,14 +45,33 @@ REFERENCE_SAMPLE = "sample:"
 SYNTH_PRODUCED = ("path", "annotations", "lidar", "ground_truth")
 
 
-def parse_synth_spec(spec: str) -> dict[str, int]:
-    """`seed=1;session=2` -> {"seed": 1, "session": 2}. Only integer values."""
-    out: dict[str, int] = {}
+# Keys of a `synth` spec: integers, but for the scalp's texture (SynthConfig.scalp).
+SYNTH_INT_KEYS = ("seed", "session")
+SYNTH_SCALPS = ("textured", "bald_skin")
+
+
+def parse_synth_spec(spec: str) -> dict[str, int | str]:
+    """`seed=1;session=2;scalp=bald_skin` -> {"seed": 1, "session": 2, "scalp":
+    "bald_skin"}. seed is required; session and scalp are optional."""
+    out: dict[str, int | str] = {}
     for part in filter(None, (p.strip() for p in spec.split(";"))):
-        key, sep, value = part.partition("=")
-        if not sep or not key.strip() or not re.fullmatch(r"-?\d+", value.strip()):
-            raise ConfigError(f"synth spec {spec!r}: expected key=integer pairs separated by ';'")
-        out[key.strip()] = int(value)
+        key, sep, value = (x.strip() for x in part.partition("="))
+        if not sep or not key:
+            raise ConfigError(f"synth spec {spec!r}: expected key=value pairs separated by ';'")
+        if key == "scalp":
+            if value not in SYNTH_SCALPS:
+                raise ConfigError(
+                    f"synth spec {spec!r}: scalp must be one of {', '.join(SYNTH_SCALPS)}"
+                )
+            out[key] = value
+        elif key in SYNTH_INT_KEYS:
+            if not re.fullmatch(r"-?\d+", value):
+                raise ConfigError(f"synth spec {spec!r}: {key} must be an integer")
+            out[key] = int(value)
+        else:
+            raise ConfigError(
+                f"synth spec {spec!r}: unknown key {key!r} (known: seed, session, scalp)"
+            )
     if "seed" not in out:
         raise ConfigError(f"synth spec {spec!r}: needs a seed (e.g. seed=1)")
     return out

@@ -44,6 +44,11 @@ from headfit.models.model import MorphableModel, load_model
 log = get_logger()
 SCHEMA_VERSION = 1
 FILL = 0.35  # share of the directional light that comes from the camera side
+SCALPS = ("textured", "bald_skin")
+# Bald skin above the ears: low contrast at a fine scale (follicles, faint mottling)
+# and a sheen (sebum): a Blinn-Phong highlight of this strength and exponent.
+BALD_CONTRAST = 0.035
+SHEEN = (0.12, 24.0)
 
 
 @dataclass(frozen=True)
@@ -62,6 +67,9 @@ class SynthConfig:
     distance_mm: tuple[float, float] = (400.0, 700.0)
     out_of_span_mm: float = 3.0  # RMS of the smooth displacement (0: in the model span)
     hair: str = "bald"  # or "short"
+    # "textured": the face's fine skin texture all over; "bald_skin": the scalp above
+    # the ears has real bald skin's low contrast and a sheen (see docs/benchmarks.md)
+    scalp: str = "textured"
     shape_sd: float = 1.0
     motion_blur: bool = False
     noise_sd: float = 0.0  # sensor noise, in 8-bit levels
@@ -77,6 +85,10 @@ class SynthConfig:
             raise ConfigError("synth: need at least 2 frames of at least 64x64 pixels")
         if self.hair not in ("bald", "short"):
             raise ConfigError(f"synth: hair must be 'bald' or 'short', got {self.hair!r}")
+        if self.scalp not in SCALPS:
+            raise ConfigError(f"synth: scalp must be one of {SCALPS}, got {self.scalp!r}")
+        if self.scalp == "bald_skin" and self.hair != "bald":
+            raise ConfigError("synth: scalp 'bald_skin' needs hair 'bald'")
         if not 0 < self.azimuth_span_deg <= 360:
             raise ConfigError("synth: azimuth_span_deg must be in (0, 360]")
         if not 0 <= self.lesion_mm <= 40:
@@ -200,6 +212,8 @@ class Subject:
     hair_mask: np.ndarray  # (V,) float weight of hair per vertex
     lesion_centre: np.ndarray | None = None  # (3,) model mm, on the head surface
     lesion_mm: float = 0.0  # radius
+    scalp_skin: Material | None = None  # bald skin over the scalp (scalp "bald_skin")
+    scalp_mask: np.ndarray | None = None  # (V,) float weight of that skin per vertex
 
 
 # A lesion darkens and reddens the skin (albedo factor per channel).
@@ -303,6 +317,14 @@ def _feature_mask(
     return mask, lo
 
 
+def scalp_weight(model: MorphableModel, vertices: np.ndarray) -> np.ndarray:
+    """(V,) weight of the scalp above the ears, where hair grows: 0 below 10 mm
+    above the top of the ears (landmarks 0 and 16), 1 from 15 mm higher, 0 on the
+    face."""
+    ear_top = model.landmarks(vertices)[[0, 16], 1].max() + 10
+    return np.clip((vertices[:, 1] - ear_top) / 15.0, 0, 1) * (~model.regions["face"])
+
+
 def make_subject(cfg: SynthConfig, model: MorphableModel) -> Subject:
     rng = np.random.default_rng([cfg.seed, 7919])
     alpha = model.sample_alpha(int(rng.integers(2**31)), sd=cfg.shape_sd)
@@ -331,13 +353,23 @@ def make_subject(cfg: SynthConfig, model: MorphableModel) -> Subject:
     hair_w = np.zeros(model.n_vertices)
     hair = None
     if cfg.hair == "short":
-        ear_top = lm[[0, 16], 1].max() + 10
-        hair_w = np.clip((vertices[:, 1] - ear_top) / 15.0, 0, 1) * (~model.regions["face"])
+        hair_w = scalp_weight(model, vertices)
         hair = Material(
             np.array([0.18, 0.13, 0.10]) * rng.uniform(0.7, 1.3),
             noise_texture(rng, 1024, (64, 256, 512)),
             mm_per_texel=0.25,  # period 256 mm: no repeat on the head
             contrast=0.6,
+        )
+    scalp_skin, scalp_w = None, None
+    if cfg.scalp == "bald_skin":
+        # its own generator: a textured subject of the same seed stays bit-identical
+        srng = np.random.default_rng([cfg.seed, 7927])
+        scalp_w = scalp_weight(model, vertices)
+        scalp_skin = Material(
+            np.clip(tone * srng.uniform(1.0, 1.06, 3), 0, 1),  # less sun than the face
+            noise_texture(srng, 1024, (24, 400)),  # 15 mm mottling, 0.9 mm follicles
+            mm_per_texel=0.35,
+            contrast=BALD_CONTRAST,
         )
     mm_per_px = 0.25
     mask, origin = _feature_mask(model, lm, mm_per_px)
@@ -356,14 +388,25 @@ def make_subject(cfg: SynthConfig, model: MorphableModel) -> Subject:
         hair_w,
         lesion_site(model, vertices) if cfg.lesion_mm > 0 else None,
         cfg.lesion_mm,
+        scalp_skin,
+        scalp_w,
     )
 
 
 def skin_colour(
-    subject: Subject, p_model: np.ndarray, n: np.ndarray, hair_w: np.ndarray
+    subject: Subject,
+    p_model: np.ndarray,
+    n: np.ndarray,
+    hair_w: np.ndarray,
+    scalp_w: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Albedo (N, 3) of head points (model space, mm)."""
+    """Albedo (N, 3) of head points (model space, mm); `scalp_w` (N,): the weight
+    of the bald scalp skin, where the subject has one."""
     col = subject.skin.colour(p_model, n)
+    if subject.scalp_skin is not None and scalp_w is not None:
+        sel = scalp_w > 0
+        sc = subject.scalp_skin.colour(p_model[sel], n[sel])
+        col[sel] = col[sel] * (1 - scalp_w[sel, None]) + sc * scalp_w[sel, None]
     ij = ((p_model[:, :2] - subject.mask_origin) / subject.mask_mm_per_px).astype(np.int64)
     h, w = subject.feature_mask.shape
     inside = (ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h)
@@ -597,6 +640,7 @@ class Renderer:
         faces = subject.model.faces
         self.head_faces = faces
         self.hair_w = subject.hair_mask
+        self.scalp_w = subject.scalp_mask
         # smooth shading on the head: interpolated vertex normals
         self.head_vn = vertex_normals(subject.vertices, faces).astype(np.float32)
         # the torso is skin above the shoulders, clothing below
@@ -628,7 +672,11 @@ class Renderer:
             n[head] = vn
             # world = model space for the subject, so p is already model space
             hw = np.einsum("ik,ik->i", bary, self.hair_w[f])
-            col[head] = skin_colour(self.subject, p[head], vn, hw)
+            sw = None
+            if self.scalp_w is not None:
+                sw = np.einsum("ik,ik->i", bary, self.scalp_w[f])
+                sheen = self._sheen(vn, dirs[head]) * sw
+            col[head] = skin_colour(self.subject, p[head], vn, hw, sw)
         other = np.nonzero(ok & (gid != self.world.head_id))[0]
         if len(other):
             col[other] = self.table.colour(gid[other], p[other], n[other])
@@ -644,7 +692,19 @@ class Renderer:
         light += (1 - self.ambient) * FILL * fill + self.ambient
         light[~ok] = 0
         col *= light[:, None]
+        if len(head) and self.scalp_w is not None:
+            col[head] += sheen[:, None]  # the highlight is the light's colour, not the skin's
         return col, {"gid": gid, "t": t}
+
+    def _sheen(self, n: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """Blinn-Phong highlight (N,) of the key light on unit normals `n` seen along
+        unit `dirs`: a view-dependent shine, as on oily bald skin."""
+        k, exponent = SHEEN
+        half = -self.light.astype(np.float32)[None, :] - dirs
+        half /= np.linalg.norm(half, axis=1, keepdims=True) + 1e-9
+        c = np.clip(np.einsum("ij,ij->i", n, half), 0, None)
+        lit = (n @ (-self.light).astype(np.float32)) > 0
+        return np.where(lit, k * (1 - self.ambient) * c**exponent, 0).astype(np.float32)
 
     def _shade_chunked(self, origin: np.ndarray, d: np.ndarray, chunk: int = 1 << 17):
         """`shade` over blocks of rays: smaller temporaries stay in cache (faster when
@@ -743,15 +803,9 @@ def _encode(frames_iter, path: Path, cfg: SynthConfig) -> None:
     writer.close()
 
 
-def run(cfg: SynthConfig, out_dir: Path | str) -> Path:
-    """Render the video and write the ground truth into `out_dir` (all or nothing)."""
-    from headfit.core.meshio import write_ply
-    from headfit.models.annotations import annotation_from_truth
-    from headfit.models.measures import head_measures
-
-    global _FRAME_JOB
-    t0 = time.perf_counter()
-    out_dir = Path(out_dir)
+def _stage(cfg: SynthConfig):
+    """The subject, its room, the renderer and the camera path of a capture (world =
+    model space, mm), and the session's generator where the exposure is drawn next."""
     model = load_model(cfg.model)
     subject = make_subject(cfg, model)
     world = build_world(subject, np.random.default_rng([cfg.seed, 31337]))
@@ -779,6 +833,64 @@ def run(cfg: SynthConfig, out_dir: Path | str) -> Path:
         -light_from,
         ambient=float(srng.uniform(0.35, 0.5)),
     )
+    return model, subject, world, renderer, cams, centre, srng
+
+
+def region_contrast(cfg: SynthConfig, sigma_mm: float = 2.0) -> dict[str, float]:
+    """Fine-scale contrast (`local_contrast`, blur of `sigma_mm` on the surface) of the
+    face's skin and of the scalp above the ears, each seen square-on from 550 mm in
+    the capture's light: a front view for the face (its painted features left out),
+    a view from 60 degrees above the back for the scalp."""
+    from headfit.core.images import local_contrast
+
+    model, subject, world, renderer, cams, centre, _ = _stage(cfg)
+    K = renderer.K
+    region = scalp_weight(model, subject.vertices)
+    out: dict[str, float] = {}
+    for name, (az, el) in {"face": (0.0, 5.0), "scalp": (180.0, 60.0)}.items():
+        a, e = np.radians(az), np.radians(el)
+        eye = centre + 550.0 * np.array([np.sin(a) * np.cos(e), np.sin(e), np.cos(a) * np.cos(e)])
+        R, t = look_at(eye, centre)
+        cam = Camera(K, R, t, cfg.width, cfg.height)
+        img, head = renderer.render(cam)
+        d = renderer.d_cam @ R.astype(np.float32)
+        rays = np.concatenate([np.broadcast_to(eye.astype(np.float32), d.shape), d], 1)
+        hit = world.scene.cast(rays)
+        on = hit["hit"] & (hit["geometry_ids"] == world.head_id) & head.ravel()
+        f = model.faces[hit["primitive_ids"][on].astype(np.int64)]
+        uv = hit["primitive_uvs"][on]
+        w = np.einsum("ik,ik->i", np.c_[1 - uv.sum(1), uv], region[f])
+        p = eye + d[on] * hit["t_hit"][on, None]
+        square = np.abs(np.einsum("ij,ij->i", hit["primitive_normals"][on], d[on])) > 0.7
+        if name == "face":
+            ij = ((p[:, :2] - subject.mask_origin) / subject.mask_mm_per_px).astype(np.int64)
+            hgt, wid = subject.feature_mask.shape
+            ij[:, 0] = np.clip(ij[:, 0], 0, wid - 1)
+            ij[:, 1] = np.clip(ij[:, 1], 0, hgt - 1)
+            plain = subject.feature_mask[ij[:, 1], ij[:, 0]] == 0
+            sel = (w == 0) & model.regions["face"][f].all(1) & plain & square
+        else:
+            sel = (w > 0.99) & square
+        mask = np.zeros(cfg.height * cfg.width, bool)
+        mask[np.flatnonzero(on)[sel]] = True
+        depth = float(np.median(hit["t_hit"][on][sel])) if sel.any() else 550.0
+        sigma_px = sigma_mm * float(K[0, 0]) / depth
+        gray = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+        out[name] = round(local_contrast(gray, mask.reshape(cfg.height, cfg.width), sigma_px), 4)
+    return out
+
+
+def run(cfg: SynthConfig, out_dir: Path | str) -> Path:
+    """Render the video and write the ground truth into `out_dir` (all or nothing)."""
+    from headfit.core.meshio import write_ply
+    from headfit.models.annotations import annotation_from_truth
+    from headfit.models.measures import head_measures
+
+    global _FRAME_JOB
+    t0 = time.perf_counter()
+    out_dir = Path(out_dir)
+    model, subject, world, renderer, cams, centre, srng = _stage(cfg)
+    K = renderer.K
     exposure = 1.0 + cfg.exposure_drift * np.sin(
         np.linspace(0, np.pi, cfg.n_frames) + srng.uniform(0, np.pi)
     )

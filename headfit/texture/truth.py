@@ -82,7 +82,11 @@ def true_albedo(truth_folder: Path | str, points_world: np.ndarray) -> np.ndarra
     n = np.einsum("nk,nkc->nc", bary, vn[f[fid]])
     n /= np.linalg.norm(n, axis=1, keepdims=True) + 1e-12
     hw = np.einsum("nk,nk->n", bary, subject.hair_mask[f[fid]])
-    return np.clip(skin_colour(subject, p.astype(np.float32), n.astype(np.float32), hw), 0, 1)
+    sw = None
+    if subject.scalp_mask is not None:
+        sw = np.einsum("nk,nk->n", bary, subject.scalp_mask[f[fid]])
+    col = skin_colour(subject, p.astype(np.float32), n.astype(np.float32), hw, sw)
+    return np.clip(col, 0, 1)
 
 
 def seam_steps(

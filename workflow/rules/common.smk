@@ -41,9 +41,13 @@ def per_video(pattern):
 
 
 def synth_spec(wildcards):
-    """seed and session of a `synth` row."""
+    """seed, session and scalp texture of a `synth` row."""
     spec = parse_synth_spec(sample(wildcards)["synth"])
-    return {"seed": spec["seed"], "session": spec.get("session", 1)}
+    return {
+        "seed": spec["seed"],
+        "session": spec.get("session", 1),
+        "scalp": spec.get("scalp", config["synth"]["scalp"]),
+    }
 
 
 # A synth row's video is rendered by the `synth` rule, so its path must be where

@@ -32,6 +32,7 @@ rule synth:
         "headfit synth --seed {params.spec[seed]} --session {params.spec[session]}"
         " --out {params.out_dir:q} --frames {params.n_frames} --width {params.width}"
         " --height {params.height} --fps {params.fps} --azimuth-span {params.span}"
-        " --out-of-span {params.out_of_span} --hair {params.hair} {params.lidar}"
+        " --out-of-span {params.out_of_span} --hair {params.hair} --scalp {params.spec[scalp]}"
+        " {params.lidar}"
         " --workers {threads}"
         " > {log:q} 2>&1"

@@ -159,6 +159,14 @@ properties:
         type: string
         enum: [bald, short]
         default: bald
+      scalp:
+        type: string
+        enum: [textured, bald_skin]
+        default: textured
+        description: >-
+          the scalp's texture where a row's synth spec does not name one (scalp=...):
+          textured (the face's fine skin texture all over) or bald_skin (low contrast
+          and a sheen above the ears, as real bald skin; docs/benchmarks.md)
   sfm:
     type: object
     default: {}
