@@ -32,13 +32,15 @@ TARGET_RATIO_500 = 2.1  # 500 frames against 250: cost linear in the video's len
 SUBJECT, VIDEO = "pipe01", "session1"
 
 
-def prepare(work: Path, seed: int, n_frames: int) -> None:
+def prepare(work: Path, seed: int, n_frames: int, spec: str = "") -> None:
+    """A one-video cohort in `work`: the seed's synthetic video (`spec`: more of the
+    sample's synth spec, e.g. ";scalp=bald_skin") under the benchmark config."""
     (work / "config").mkdir(parents=True, exist_ok=True)
     synth = f"results/synth/{SUBJECT}/{VIDEO}"
     rows = [
         "subject\tvideo\tpath\tground_truth\tannotations\tlidar\tsynth",
         f"{SUBJECT}\t{VIDEO}\t{synth}/video.mp4\t{synth}/truth\t{synth}/truth/annotations.json"
-        f"\t{synth}/truth/lidar.db3\tseed={seed};session=1",
+        f"\t{synth}/truth/lidar.db3\tseed={seed};session=1{spec}",
     ]
     (work / "config" / "samples.tsv").write_text("\n".join(rows) + "\n")
     cfg = yaml.safe_load((ROOT / "config" / "bench" / "config.yaml").read_text())

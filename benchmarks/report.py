@@ -30,6 +30,7 @@ ORDER = (
     "texture",
     "pipeline",
     "pipeline_500",
+    "bald",
     "real",
 )
 WHAT = {
@@ -43,6 +44,7 @@ WHAT = {
     "texture": "the scalp texture and the visit comparison on synthetic subjects",
     "pipeline": "the whole workflow, `frames` to `tables`, on one synthetic video",
     "pipeline_500": "the same workflow on the same head at 500 frames (cost against length)",
+    "bald": "the whole workflow on low-texture bald-skin subjects (G's top, the scalp's error)",
     "real": "both Livia photo passes through the workflow (real-capture defaults)",
 }
 SCRIPT = {"pipeline_500": "pipeline"}  # records written by another stage's script

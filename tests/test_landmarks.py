@@ -232,8 +232,9 @@ def test_scan_skips_frames_far_from_any_face(video: Path, tmp_path: Path, monkey
     for k in range(12, 24):
         cv2.imwrite(str(folder / f"{k:04d}.jpg"), room)
     every = json.loads(
-        landmarks.run(folder, tmp_path / "a.json", landmarks.LandmarksConfig(scan_step=1))
-        .read_text()
+        landmarks.run(
+            folder, tmp_path / "a.json", landmarks.LandmarksConfig(scan_step=1)
+        ).read_text()
     )
     calls = []
     real = landmarks.detect_candidates

@@ -644,3 +644,29 @@ def test_deterministic_sfm_matches_on_one_thread(tmp_path, monkeypatch):
     fast = sfm.SfmConfig(threads=2, deterministic=False)
     sfm.match(tmp_path / "database.db", names, fast, tmp_path, "sequential")
     assert [threads for threads, _ in seen] == [2, 2]
+
+
+def test_coarse_sweeps_fill_smooth_texture_the_fine_window_misses():
+    """A fronto-parallel plane at depth 10 whose texture varies only slowly (a 7-px
+    window sees less grey-level spread than min_texture): the full-size sweep keeps
+    few pixels, two coarse levels recover most of them at the true depth."""
+    rng = np.random.default_rng(0)
+    size, disparity = 256, 16  # f * baseline / depth = 320 * 0.5 / 10
+    tex = cv2.GaussianBlur(rng.normal(0, 1, (size, size + disparity)), (0, 0), 4.0)
+    tex = (128 + 2.5 * tex / tex.std()).astype(np.float32)
+    K = np.array([[320.0, 0, size / 2], [0, 320.0, size / 2], [0, 0, 1]])
+    ref = dense.View("ref", K, np.eye(3), np.zeros(3), size, size, np.zeros(0, np.int64))
+    src = dense.View("src", K, np.eye(3), np.array([-0.5, 0, 0]), size, size, np.zeros(0))
+    ref_img, src_img = tex[:, :size].copy(), tex[:, disparity:].copy()
+    cfg = dense.DenseConfig(min_texture=1.5, min_ncc=0.5)
+    fine, _ = dense.multiscale_sweep(ref, ref_img, [(src, src_img)], 8.0, 12.0, cfg)
+    both, _ = dense.multiscale_sweep(
+        ref, ref_img, [(src, src_img)], 8.0, 12.0, dense.DenseConfig(coarse_levels=2)
+    )
+    inner = np.s_[24:-24, 24:-40]  # away from the borders the source does not cover
+    assert (fine[inner] > 0).mean() < 0.2
+    filled = both[inner][both[inner] > 0]
+    assert len(filled) > 0.8 * fine[inner].size
+    assert np.median(np.abs(filled - 10.0)) < 0.1  # 1% of the depth
+    # the full-size depths are kept as they were where the fine sweep found them
+    assert np.array_equal(both[fine > 0], fine[fine > 0])

@@ -135,9 +135,7 @@ def test_cli_rejects_bad_options(tmp_path):
     proc = run_cli("synth", "--seed", "1", "--out", str(tmp_path / "x"), "--frames", "1")
     assert proc.returncode == 2 and "at least 2 frames" in proc.stderr
     assert not (tmp_path / "x").exists()
-    proc = run_cli(
-        "synth", "--out", str(tmp_path / "y"), "--hair", "short", "--scalp", "bald_skin"
-    )
+    proc = run_cli("synth", "--out", str(tmp_path / "y"), "--hair", "short", "--scalp", "bald_skin")
     assert proc.returncode == 2 and "scalp 'bald_skin' needs hair 'bald'" in proc.stderr
     assert not (tmp_path / "y").exists()
 

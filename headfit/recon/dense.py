@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -61,6 +61,10 @@ class DenseConfig:
     window: int = 7  # NCC window (px, odd)
     min_ncc: float = 0.5
     min_texture: float = 1.5  # grey-level standard deviation in the window
+    # coarser sweeps (each at half the previous size, the same window so twice its
+    # footprint) fill the pixels the full-size sweep left empty: smooth, low-texture
+    # skin has contrast at scales a 7-pixel window at 640 px does not span
+    coarse_levels: int = 0
     roi_radius: float = 0.6  # ROI radius as a fraction of the median camera distance
     consistency_rel: float = 0.004
     min_consistent: int = 2
@@ -83,6 +87,8 @@ class DenseConfig:
             raise HeadfitError("dense: window must be odd and >= 3")
         if self.n_src < 1 or self.n_refs < 2 or self.work_max_side < 64:
             raise HeadfitError("dense: n_src >= 1, n_refs >= 2, work_max_side >= 64")
+        if not 0 <= self.coarse_levels <= 3:
+            raise HeadfitError("dense: coarse_levels must be in 0..3")
         if self.fusion not in ("poisson", "tsdf"):
             raise HeadfitError(f"dense: fusion must be poisson or tsdf, not {self.fusion!r}")
         if not 5 <= self.poisson_depth <= 12 or self.trim_voxels <= 0:
@@ -308,6 +314,48 @@ def plane_sweep(
     valid = inner & (ncc >= cfg.min_ncc) & (sd_r >= cfg.min_texture)
     depth[~valid] = 0
     return depth, ncc.astype(np.float32)
+
+
+def scaled_view(view: View, factor: int) -> View:
+    """`view` at 1/factor of its size (the area-downscaled image's pinhole)."""
+    w, h = max(1, view.width // factor), max(1, view.height // factor)
+    S = np.diag([w / view.width, h / view.height, 1.0])  # continuous coordinates scale
+    return replace(view, K=S @ view.K, width=w, height=h)
+
+
+def multiscale_sweep(
+    ref: View,
+    ref_img: np.ndarray,
+    srcs: list[tuple[View, np.ndarray]],
+    near: float,
+    far: float,
+    cfg: DenseConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """`plane_sweep` at full size, then at each coarse level (1/2, 1/4, ...) for the
+    pixels still without depth: each coarse depth fills the full-size pixels it
+    covers (nearest neighbour), so smooth surfaces the fine window saw no texture on
+    get the coarser, still consistent-checked, estimate."""
+    depth, ncc = plane_sweep(ref, ref_img, srcs, near, far, cfg)
+    for level in range(1, cfg.coarse_levels + 1):
+        if not (depth == 0).any():
+            break
+        f = 2**level
+        rv = scaled_view(ref, f)
+
+        def down(v: View, img: np.ndarray, f: int = f) -> tuple[View, np.ndarray]:
+            sv = scaled_view(v, f)
+            return sv, cv2.resize(img, (sv.width, sv.height), interpolation=cv2.INTER_AREA)
+
+        dc, nc = plane_sweep(
+            rv, down(ref, ref_img)[1], [down(v, img) for v, img in srcs], near, far, cfg
+        )
+        size = (ref.width, ref.height)
+        up_d = cv2.resize(dc, size, interpolation=cv2.INTER_NEAREST)
+        up_n = cv2.resize(nc, size, interpolation=cv2.INTER_NEAREST)
+        fill = (depth == 0) & (up_d > 0)
+        depth[fill] = up_d[fill]
+        ncc[fill] = up_n[fill]
+    return depth, ncc
 
 
 def mask_roi(depth: np.ndarray, view: View, roi: Roi) -> np.ndarray:
@@ -536,7 +584,7 @@ def compute_depth_maps(
             log.warning("dense: %s has no neighbour in range; skipped", views[r].name)
             return np.zeros((views[r].height, views[r].width), np.float32)
         near, far = depth_range(views[r], points3d, roi, roi_points)
-        depth, ncc = plane_sweep(
+        depth, ncc = multiscale_sweep(
             views[r], image(r), [(views[s], image(s)) for s in srcs], near, far, cfg
         )
         depth = mask_roi(depth, views[r], roi)

@@ -347,6 +347,12 @@ properties:
         default: 1.5
         description: drop pixels whose window has a lower grey-level sd
         minimum: 0
+      coarse_levels:
+        type: integer
+        minimum: 0
+        maximum: 3
+        default: 0
+        description: "coarser sweeps (1/2, 1/4, ... of work_max_side, the same window) that fill the pixels the full-size sweep left without depth: smooth, low-texture skin"
       roi_radius:
         type: number
         default: 0.6
