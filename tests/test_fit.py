@@ -140,6 +140,14 @@ def test_scalp_features_on_a_known_silhouette():
     # A feature far from the model's (a hole in G) is left out.
     sf = scalp.features(model_px - [0, 40], np.arange(181), np.array([0.0, -1.0]), mask, 3, 25.0)
     assert 90 not in sf.vertex
+    # The top of the outline marked as a hole's rim (value 128): no top feature there,
+    # unless rims are used as the paper does.
+    rim = mask.copy()
+    rim[100:140][rim[100:140] > 0] = scalp.RIM
+    sf = scalp.features(model_px, np.arange(181), np.array([0.0, -1.0]), rim, n_points=3)
+    np.testing.assert_array_equal(sf.vertex, [180, 0])
+    sf = scalp.features(model_px, np.arange(181), np.array([0.0, -1.0]), rim, 3, skip_rims=False)
+    np.testing.assert_array_equal(sf.vertex, [180, 90, 0])
 
 
 def test_sampling_picks_one_frame_per_step_within_the_elevation_limit():

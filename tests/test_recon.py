@@ -670,3 +670,30 @@ def test_coarse_sweeps_fill_smooth_texture_the_fine_window_misses():
     assert np.median(np.abs(filled - 10.0)) < 0.1  # 1% of the depth
     # the full-size depths are kept as they were where the fine sweep found them
     assert np.array_equal(both[fine > 0], fine[fine > 0])
+
+
+def test_silhouette_marks_the_rim_of_a_hole_not_the_outline():
+    """A unit sphere with its top cap cut off, seen from the side: the top of its
+    silhouette is the hole's rim (RIM), its sides are the outline (255)."""
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    sphere = trimesh.creation.icosphere(subdivisions=4)
+    v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    assert len(render.open_boundary_vertices(f)) == 0
+    f = f[v[f].mean(axis=1)[:, 1] < 0.7]  # the cap above y = 0.7 removed
+    rim = render.open_boundary_vertices(f)
+    assert len(rim) > 10 and np.allclose(v[rim, 1], 0.7, atol=0.1)
+    cam = pycolmap.Camera(model="PINHOLE", width=400, height=400, params=[400, 400, 200, 200])
+    R, t = np.diag([1.0, -1.0, -1.0]), np.array([0.0, 0.0, 4.0])  # at z = +4, y up
+    scene = render.make_scene(v, f)
+    mask = render.silhouette(scene, cam, R, t)
+    edges = np.linalg.norm(v[f[:, 1]] - v[f[:, 0]], axis=1)
+    marked = render.mark_rims(mask, scene, cam, R, t, cKDTree(v[rim]), 3 * np.median(edges))
+    assert np.array_equal(marked > 0, mask > 0)  # the same silhouette
+    rows = np.nonzero((marked == render.RIM).any(axis=1))[0]
+    top = np.nonzero((mask > 0).any(axis=1))[0][0]
+    # the rim at y = 0.7 (about 0.7 * 400 / 4 = 70 px above the centre), nowhere else
+    assert len(rows) and rows.min() >= top and rows.max() < 200 - 50
+    sides = marked[190:210]
+    assert not (sides == render.RIM).any() and (sides == 255).any()

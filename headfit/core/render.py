@@ -192,6 +192,41 @@ def silhouette(scene, cam, R: np.ndarray, t: np.ndarray, coarse: int = 2) -> np.
     return mask
 
 
+RIM = 128  # silhouette value of an edge pixel that is the rim of a hole in the mesh
+
+
+def open_boundary_vertices(faces: np.ndarray) -> np.ndarray:
+    """Indices of the vertices on an open boundary of a triangle mesh: those of the
+    edges that only one face uses (a hole's rim, the mesh's cut edges)."""
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    uniq, count = np.unique(e, axis=0, return_counts=True)
+    return np.unique(uniq[count == 1])
+
+
+def mark_rims(
+    mask: np.ndarray, scene, cam, R: np.ndarray, t: np.ndarray, rim_tree, radius: float
+) -> np.ndarray:
+    """`mask` with its edge pixels set to RIM where the ray through the pixel hits
+    the mesh within `radius` (world units) of an open-boundary vertex (`rim_tree`, a
+    cKDTree of them): there the silhouette is the edge of a hole, not the outline
+    of a surface turning away from the camera."""
+    import open3d as o3d
+
+    m = (mask > 0).astype(np.uint8)
+    edge = m & ~cv2.erode(m, np.ones((3, 3), np.uint8))
+    v, u = np.nonzero(edge)
+    out = mask.copy()
+    if not len(v) or rim_tree is None or rim_tree.n == 0:
+        return out
+    rays = _rays(cam, R, t, u + 0.5, v + 0.5)
+    hit = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+    ok = np.isfinite(hit)
+    pts = rays[ok, :3] + rays[ok, 3:] * hit[ok, None]
+    near = rim_tree.query(pts, distance_upper_bound=radius)[0] <= radius
+    out[v[ok][near], u[ok][near]] = RIM
+    return out
+
+
 def make_scene(vertices: np.ndarray, faces: np.ndarray, threads: int = 1):
     import open3d as o3d
 

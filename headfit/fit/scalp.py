@@ -11,6 +11,10 @@ clear of the shoulders).
 `n_points` = 3 is the paper (left, top, right); an odd n > 3 adds directions
 evenly spaced between them, a denser use of the same contour.
 
+A direction whose silhouette extreme lies on the rim of a hole in G (mask value
+`RIM`, see `headfit.recon.silhouettes`) gives no feature: there the silhouette is
+where G stops, not where the head does.
+
 All points are frame pixels (top-left pixel centre at (0.5, 0.5)).
 """
 
@@ -22,6 +26,7 @@ import cv2
 import numpy as np
 
 BORDER_PX = 3  # silhouette edge this close to the frame's border is the frame, not G
+RIM = 128  # = headfit.core.render.RIM (imported there with Open3D; fit stays light)
 
 
 @dataclass
@@ -40,15 +45,16 @@ def directions(up: np.ndarray, n_points: int) -> np.ndarray:
     return np.cos(ang)[:, None] * up + np.sin(ang)[:, None] * right
 
 
-def silhouette_edge(mask: np.ndarray) -> np.ndarray:
-    """(E, 2) pixel centres of the mask's boundary pixels, away from the frame border."""
+def silhouette_edge(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(E, 2) pixel centres of the mask's boundary pixels, away from the frame border,
+    and (E,) whether each is on a hole's rim."""
     m = (mask > 0).astype(np.uint8)
     edge = m & ~cv2.erode(m, np.ones((3, 3), np.uint8))
     h, w = m.shape
     edge[:BORDER_PX], edge[h - BORDER_PX :] = 0, 0
     edge[:, :BORDER_PX], edge[:, w - BORDER_PX :] = 0, 0
     v, u = np.nonzero(edge)
-    return np.stack([u + 0.5, v + 0.5], axis=1).astype(np.float64)
+    return np.stack([u + 0.5, v + 0.5], axis=1).astype(np.float64), mask[v, u] == RIM
 
 
 def features(
@@ -58,15 +64,17 @@ def features(
     mask: np.ndarray,
     n_points: int = 3,
     max_offset_px: float = np.inf,
+    skip_rims: bool = True,
 ) -> ScalpFeatures:
     """Matched scalp features of one frame.
 
     `scalp_px` (S, 2): projections of the `scalp_top` vertices `scalp_vertices` (S,);
     `up` (2,): the head's up direction in the image; `mask`: G's silhouette. A
     direction whose silhouette extreme lies on the frame border, or further than
-    `max_offset_px` from the model's, is left out.
+    `max_offset_px` from the model's, or (`skip_rims`) on the rim of a hole in G,
+    is left out.
     """
-    edge = silhouette_edge(mask)
+    edge, on_rim = silhouette_edge(mask)
     dirs = directions(up, n_points)
     up_u = up / np.linalg.norm(up)
     keep = np.isfinite(scalp_px).all(axis=1)
@@ -75,7 +83,8 @@ def features(
     if len(edge) == 0 or len(scalp_px) == 0:
         return empty
     level = float((scalp_px @ up_u).min())
-    band = edge[edge @ up_u >= level]
+    upper = edge @ up_u >= level
+    band, band_rim = edge[upper], on_rim[upper]
     if len(band) == 0:
         return empty
     h, w = mask.shape
@@ -85,7 +94,10 @@ def features(
         proj = band @ d
         best = proj.max()
         # Sub-pixel: the mean of the edge pixels within half a pixel of the extreme.
-        q = band[proj >= best - 0.5].mean(axis=0)
+        at = proj >= best - 0.5
+        q = band[at].mean(axis=0)
+        if skip_rims and band_rim[at].mean() > 0.5:
+            continue
         inside = BORDER_PX + 1 <= q[0] <= w - BORDER_PX - 1 and BORDER_PX + 1 <= q[1] <= h - (
             BORDER_PX + 1
         )

@@ -67,6 +67,9 @@ class FitConfig:
     # head's width) holds this share of the projected upper head (else G has a hole
     # there, or is a fragment).
     scalp_min_coverage: float = 0.6
+    # skip: no scalp feature where G's silhouette is the rim of a hole in G (its
+    # silhouettes mark those pixels); use: every extreme, as the paper
+    scalp_rims: str = "skip"
     stage2_start: str = "front"  # front (alpha_front) or mean (the paper's figure 5)
     # S_front's projected landmarks in stage 2: in every sampled frame (the paper) or
     # only where they face the camera
@@ -98,6 +101,8 @@ class FitConfig:
             raise HeadfitError("fit: scalp_residual must be 'normal' or 'point'")
         if self.stage2_landmarks not in ("all", "visible"):
             raise HeadfitError("fit: stage2_landmarks must be 'all' or 'visible'")
+        if self.scalp_rims not in ("skip", "use"):
+            raise HeadfitError("fit: scalp_rims must be 'skip' or 'use'")
         if self.stage2_start not in ("front", "mean"):
             raise HeadfitError("fit: stage2_start must be 'front' or 'mean'")
         if self.scalp_points < 3 or self.scalp_points % 2 == 0:
@@ -741,7 +746,15 @@ def stage2_observations(
             width = float(np.ptp(px[ok] @ np.array([up[1], -up[0]]) / np.linalg.norm(up)))
             if not eligible[i]:
                 continue
-            sf = scalp_features(px, scalp, up, mask, cfg.scalp_points, cfg.scalp_max_offset * width)
+            sf = scalp_features(
+                px,
+                scalp,
+                up,
+                mask,
+                cfg.scalp_points,
+                cfg.scalp_max_offset * width,
+                skip_rims=cfg.scalp_rims == "skip",
+            )
             if len(sf.vertex) and cfg.scalp_residual == "normal":
                 # An extreme point is only defined across the contour: keep the
                 # silhouette's offset along the direction, none along the tangent.

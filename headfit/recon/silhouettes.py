@@ -7,6 +7,11 @@ the pixels within two pixels of its edge are re-cast at full resolution, which
 gives the same mask as a full cast wherever G is larger than a coarse pixel.
 Rays go through the SfM camera including its lens distortion (pixel centres at
 +0.5, COLMAP's convention), so masks line up with the original frames.
+
+An edge pixel of a mask is the rim of a hole in G, not the head's outline, where
+its ray meets G within `RIM_EDGES` median edge lengths of an open boundary of G:
+such pixels have the value 128 (`RIM`) instead of 255, and stage 2 takes no scalp
+feature there (a hole at the top of G would otherwise flatten the fitted scalp).
 """
 
 from __future__ import annotations
@@ -16,14 +21,16 @@ from pathlib import Path
 from typing import Any
 
 import cv2
+import numpy as np
 
 from headfit.core.atomic import atomic_dir, read_json, write_json
 from headfit.core.errors import HeadfitError, InputError
 from headfit.core.log import Progress, get_logger
 from headfit.core.meshio import read_mesh
-from headfit.core.render import make_scene, silhouette
+from headfit.core.render import RIM, make_scene, mark_rims, open_boundary_vertices, silhouette
 
 log = get_logger()
+RIM_EDGES = 3.0
 
 
 def sampled_frames(allpose_json: Path | str) -> list[str]:
@@ -44,12 +51,19 @@ def run(
 ) -> dict:
     """Write `silhouettes/NNNN.png` for each of `frames` that SfM registered (every
     registered frame when `frames` is None), and a summary."""
+    from scipy.spatial import cKDTree
+
     from headfit.core.cameras import load_model
 
     out_dir = Path(out_dir)
     verts, faces = read_mesh(mesh_path)
     rec = load_model(sfm_dir)
     scene = make_scene(verts, faces, threads)
+    rim = open_boundary_vertices(faces)
+    rim_tree = cKDTree(verts[rim]) if len(rim) else None
+    e = verts[faces[:, 1]] - verts[faces[:, 0]]
+    radius = RIM_EDGES * float(np.median(np.linalg.norm(e, axis=1))) if len(faces) else 0.0
+    rims: dict[str, int] = {}
     t0 = time.perf_counter()
     coverage: dict[str, Any] = {}
     images = [im for im in sorted(rec.images.values(), key=lambda i: i.name) if im.has_pose]
@@ -64,14 +78,17 @@ def run(
             cam = rec.cameras[im.camera_id]
             m = im.cam_from_world().matrix()
             mask = silhouette(scene, cam, m[:, :3], m[:, 3])
+            mask = mark_rims(mask, scene, cam, m[:, :3], m[:, 3], rim_tree, radius)
             if not cv2.imwrite(str(tmp / (Path(im.name).stem + ".png")), mask):
                 raise HeadfitError(f"could not write the silhouette of {im.name}")
             coverage[im.name] = round(float((mask > 0).mean()), 5)
+            rims[im.name] = int((mask == RIM).sum())
             progress.step()
         write_json(
             tmp / "silhouettes.json",
             {
                 "frames": coverage,
+                "rim_pixels": rims,  # edge pixels on a hole's rim (value 128)
                 "mesh": str(mesh_path),
                 "sampled_only": frames is not None,
                 "seconds": round(time.perf_counter() - t0, 2),

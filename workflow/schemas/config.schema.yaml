@@ -512,6 +512,11 @@ properties:
         type: string
         enum: [front, mean]
         default: front
+      scalp_rims:
+        type: string
+        enum: [skip, use]
+        default: skip
+        description: "skip: no scalp feature where G's silhouette is the rim of a hole in G (a hole at the top would flatten the scalp); use: every silhouette extreme, as the paper"
       pose_scale:
         type: boolean
         default: true
