@@ -68,8 +68,11 @@ class FitConfig:
     # there, or is a fragment).
     scalp_min_coverage: float = 0.6
     # skip: no scalp feature where G's silhouette is the rim of a hole in G (its
-    # silhouettes mark those pixels); use: every extreme, as the paper
-    scalp_rims: str = "skip"
+    # silhouettes mark those pixels); use: every extreme, as the paper. Skipping
+    # left the top to the prior and raised a bald-skin subject's scalp error from
+    # 2.01 to 2.48 mm (docs/benchmarks.md, "bald"): the rims of G's holes lie near
+    # the true outline there.
+    scalp_rims: str = "use"
     stage2_start: str = "front"  # front (alpha_front) or mean (the paper's figure 5)
     # S_front's projected landmarks in stage 2: in every sampled frame (the paper) or
     # only where they face the camera

@@ -515,8 +515,8 @@ properties:
       scalp_rims:
         type: string
         enum: [skip, use]
-        default: skip
-        description: "skip: no scalp feature where G's silhouette is the rim of a hole in G (a hole at the top would flatten the scalp); use: every silhouette extreme, as the paper"
+        default: use
+        description: "use: every silhouette extreme, as the paper; skip: no scalp feature where G's silhouette is the rim of a hole in G (measured worse on a bald-skin subject: 2.48 against 2.01 mm scalp error)"
       pose_scale:
         type: boolean
         default: true
