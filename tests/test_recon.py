@@ -697,3 +697,23 @@ def test_silhouette_marks_the_rim_of_a_hole_not_the_outline():
     assert len(rows) and rows.min() >= top and rows.max() < 200 - 50
     sides = marked[190:210]
     assert not (sides == render.RIM).any() and (sides == 255).any()
+
+
+def test_depth_maps_resume_only_under_the_same_options_and_cameras(tmp_path):
+    K = np.array([[100.0, 0, 32], [0, 100.0, 24], [0, 0, 1]])
+    view = dense.View("0001.jpg", K, np.eye(3), np.zeros(3), 64, 48, np.zeros(0, np.int64))
+    depth_dir = tmp_path / "depth"
+    dense._forget_stale_maps(depth_dir, dense.DenseConfig())
+    path = dense._depth_file(tmp_path, view.name)
+    d = np.full((48, 64), 2.0, np.float32)
+    dense.save_depth(path, d, np.ones_like(d), view)
+    assert np.array_equal(dense._load_fresh(path, view), d)
+    # the same frame after SfM moved it: stale
+    moved = dense.View(view.name, K, np.eye(3), np.array([0.0, 0, 0.1]), 64, 48, view.point_ids)
+    assert dense._load_fresh(path, moved) is None
+    # the same options keep the maps; another min_ncc discards them
+    dense._forget_stale_maps(depth_dir, dense.DenseConfig())
+    assert path.is_file()
+    dense._forget_stale_maps(depth_dir, dense.DenseConfig(min_ncc=0.6))
+    assert not path.is_file()
+    assert json.loads((depth_dir / "options.json").read_text())["min_ncc"] == 0.6

@@ -332,10 +332,17 @@ def multiscale_sweep(
     cfg: DenseConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
     """`plane_sweep` at full size, then at each coarse level (1/2, 1/4, ...) for the
-    pixels still without depth: each coarse depth fills the full-size pixels it
-    covers (nearest neighbour), so smooth surfaces the fine window saw no texture on
-    get the coarser, still consistent-checked, estimate."""
+    pixels it dropped for want of texture and that still have no depth: each coarse
+    depth fills the full-size pixels it covers (nearest neighbour), so smooth
+    surfaces the fine window saw no texture on get the coarser estimate (checked for
+    consistency with the other maps as every depth is)."""
     depth, ncc = plane_sweep(ref, ref_img, srcs, near, far, cfg)
+    if cfg.coarse_levels == 0:
+        return depth, ncc
+    # only pixels the full-size sweep dropped for want of texture: one dropped for a
+    # poor match (an occlusion, a grazing view) has no better coarse depth
+    mu = _box(ref_img, cfg.window)
+    bare = np.sqrt(np.maximum(_box(ref_img * ref_img, cfg.window) - mu * mu, 0)) < cfg.min_texture
     for level in range(1, cfg.coarse_levels + 1):
         if not (depth == 0).any():
             break
@@ -352,7 +359,7 @@ def multiscale_sweep(
         size = (ref.width, ref.height)
         up_d = cv2.resize(dc, size, interpolation=cv2.INTER_NEAREST)
         up_n = cv2.resize(nc, size, interpolation=cv2.INTER_NEAREST)
-        fill = (depth == 0) & (up_d > 0)
+        fill = (depth == 0) & (up_d > 0) & bare
         depth[fill] = up_d[fill]
         ncc[fill] = up_n[fill]
     return depth, ncc
@@ -539,6 +546,61 @@ def save_depth(path: Path, depth: np.ndarray, ncc: np.ndarray, view: View) -> No
             )
 
 
+# The options a depth map depends on: maps computed under others are not resumed.
+DEPTH_OPTIONS = (
+    "work_max_side",
+    "n_refs",
+    "n_src",
+    "min_angle_deg",
+    "max_angle_deg",
+    "preferred_angle_deg",
+    "max_planes",
+    "plane_step_px",
+    "window",
+    "min_ncc",
+    "min_texture",
+    "coarse_levels",
+    "roi_radius",
+)
+
+
+def _forget_stale_maps(depth_dir: Path, cfg: DenseConfig) -> None:
+    """Delete the depth maps of `depth_dir` unless `options.json` there says they were
+    computed with this config's DEPTH_OPTIONS, then record those: a rerun after a
+    change of options computes the maps anew instead of resuming stale ones."""
+    import json
+
+    want = {k: getattr(cfg, k) for k in DEPTH_OPTIONS}
+    record = depth_dir / "options.json"
+    if depth_dir.is_dir():
+        try:
+            have = json.loads(record.read_text()) if record.is_file() else None
+        except json.JSONDecodeError:
+            have = None
+        if have != want:
+            stale = sorted(depth_dir.glob("*.npz"))
+            if stale:
+                log.info("dense: %d depth maps of other options discarded", len(stale))
+            for f in stale:
+                f.unlink()
+    depth_dir.mkdir(parents=True, exist_ok=True)
+    with atomic_file(record, ".json") as tmp:
+        Path(tmp).write_text(json.dumps(want, sort_keys=True))
+
+
+def _load_fresh(path: Path, view: View) -> np.ndarray | None:
+    """The saved depth map of `view`, or None when there is none or it was computed
+    for another camera (a rerun of SfM moves the frames: the map is stale)."""
+    if not path.is_file():
+        return None
+    with np.load(path) as z:
+        if z["depth"].shape != (view.height, view.width):
+            return None
+        if all(np.allclose(z[k], getattr(view, k)) for k in ("K", "R", "t")):
+            return z["depth"]
+    return None
+
+
 def compute_depth_maps(
     frames_dir: Path, out_dir: Path, rec, cfg: DenseConfig
 ) -> tuple[list[View], Roi, dict[int, np.ndarray], dict[int, np.ndarray], int]:
@@ -570,9 +632,8 @@ def compute_depth_maps(
 
     def one(r: int) -> np.ndarray:
         path = _depth_file(out_dir, views[r].name)
-        if path.is_file():
-            with np.load(path) as z:
-                return z["depth"]
+        if r in done:
+            return done[r]
         try:
             return _compute(r, path)
         finally:
@@ -591,8 +652,13 @@ def compute_depth_maps(
         save_depth(path, depth, ncc, views[r])
         return depth
 
-    todo = [r for r in refs if not _depth_file(out_dir, views[r].name).is_file()]
-    computed = len(todo)
+    _forget_stale_maps(out_dir / "depth", cfg)
+    done = {
+        r: d
+        for r in refs
+        if (d := _load_fresh(_depth_file(out_dir, views[r].name), views[r])) is not None
+    }
+    computed = len(refs) - len(done)
     log.info(
         "dense: %d reference frames (%d to compute), ROI radius %.3g",
         len(refs),
