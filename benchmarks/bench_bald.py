@@ -8,6 +8,10 @@ S_mean's scalp error to the true surface and the QC verdict. Targets: G's top
 completeness at least 90% at 5 mm, S_final's scalp error at most 2.0 mm and below
 S_front's and S_mean's, on every subject. The textured heads' same figures are in
 pipeline.json (bench_pipeline.py).
+
+`--set section.key=value` (repeatable) runs the subjects under config overrides
+instead (e.g. `--set dense.coarse_levels=1`) and writes `bald_<tag>.json`: how a
+choice was measured against the default.
 """
 
 from __future__ import annotations
@@ -16,6 +20,8 @@ import json
 import shutil
 import sys
 from pathlib import Path
+
+import yaml
 
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_pipeline import SUBJECT, VIDEO, prepare, snakemake, stage_figures  # noqa: E402
@@ -28,9 +34,23 @@ TARGET_TOP = 0.90
 TARGET_SCALP_MM = 2.0
 
 
-def run_subject(cache: Path, seed: int) -> dict:
+def override(work: Path, sets: list[str]) -> None:
+    """Apply `section.key=value` overrides (values read as YAML) to work's config."""
+    path = work / "config" / "config.yaml"
+    cfg = yaml.safe_load(path.read_text())
+    for item in sets:
+        key, sep, value = item.partition("=")
+        section, dot, name = key.partition(".")
+        if not sep or not dot:
+            raise SystemExit(f"--set {item!r}: expected section.key=value")
+        cfg.setdefault(section, {})[name] = yaml.safe_load(value)
+    path.write_text(yaml.safe_dump(cfg, sort_keys=False))
+
+
+def run_subject(cache: Path, seed: int, sets: list[str] | None = None) -> dict:
     work = (cache / f"bald_seed{seed}").resolve()
     prepare(work, seed, 250, spec=";scalp=bald_skin")
+    override(work, sets or [])
     video = f"results/synth/{SUBJECT}/{VIDEO}/video.mp4"
     if not (work / video).is_file():
         print(f"rendering the bald-skin video of seed {seed} once into {work} ...")
@@ -80,14 +100,19 @@ def run_subject(cache: Path, seed: int) -> dict:
 def main() -> None:
     p = parser(__doc__)
     p.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
+    p.add_argument("--set", action="append", default=[], help="section.key=value override")
+    p.add_argument("--tag", default="", help="names bald_<tag>.json (with --set)")
     args = p.parse_args()
-    subjects = [run_subject(args.cache, s) for s in args.seeds]
+    if args.set and not args.tag:
+        raise SystemExit("--set needs a --tag for its record")
+    subjects = [run_subject(args.cache, s, args.set) for s in args.seeds]
 
     def mean(key: str) -> float:
         return round(sum(r[key] for r in subjects) / len(subjects), 4)
 
     record = {
         "video": "synthetic bald-skin subjects, 250 frames at 1920x1080",
+        "overrides": args.set,
         "subjects": subjects,
         "g_completeness_top_5mm_min": min(r["g_completeness_top_5mm"] or 0 for r in subjects),
         "g_completeness_5mm_mean": mean("g_completeness_5mm"),
@@ -121,7 +146,7 @@ def main() -> None:
             ],
         },
     }
-    write(args.out, "bald", record)
+    write(args.out, f"bald_{args.tag}" if args.tag else "bald", record)
 
 
 if __name__ == "__main__":

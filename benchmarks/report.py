@@ -99,7 +99,8 @@ def table(spec: dict[str, Any] | None) -> list[str]:
 
 def section(stage: str, record: dict[str, Any] | None) -> list[str]:
     title = f"## {stage}: {WHAT[stage]}" if stage in WHAT else f"## {stage}"
-    script = f"`benchmarks/bench_{SCRIPT.get(stage, stage)}.py`"
+    name = "bald" if stage.startswith("bald_") else SCRIPT.get(stage, stage)  # --set runs
+    script = f"`benchmarks/bench_{name}.py`"
     if record is None:
         return [title, "", f"Not measured: no `results/bench/{stage}.json` ({script}).", ""]
     machine = record.get("machine", {})
