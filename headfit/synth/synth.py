@@ -68,7 +68,7 @@ class SynthConfig:
     out_of_span_mm: float = 3.0  # RMS of the smooth displacement (0: in the model span)
     hair: str = "bald"  # or "short"
     # "textured": the face's fine skin texture all over; "bald_skin": the scalp above
-    # the ears has real bald skin's low contrast and a sheen (see docs/benchmarks.md)
+    # the ears has low contrast (a sixth of the face's) and a sheen (docs/limits.md)
     scalp: str = "textured"
     shape_sd: float = 1.0
     motion_blur: bool = False
