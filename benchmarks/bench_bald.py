@@ -21,10 +21,15 @@ import shutil
 import sys
 from pathlib import Path
 
-import yaml
-
 sys.path.insert(0, str(Path(__file__).parent))
-from bench_pipeline import SUBJECT, VIDEO, prepare, snakemake, stage_figures  # noqa: E402
+from bench_pipeline import (  # noqa: E402
+    SUBJECT,
+    VIDEO,
+    override,
+    prepare,
+    snakemake,
+    stage_figures,
+)
 from common import parser, write  # noqa: E402
 
 from headfit.synth.synth import SynthConfig, region_contrast  # noqa: E402
@@ -32,19 +37,6 @@ from headfit.synth.synth import SynthConfig, region_contrast  # noqa: E402
 SEEDS = (201, 202, 203)
 TARGET_TOP = 0.90
 TARGET_SCALP_MM = 2.0
-
-
-def override(work: Path, sets: list[str]) -> None:
-    """Apply `section.key=value` overrides (values read as YAML) to work's config."""
-    path = work / "config" / "config.yaml"
-    cfg = yaml.safe_load(path.read_text())
-    for item in sets:
-        key, sep, value = item.partition("=")
-        section, dot, name = key.partition(".")
-        if not sep or not dot:
-            raise SystemExit(f"--set {item!r}: expected section.key=value")
-        cfg.setdefault(section, {})[name] = yaml.safe_load(value)
-    path.write_text(yaml.safe_dump(cfg, sort_keys=False))
 
 
 def run_subject(cache: Path, seed: int, sets: list[str] | None = None) -> dict:

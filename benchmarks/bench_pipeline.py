@@ -49,6 +49,19 @@ def prepare(work: Path, seed: int, n_frames: int, spec: str = "") -> None:
     (work / "config" / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
 
 
+def override(work: Path, sets: list[str]) -> None:
+    """Apply `section.key=value` overrides (values read as YAML) to work's config."""
+    path = work / "config" / "config.yaml"
+    cfg = yaml.safe_load(path.read_text())
+    for item in sets:
+        key, sep, value = item.partition("=")
+        section, dot, name = key.partition(".")
+        if not sep or not dot:
+            raise SystemExit(f"--set {item!r}: expected section.key=value")
+        cfg.setdefault(section, {})[name] = yaml.safe_load(value)
+    path.write_text(yaml.safe_dump(cfg, sort_keys=False))
+
+
 def snakemake(work: Path, *args: str) -> float:
     env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}")
     cmd = [str(BIN / "snakemake"), "-s", str(ROOT / "Snakefile"), "-d", str(work)]
@@ -78,6 +91,7 @@ def run(args, n_frames: int) -> dict:
     name = f"pipeline_seed{args.seed}" + ("" if n_frames == 250 else f"_f{n_frames}")
     work = (args.cache / name).resolve()
     prepare(work, args.seed, n_frames)
+    override(work, args.set)
     video = f"results/synth/{SUBJECT}/{VIDEO}/video.mp4"
     if not (work / video).is_file():
         print(f"rendering the synthetic video once into {work} ...")
@@ -130,11 +144,17 @@ def main() -> None:
         help="frame counts to run (250: pipeline.json; 500: pipeline_500.json, whose "
         "ratio is taken against the 250-frame record in --out)",
     )
+    p.add_argument("--set", action="append", default=[], help="section.key=value override")
+    p.add_argument("--tag", default="", help="names pipeline_<tag>.json (with --set)")
     args = p.parse_args()
+    if args.set and not args.tag:
+        raise SystemExit("--set needs a --tag for its record")
     for n in args.lengths:
         record = run(args, n)
+        if args.set:
+            record["overrides"] = args.set
         if n == 250:
-            write(args.out, "pipeline", record)
+            write(args.out, f"pipeline_{args.tag}" if args.tag else "pipeline", record)
             continue
         # the 500-frame run is judged on its cost against the 250-frame one
         ref_path = args.out / "pipeline.json"
