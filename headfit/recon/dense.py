@@ -242,6 +242,12 @@ def _box(img: np.ndarray, w: int) -> np.ndarray:
     return cv2.boxFilter(img, cv2.CV_32F, (w, w), borderType=cv2.BORDER_REFLECT)
 
 
+def _window_stats(img: np.ndarray, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and grey-level variance of `img` in each w x w window."""
+    mu = _box(img, w)
+    return mu, np.maximum(_box(img * img, w) - mu * mu, 0)
+
+
 def _shift(H: np.ndarray) -> np.ndarray:
     """A homography between +0.5-centred coordinates, re-expressed on pixel indices."""
     T = np.array([[1, 0, 0.5], [0, 1, 0.5], [0, 0, 1.0]])
@@ -260,8 +266,7 @@ def plane_sweep(
     """Depth (SfM units, 0 = none) and best NCC per pixel of the reference frame."""
     w = cfg.window
     h_, w_ = ref_img.shape
-    mu_r = _box(ref_img, w)
-    var_r = np.maximum(_box(ref_img * ref_img, w) - mu_r * mu_r, 0)
+    mu_r, var_r = _window_stats(ref_img, w)
     sd_r = np.sqrt(var_r)
     Kr_inv = np.linalg.inv(ref.K)
     rel = []
@@ -341,8 +346,7 @@ def multiscale_sweep(
         return depth, ncc
     # only pixels the full-size sweep dropped for want of texture: one dropped for a
     # poor match (an occlusion, a grazing view) has no better coarse depth
-    mu = _box(ref_img, cfg.window)
-    bare = np.sqrt(np.maximum(_box(ref_img * ref_img, cfg.window) - mu * mu, 0)) < cfg.min_texture
+    bare = np.sqrt(_window_stats(ref_img, cfg.window)[1]) < cfg.min_texture
     for level in range(1, cfg.coarse_levels + 1):
         if not (depth == 0).any():
             break
