@@ -242,10 +242,19 @@ def cmd_mesh(args: argparse.Namespace) -> None:
 
 
 def cmd_silhouettes(args: argparse.Namespace) -> None:
+    from headfit.recon.segment import SilhouetteConfig
     from headfit.recon.silhouettes import run, sampled_frames
 
     frames = sampled_frames(args.allpose) if args.allpose else None
-    run(args.mesh, args.sfm, args.out_dir, threads=args.threads, frames=frames)
+    run(
+        args.mesh,
+        args.sfm,
+        args.out_dir,
+        threads=args.threads,
+        frames=frames,
+        cfg=_options(SilhouetteConfig, args),
+        frames_dir=args.frames,
+    )
 
 
 def cmd_import(args: argparse.Namespace) -> None:
@@ -573,8 +582,10 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         default=None,
         help="fit/allpose.json: cast only its sampled frames (default: every registered frame)",
     )
+    p.add_argument("--frames", type=Path, default=None, help="the frames/ folder (refine: image)")
     p.add_argument("--out-dir", type=Path, required=True, help="the silhouettes/ folder")
     p.add_argument("--threads", type=int, default=1)
+    options(p, "headfit.recon.segment:SilhouetteConfig")
     p.set_defaults(func=cmd_silhouettes)
 
     p = sub.add_parser("import", help="import a COLMAP or Meshroom reconstruction")

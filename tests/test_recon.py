@@ -20,6 +20,7 @@ from headfit.core.meshio import read_mesh, write_ply
 from headfit.core.render import Camera, Scene
 from headfit.recon import dense, dense_stage, mesh, sfm, silhouettes
 from headfit.recon import importers as recon_import
+from headfit.recon.segment import SilhouetteConfig
 from headfit.recon.truth import truth_similarity
 from headfit.synth import synth
 
@@ -300,6 +301,43 @@ def test_dense_mesh_and_silhouettes_match_the_true_head(video):
     full = scene.test_occlusions(o3d.core.Tensor(rays)).numpy().reshape(v.shape)
     fast = render.silhouette(scene, cam, m3[:, :3], m3[:, 3]) > 0
     assert (full != fast).mean() < 1e-3
+
+    # refine: image moves G's mask onto the head's outline in the frame: it holds
+    # more of the true head than G's own mask, and spills little onto the room
+    # above the chin (below it G's torso is not in the true head's mask)
+    picked = {f"{f['index']:04d}.jpg": f for f in truth["frames"][::10]}
+    picked = {
+        n: f for n, f in picked.items() if (out / "silhouettes" / n).with_suffix(".png").is_file()
+    }
+    silhouettes.run(
+        out / "mesh" / "G.ply",
+        out / "sfm",
+        out / "refined",
+        threads=2,
+        frames=sorted(picked),
+        cfg=SilhouetteConfig(refine="image"),
+        frames_dir=out / "frames",
+    )
+    summary = read_json(out / "refined" / "silhouettes.json")
+    assert sum(r["refined"] for r in summary["refined"].values()) >= len(picked) - 1
+    recall = {"G": [], "refined": []}
+    spill = []
+    for name, f in picked.items():
+        m4 = np.array(f["cam_from_world"])
+        cam = Camera(K, m4[:3, :3], m4[:3, 3], 960, 540)
+        scene = Scene()
+        scene.add(tv, tf)
+        head = np.isfinite(np.asarray(scene.cast(cam.rays())["t_hit"]))
+        for kind, folder in (("G", "silhouettes"), ("refined", "refined")):
+            sil = cv2.imread(str(out / folder / name.replace(".jpg", ".png")), 0) > 0
+            recall[kind].append((sil & head).sum() / head.sum())
+        rows = np.nonzero(head.any(axis=1))[0]
+        upper = np.zeros_like(head)
+        upper[: (rows.min() + rows.max()) // 2] = True
+        spill.append((sil & ~head & upper).sum() / head.sum())
+    assert np.mean(recall["refined"]) >= np.mean(recall["G"]) + 0.01
+    assert np.mean(recall["refined"]) >= 0.95
+    assert max(spill) < 0.02
 
 
 def _write_colmap_array(path: Path, arr: np.ndarray) -> None:

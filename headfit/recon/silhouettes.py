@@ -12,11 +12,16 @@ An edge pixel of a mask is the rim of a hole in G, not the head's outline, where
 its ray meets G within `RIM_EDGES` median edge lengths of an open boundary of G:
 such pixels have the value 128 (`RIM`) instead of 255, and stage 2 takes no scalp
 feature there (a hole at the top of G would otherwise flatten the fitted scalp).
+
+With `refine: image` (`headfit.recon.segment`) each mask is then moved to the
+head's outline in the frame itself, within a band around G's: an edge pixel stays a
+rim only where the refined outline still runs along G's rim.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +33,7 @@ from headfit.core.errors import HeadfitError, InputError
 from headfit.core.log import Progress, get_logger
 from headfit.core.meshio import read_mesh
 from headfit.core.render import RIM, make_scene, mark_rims, open_boundary_vertices, silhouette
+from headfit.recon.segment import SilhouetteConfig, refine
 
 log = get_logger()
 RIM_EDGES = 3.0
@@ -48,14 +54,20 @@ def run(
     out_dir: Path | str,
     threads: int = 1,
     frames: list[str] | None = None,
+    cfg: SilhouetteConfig | None = None,
+    frames_dir: Path | str | None = None,
 ) -> dict:
     """Write `silhouettes/NNNN.png` for each of `frames` that SfM registered (every
-    registered frame when `frames` is None), and a summary."""
+    registered frame when `frames` is None), and a summary. `refine: image` reads the
+    frames from `frames_dir`."""
     from scipy.spatial import cKDTree
 
     from headfit.core.cameras import load_model
 
     out_dir = Path(out_dir)
+    cfg = cfg or SilhouetteConfig()
+    if cfg.refine == "image" and frames_dir is None:
+        raise HeadfitError("silhouettes: refine: image needs the frames folder")
     verts, faces = read_mesh(mesh_path)
     rec = load_model(sfm_dir)
     scene = make_scene(verts, faces, threads)
@@ -64,6 +76,7 @@ def run(
     e = verts[faces[:, 1]] - verts[faces[:, 0]]
     radius = RIM_EDGES * float(np.median(np.linalg.norm(e, axis=1))) if len(faces) else 0.0
     rims: dict[str, int] = {}
+    refined: dict[str, dict] = {}
     t0 = time.perf_counter()
     coverage: dict[str, Any] = {}
     images = [im for im in sorted(rec.images.values(), key=lambda i: i.name) if im.has_pose]
@@ -79,6 +92,8 @@ def run(
             m = im.cam_from_world().matrix()
             mask = silhouette(scene, cam, m[:, :3], m[:, 3])
             mask = mark_rims(mask, scene, cam, m[:, :3], m[:, 3], rim_tree, radius)
+            if cfg.refine == "image":
+                mask, refined[im.name] = _refined(mask, Path(frames_dir) / im.name, cfg)
             if not cv2.imwrite(str(tmp / (Path(im.name).stem + ".png")), mask):
                 raise HeadfitError(f"could not write the silhouette of {im.name}")
             coverage[im.name] = round(float((mask > 0).mean()), 5)
@@ -89,6 +104,8 @@ def run(
             {
                 "frames": coverage,
                 "rim_pixels": rims,  # edge pixels on a hole's rim (value 128)
+                "config": asdict(cfg),
+                "refined": refined,  # refine: image, per frame
                 "mesh": str(mesh_path),
                 "sampled_only": frames is not None,
                 "seconds": round(time.perf_counter() - t0, 2),
@@ -97,5 +114,27 @@ def run(
     empty = [n for n, c in coverage.items() if c == 0]
     if empty:
         log.warning("silhouettes: G is outside %d frames (%s...)", len(empty), empty[:3])
+    kept = [n for n, r in refined.items() if not r["refined"]]
+    if kept:
+        log.warning(
+            "silhouettes: %d of %d frames keep G's mask (%s: %s)",
+            len(kept),
+            len(refined),
+            kept[0],
+            refined[kept[0]]["reason"],
+        )
     log.info("silhouettes: %d frames in %.1f s", len(coverage), time.perf_counter() - t0)
     return coverage
+
+
+def _refined(mask: np.ndarray, frame: Path, cfg: SilhouetteConfig) -> tuple[np.ndarray, dict]:
+    """G's mask moved to the head's outline in `frame`; its edge pixels that still
+    lie on G's rim pixels stay RIM."""
+    image = cv2.imread(str(frame), cv2.IMREAD_COLOR)
+    if image is None:
+        raise InputError(frame, "frame missing or unreadable")
+    head, figures = refine(image, mask, cfg)
+    m = (head > 0).astype(np.uint8)
+    edge = (m & ~cv2.erode(m, np.ones((3, 3), np.uint8))) > 0
+    head[edge & (mask == RIM)] = RIM
+    return head, figures

@@ -114,6 +114,7 @@ rule silhouettes:
         G=f"{RESULTS}/{{subject}}/{{video}}/mesh/G.ply",
         sfm=f"{RESULTS}/{{subject}}/{{video}}/sfm/summary.json",
         allpose=f"{RESULTS}/{{subject}}/{{video}}/fit/allpose.json",
+        frames=f"{RESULTS}/{{subject}}/{{video}}/frames",
     output:
         directory(f"{RESULTS}/{{subject}}/{{video}}/silhouettes"),
     log:
@@ -128,8 +129,10 @@ rule silhouettes:
         runtime=30,
     params:
         sfm_dir=lambda wildcards, input: os.path.dirname(input.sfm),
+        options=cli_options("silhouettes"),
     message:
         "silhouettes: {wildcards.subject}/{wildcards.video}"
     shell:
         "headfit silhouettes --mesh {input.G:q} --sfm {params.sfm_dir:q} --allpose {input.allpose:q}"
-        " --out-dir {output:q} --threads {threads} > {log:q} 2>&1"
+        " --frames {input.frames:q} --out-dir {output:q} --threads {threads} {params.options}"
+        " > {log:q} 2>&1"

@@ -435,6 +435,49 @@ properties:
         default: 2000
         description: a G with fewer faces fails the video
         minimum: 0
+  silhouettes:
+    type: object
+    default: {}
+    additionalProperties: false
+    description: the masks stage 2 takes its scalp features from (G's, or refined to the head's outline in each frame)
+    properties:
+      refine:
+        type: string
+        enum: [none, image]
+        default: none
+        description: "image: move G's mask to the head's outline in the frame (GrabCut, within `band`); none: G's mask (the paper)"
+      band:
+        type: number
+        default: 0.2
+        description: how far the outline may move from the rim of a hole in G, as a fraction of the square root of G's mask area
+        exclusiveMinimum: 0
+        maximum: 1
+      tolerance:
+        type: number
+        default: 0.015
+        description: how far it may move from the rest of G's outline (same unit)
+        minimum: 0
+        maximum: 1
+      core:
+        type: number
+        default: 0.03
+        description: G's mask shrunk by this fraction is the head for certain
+        minimum: 0
+      cut_size:
+        type: integer
+        default: 256
+        description: the cut runs on the frame scaled so that the square root of G's mask area is this many px (never enlarged)
+        minimum: 16
+      iterations:
+        type: integer
+        default: 4
+        description: GrabCut iterations
+        minimum: 1
+      max_change:
+        type: number
+        default: 0.25
+        description: a cut changing more than this fraction of G's mask area is not trusted (the frame keeps G's mask)
+        exclusiveMinimum: 0
   fit:
     type: object
     default: {}
