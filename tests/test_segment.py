@@ -67,21 +67,23 @@ def test_the_outline_moves_at_most_the_band():
     assert 0 < top_g - top <= margin + 2
 
 
-def test_where_g_is_whole_the_outline_hardly_moves():
-    """G's outline without a rim (a surface turning away) moves at most `tolerance`,
-    even with a patch of the head's colour touching it outside."""
+def test_where_g_is_whole_its_outline_stays():
+    """G's outline without a rim (a surface turning away) stays where it is, even with
+    a patch of the head's colour touching it outside; with a `tolerance` the cut
+    may move it by that much at most."""
     image, truth = scene((60, 160, 100))
-    cv2.rectangle(
-        image, (CENTRE[0] + RADIUS - 5, 200), (CENTRE[0] + RADIUS + 80, 320), (90, 120, 170), -1
-    )
+    patch = (CENTRE[0] + RADIUS - 5, 200), (CENTRE[0] + RADIUS + 80, 320)
+    cv2.rectangle(image, *patch, (90, 120, 170), -1)
     g = truth * 255
-    cfg = SilhouetteConfig(refine="image")
+    mask, figures = refine(image, g, SilhouetteConfig(refine="image"))
+    assert np.array_equal(mask, g) and not figures["refined"]
+    g = topless(truth, 40)  # a rim at the top, far from the patch
+    mask, figures = refine(image, g, SilhouetteConfig(refine="image"))
+    assert figures["refined"] and np.array_equal(mask[200:] > 0, g[200:] > 0)
+    cfg = SilhouetteConfig(refine="image", tolerance=0.02)
     mask, figures = refine(image, g, cfg)
-    assert figures["refined"]
     right = np.nonzero((mask[200:320] > 0).any(axis=0))[0].max()
-    limit = cfg.tolerance * np.sqrt((g > 0).sum())
-    assert right - (CENTRE[0] + RADIUS) <= limit + 2
-    assert figures["added_px"] < 0.01 * (g > 0).sum()
+    assert right - (CENTRE[0] + RADIUS) <= cfg.tolerance * np.sqrt((g > 0).sum()) + 2
 
 
 def test_a_background_of_the_heads_colour_keeps_gs_mask():

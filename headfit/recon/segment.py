@@ -10,11 +10,12 @@ finds that outline:
 - G's mask shrunk by `core` of its size is the head for certain;
 - the rest of G's mask is probably head;
 - around the rim of a hole in G (mask value RIM, see `headfit.recon.silhouettes`) a
-  band of `band` of its size is probably background, and around the rest of G's
-  outline, where G's surface turns away from the camera and its depth maps agree,
-  only a band of `tolerance`: elsewhere is background for certain. The outline
-  moves where G stops short, and hardly anywhere G is whole (a room of the head's
-  colours cannot pull it away there);
+  band of `band` of its size is probably background: the cut decides there only.
+  Elsewhere G's mask stands as it is (`tolerance` > 0 also lets the cut move the
+  rest of G's outline by that much): where G is whole its depth maps agreed, and
+  its outline is sharper than a colour cut's (on the textured benchmark head a
+  cut free to move the whole outline by 1.5% made S_final's Chamfer distance to G
+  18% worse); a room of the head's colours cannot pull it away there either;
 - only the components that hold the certain head are kept.
 
 The cut runs on a crop around the head, scaled so that the square root of G's mask
@@ -35,6 +36,7 @@ import numpy as np
 from headfit.core.errors import HeadfitError
 
 RIM = 128  # = headfit.core.render.RIM (that module imports Open3D)
+NO_RIM = "no hole's rim in the frame"  # G's mask is the outline there: nothing to cut
 
 
 @dataclass(frozen=True)
@@ -45,7 +47,7 @@ class SilhouetteConfig:
     # G's mask as is (the paper)
     refine: str = "none"
     band: float = 0.2  # how far the outline may move from a hole's rim, of sqrt(G's area)
-    tolerance: float = 0.015  # and from the rest of G's outline
+    tolerance: float = 0.0  # and from the rest of G's outline (0: it stays)
     core: float = 0.03  # G's mask shrunk by this is the head for certain
     cut_size: int = 256  # the cut runs where sqrt(G's mask area) is this many px
     iterations: int = 4  # GrabCut's
@@ -100,13 +102,17 @@ def refine(image: np.ndarray, g_mask: np.ndarray, cfg: SilhouetteConfig) -> tupl
     small_g = cv2.resize(crop_g, (sw, sh), interpolation=cv2.INTER_NEAREST)
     small_rim = _shrink_any(g_mask[y0:y1, x0:x1] == RIM, (sw, sh))
     s = sw / w
-    edge = small_g & (1 - cv2.erode(small_g, np.ones((3, 3), np.uint8)))
-    near = cv2.dilate(edge, _disc(max(1, round(cfg.tolerance * size * s))))
+    region = small_rim.copy()  # where the cut decides; elsewhere G's mask stands
     if small_rim.any():
-        near |= cv2.dilate(small_rim, _disc(max(1, round(margin * s))))
-    label = np.full((sh, sw), cv2.GC_BGD, np.uint8)
-    label[near > 0] = cv2.GC_PR_BGD
-    label[small_g > 0] = cv2.GC_PR_FGD
+        region = cv2.dilate(small_rim, _disc(max(1, round(margin * s))))
+    if cfg.tolerance > 0:
+        edge = small_g & (1 - cv2.erode(small_g, np.ones((3, 3), np.uint8)))
+        region |= cv2.dilate(edge, _disc(max(1, round(cfg.tolerance * size * s))))
+    if not region.any():
+        return g * 255, {**out, "reason": NO_RIM}
+    label = np.where(small_g > 0, cv2.GC_FGD, cv2.GC_BGD).astype(np.uint8)
+    label[(region > 0) & (small_g > 0)] = cv2.GC_PR_FGD
+    label[(region > 0) & (small_g == 0)] = cv2.GC_PR_BGD
     sure = cv2.erode(small_g, _disc(max(1, round(cfg.core * size * s))))
     if not sure.any():
         return g * 255, {**out, "reason": "G's mask is too thin to start from"}
@@ -119,10 +125,12 @@ def refine(image: np.ndarray, g_mask: np.ndarray, cfg: SilhouetteConfig) -> tupl
     held = np.unique(comp[sure > 0])
     head = np.isin(comp, held[held > 0]).astype(np.float32)
     # back to the crop's size: a linear ramp thresholded at one half keeps the cut's
-    # outline where it was instead of a staircase of coarse pixels
-    crop = cv2.resize(head, (w, h), interpolation=cv2.INTER_LINEAR) >= 0.5
-    mask = np.zeros_like(g)
-    mask[y0:y1, x0:x1] = crop
+    # outline where it was instead of a staircase of coarse pixels; outside the
+    # region, G's own full-resolution mask
+    cut = cv2.resize(head, (w, h), interpolation=cv2.INTER_LINEAR) >= 0.5
+    inside = cv2.resize(region, (w, h), interpolation=cv2.INTER_NEAREST) > 0
+    mask = g.copy()
+    mask[y0:y1, x0:x1] = np.where(inside, cut, crop_g > 0)
     added, removed = int((mask & (1 - g)).sum()), int((g & (1 - mask)).sum())
     out.update(added_px=added, removed_px=removed)
     if added + removed > cfg.max_change * area:

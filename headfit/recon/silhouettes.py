@@ -33,7 +33,7 @@ from headfit.core.errors import HeadfitError, InputError
 from headfit.core.log import Progress, get_logger
 from headfit.core.meshio import read_mesh
 from headfit.core.render import RIM, make_scene, mark_rims, open_boundary_vertices, silhouette
-from headfit.recon.segment import SilhouetteConfig, refine
+from headfit.recon.segment import NO_RIM, SilhouetteConfig, refine
 
 log = get_logger()
 RIM_EDGES = 3.0
@@ -114,7 +114,7 @@ def run(
     empty = [n for n, c in coverage.items() if c == 0]
     if empty:
         log.warning("silhouettes: G is outside %d frames (%s...)", len(empty), empty[:3])
-    kept = [n for n, r in refined.items() if not r["refined"]]
+    kept = [n for n, r in refined.items() if not r["refined"] and r["reason"] != NO_RIM]
     if kept:
         log.warning(
             "silhouettes: %d of %d frames keep G's mask (%s: %s)",

@@ -454,8 +454,8 @@ properties:
         maximum: 1
       tolerance:
         type: number
-        default: 0.015
-        description: how far it may move from the rest of G's outline (same unit)
+        default: 0.0
+        description: "how far it may move from the rest of G's outline (same unit; 0: G's outline stays where G has no hole)"
         minimum: 0
         maximum: 1
       core:
