@@ -582,7 +582,12 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         default=None,
         help="fit/allpose.json: cast only its sampled frames (default: every registered frame)",
     )
-    p.add_argument("--frames", type=Path, default=None, help="the frames/ folder (refine: image)")
+    p.add_argument(
+        "--frames",
+        type=Path,
+        default=None,
+        help="the frames/ folder (refine: image; default: beside --sfm)",
+    )
     p.add_argument("--out-dir", type=Path, required=True, help="the silhouettes/ folder")
     p.add_argument("--threads", type=int, default=1)
     options(p, "headfit.recon.segment:SilhouetteConfig")

@@ -268,7 +268,13 @@ def test_dense_mesh_and_silhouettes_match_the_true_head(video):
     again = dense_stage.run(out / "frames", out / "sfm", out / "dense", DENSE)
     assert again["depth_maps_computed"] == 0
 
-    cover = silhouettes.run(out / "mesh" / "G.ply", out / "sfm", out / "silhouettes", threads=2)
+    cover = silhouettes.run(
+        out / "mesh" / "G.ply",
+        out / "sfm",
+        out / "silhouettes",
+        threads=2,
+        cfg=SilhouetteConfig(refine="none"),  # G's own masks; refined ones below
+    )
     registered = read_json(out / "sfm" / "summary.json")["registered"]
     assert len(cover) == len(list((out / "silhouettes").glob("*.png"))) == registered
     # The true head, seen with the true camera, lies inside G's mask (G adds the torso).
@@ -302,7 +308,8 @@ def test_dense_mesh_and_silhouettes_match_the_true_head(video):
     fast = render.silhouette(scene, cam, m3[:, :3], m3[:, 3]) > 0
     assert (full != fast).mean() < 1e-3
 
-    # refine: image moves G's mask onto the head's outline in the frame: it holds
+    # refine: image (the default; frames/ beside sfm/) moves G's mask onto the
+    # head's outline in the frame near the rims of G's holes: it holds
     # more of the true head than G's own mask, and spills little onto the room
     # above the chin (below it G's torso is not in the true head's mask)
     picked = {f"{f['index']:04d}.jpg": f for f in truth["frames"][::10]}
@@ -310,13 +317,7 @@ def test_dense_mesh_and_silhouettes_match_the_true_head(video):
         n: f for n, f in picked.items() if (out / "silhouettes" / n).with_suffix(".png").is_file()
     }
     silhouettes.run(
-        out / "mesh" / "G.ply",
-        out / "sfm",
-        out / "refined",
-        threads=2,
-        frames=sorted(picked),
-        cfg=SilhouetteConfig(refine="image"),
-        frames_dir=out / "frames",
+        out / "mesh" / "G.ply", out / "sfm", out / "refined", threads=2, frames=sorted(picked)
     )
     summary = read_json(out / "refined" / "silhouettes.json")
     assert sum(r["refined"] for r in summary["refined"].values()) >= len(picked) - 1

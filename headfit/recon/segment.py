@@ -43,9 +43,9 @@ NO_RIM = "no hole's rim in the frame"  # G's mask is the outline there: nothing 
 class SilhouetteConfig:
     """Options of the silhouettes stage (config section `silhouettes`)."""
 
-    # image: G's mask refined to the head's outline in the frame (GrabCut); none:
-    # G's mask as is (the paper)
-    refine: str = "none"
+    # image: G's mask refined to the head's outline in the frame near the rims of
+    # G's holes (GrabCut); none: G's mask as is (the paper)
+    refine: str = "image"
     band: float = 0.2  # how far the outline may move from a hole's rim, of sqrt(G's area)
     tolerance: float = 0.0  # and from the rest of G's outline (0: it stays)
     core: float = 0.03  # G's mask shrunk by this is the head for certain

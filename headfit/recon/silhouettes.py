@@ -59,15 +59,14 @@ def run(
 ) -> dict:
     """Write `silhouettes/NNNN.png` for each of `frames` that SfM registered (every
     registered frame when `frames` is None), and a summary. `refine: image` reads the
-    frames from `frames_dir`."""
+    frames from `frames_dir` (default: the `frames/` folder beside `sfm_dir`)."""
     from scipy.spatial import cKDTree
 
     from headfit.core.cameras import load_model
 
     out_dir = Path(out_dir)
     cfg = cfg or SilhouetteConfig()
-    if cfg.refine == "image" and frames_dir is None:
-        raise HeadfitError("silhouettes: refine: image needs the frames folder")
+    frames_dir = Path(frames_dir) if frames_dir else Path(sfm_dir).parent / "frames"
     verts, faces = read_mesh(mesh_path)
     rec = load_model(sfm_dir)
     scene = make_scene(verts, faces, threads)
@@ -85,6 +84,8 @@ def run(
         images = [im for im in images if im.name in wanted]
         if not images:
             raise HeadfitError(f"{sfm_dir}: none of the {len(wanted)} sampled frames is registered")
+    if cfg.refine == "image" and not frames_dir.is_dir():
+        raise InputError(frames_dir, "no frames folder here: refine: image reads the frames")
     progress = Progress("silhouettes", len(images))
     with atomic_dir(out_dir) as tmp:
         for im in images:
@@ -93,7 +94,7 @@ def run(
             mask = silhouette(scene, cam, m[:, :3], m[:, 3])
             mask = mark_rims(mask, scene, cam, m[:, :3], m[:, 3], rim_tree, radius)
             if cfg.refine == "image":
-                mask, refined[im.name] = _refined(mask, Path(frames_dir) / im.name, cfg)
+                mask, refined[im.name] = _refined(mask, frames_dir / im.name, cfg)
             if not cv2.imwrite(str(tmp / (Path(im.name).stem + ".png")), mask):
                 raise HeadfitError(f"could not write the silhouette of {im.name}")
             coverage[im.name] = round(float((mask > 0).mean()), 5)

@@ -444,7 +444,7 @@ properties:
       refine:
         type: string
         enum: [none, image]
-        default: none
+        default: image
         description: "image: move G's mask to the head's outline in the frame (GrabCut, within `band`); none: G's mask (the paper)"
       band:
         type: number
