@@ -118,3 +118,10 @@ def test_the_schema_defaults_are_the_dataclass():
     props = schema["properties"]["silhouettes"]["properties"]
     want = {f.name: f.default for f in dataclasses.fields(SilhouetteConfig)}
     assert {k: v["default"] for k, v in props.items()} == want
+
+
+def test_the_rim_value_is_the_one_the_silhouettes_write():
+    from headfit.core import render
+    from headfit.fit import scalp
+
+    assert RIM == render.RIM == scalp.RIM
