@@ -13,9 +13,10 @@ its ray meets G within `RIM_EDGES` median edge lengths of an open boundary of G:
 such pixels have the value 128 (`RIM`) instead of 255, and stage 2 takes no scalp
 feature there (a hole at the top of G would otherwise flatten the fitted scalp).
 
-With `refine: image` (`headfit.recon.segment`) each mask is then moved to the
-head's outline in the frame itself, within a band around G's: an edge pixel stays a
-rim only where the refined outline still runs along G's rim.
+With `refine: image` (the default, `headfit.recon.segment`) each mask is then moved
+to the head's outline in the frame itself, within a band around the rims of G's
+holes (elsewhere G's mask stands): an edge pixel stays a rim only where the refined
+outline still runs along G's rim.
 """
 
 from __future__ import annotations
