@@ -254,6 +254,7 @@ def cmd_silhouettes(args: argparse.Namespace) -> None:
         frames=frames,
         cfg=_options(SilhouetteConfig, args),
         frames_dir=args.frames,
+        hull_points=args.hull,
     )
 
 
@@ -587,6 +588,12 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         type=Path,
         default=None,
         help="the frames/ folder (refine: image; default: beside --sfm)",
+    )
+    p.add_argument(
+        "--hull",
+        type=Path,
+        default=None,
+        help="dense/hull.ply: G's surface near its points is a rim too (the frame decides)",
     )
     p.add_argument("--out-dir", type=Path, required=True, help="the silhouettes/ folder")
     p.add_argument("--threads", type=int, default=1)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -264,9 +265,17 @@ def test_dense_mesh_and_silhouettes_match_the_true_head(video):
     assert m["truth"]["mean_error_mm"] <= 2.0
     assert m["faces"] >= 2000
 
-    # resume: a rerun reuses every depth map
-    again = dense_stage.run(out / "frames", out / "sfm", out / "dense", DENSE)
+    # resume: a rerun reuses every depth map; without the visual hull (the
+    # samples alone) G's top is no more complete and no more accurate
+    plain = replace(DENSE, hull_fill="none")
+    again = dense_stage.run(
+        out / "frames", out / "sfm", out / "dense", plain, ground_truth=video["synth"]
+    )
     assert again["depth_maps_computed"] == 0
+    with_hull, without = s["truth_mesh_raw"], again["truth_mesh_raw"]
+    assert s["hull"]["views"] == 24 and again["hull"] == {"fill": "none", "points": 0}
+    assert with_hull["completeness_top_5mm"] >= without["completeness_top_5mm"]
+    assert with_hull["mean_error_mm"] <= 1.05 * without["mean_error_mm"]
 
     cover = silhouettes.run(
         out / "mesh" / "G.ply",
@@ -336,7 +345,9 @@ def test_dense_mesh_and_silhouettes_match_the_true_head(video):
         upper = np.zeros_like(head)
         upper[: (rows.min() + rows.max()) // 2] = True
         spill.append((sil & ~head & upper).sum() / head.sum())
-    assert np.mean(recall["refined"]) >= np.mean(recall["G"]) + 0.01
+    # G here has its top filled by the visual hull already: the cut loses nothing
+    # (its gain over a holed G: tests/test_segment.py)
+    assert np.mean(recall["refined"]) >= np.mean(recall["G"])
     assert np.mean(recall["refined"]) >= 0.95
     assert max(spill) < 0.02
 

@@ -57,6 +57,33 @@ def write_ply(
     return path
 
 
+def read_points(path: Path | str) -> np.ndarray:
+    """Vertices (N, 3) float64 of a binary PLY as `write_ply` writes it (a point set
+    may be empty, which general mesh readers refuse)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "point file not found")
+    data = path.read_bytes()
+    end = data.find(b"end_header\n")
+    if not data.startswith(b"ply\n") or end < 0:
+        raise InputError(path, "not a PLY file")
+    types = {"float": "<f4", "double": "<f8", "uchar": "u1", "int": "<i4"}
+    n, fields, in_vertex = 0, [], False
+    for line in data[:end].decode("ascii", "replace").splitlines():
+        words = line.split()
+        if words[:1] == ["format"] and words[1] != "binary_little_endian":
+            raise InputError(path, f"PLY format {words[1]}: binary_little_endian expected")
+        if words[:1] == ["element"]:
+            in_vertex = words[1] == "vertex"
+            n = int(words[2]) if in_vertex else n
+        elif words[:1] == ["property"] and in_vertex:
+            if words[1] not in types:
+                raise InputError(path, f"vertex property type {words[1]} not supported")
+            fields.append((words[2], types[words[1]]))
+    rec = np.frombuffer(data, dtype=fields, count=n, offset=end + len(b"end_header\n"))
+    return np.stack([rec["x"], rec["y"], rec["z"]], axis=1).astype(np.float64)
+
+
 def read_mesh(path: Path | str) -> tuple[np.ndarray, np.ndarray]:
     """Vertices (N, 3) float64 and triangle faces (F, 3) of a PLY/OBJ/STL file."""
     import trimesh

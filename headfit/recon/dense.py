@@ -41,6 +41,7 @@ from headfit.core.atomic import atomic_file
 from headfit.core.errors import HeadfitError, InputError
 from headfit.core.geometry import axes_convergence
 from headfit.core.log import Progress, get_logger
+from headfit.recon.hull import HullConfig
 
 log = get_logger()
 
@@ -76,6 +77,15 @@ class DenseConfig:
     fusion: str = "poisson"
     poisson_depth: int = 8  # octree depth over the samples' bounding box
     trim_voxels: float = 4.0  # drop Poisson surface further than this from any sample
+    # poisson: fill the holes of the head's top from a visual hull of the frames'
+    # outlines (`headfit.recon.hull`): image, or none (the samples alone)
+    hull_fill: str = "image"
+    hull_views: int = 24
+    hull_max_side: int = 640
+    hull_outliers: int = 2
+    hull_step_voxels: float = 1.5
+    hull_under_voxels: float = 20.0
+    hull_min_points: int = 100
     trunc_voxels: float = 4.0  # tsdf
     min_weight: float = 3.0  # tsdf: the weight a surface needs to be extracted
     threads: int = 1
@@ -93,6 +103,19 @@ class DenseConfig:
             raise HeadfitError(f"dense: fusion must be poisson or tsdf, not {self.fusion!r}")
         if not 5 <= self.poisson_depth <= 12 or self.trim_voxels <= 0:
             raise HeadfitError("dense: poisson_depth in 5..12, trim_voxels > 0")
+        self.hull  # noqa: B018 (checks the hull's options)
+
+    @property
+    def hull(self) -> HullConfig:
+        return HullConfig(
+            fill=self.hull_fill,
+            views=self.hull_views,
+            max_side=self.hull_max_side,
+            outliers=self.hull_outliers,
+            step_voxels=self.hull_step_voxels,
+            under_voxels=self.hull_under_voxels,
+            min_points=self.hull_min_points,
+        )
 
 
 # -- cameras ----------------------------------------------------------------------------

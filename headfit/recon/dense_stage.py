@@ -25,6 +25,7 @@ from headfit.recon.dense import (
     oriented_samples,
     voxel_average,
 )
+from headfit.recon.hull import hull_samples
 
 log = get_logger()
 
@@ -86,6 +87,27 @@ def run(
         pts, nrm, grey = voxel_average(pts, nrm, grey, voxel)
         _write_points(out_dir / "fused.ply", pts, grey, normals=nrm)
         verts, faces = fuse_poisson(pts, nrm, voxel, cfg)
+        t_fuse = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        h_pts, h_nrm, hull = hull_samples(
+            verts,
+            faces,
+            pts,
+            rec,
+            frames_dir,
+            roi.centre,
+            voxel,
+            cfg.trim_voxels * voxel,
+            cfg.hull,
+            threads=cfg.threads,
+        )
+        _write_points(out_dir / "hull.ply", h_pts, np.zeros(len(h_pts)), normals=h_nrm)
+        if len(h_pts):
+            # one surface through both: the hull closes the top where no sample is
+            verts, faces = fuse_poisson(
+                np.vstack([pts, h_pts]), np.vstack([nrm, h_nrm]), voxel, cfg
+            )
+        hull["seconds"] = round(time.perf_counter() - t0, 2)
     else:
         pts = np.concatenate(
             [backproject(filtered[r], views[r])[filtered[r] > 0] for r in filtered]
@@ -93,7 +115,9 @@ def run(
         grey = np.concatenate([images[r][filtered[r] > 0] for r in filtered])
         _write_points(out_dir / "fused.ply", pts, grey)
         verts, faces = fuse_tsdf(filtered, images, views, roi, cfg)
-    t_fuse = time.perf_counter() - t0
+        t_fuse = time.perf_counter() - t0
+        hull = {"fill": "none", "points": 0}  # the hull fills Poisson surfaces only
+        _write_points(out_dir / "hull.ply", np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)))
     if len(faces) == 0:
         raise HeadfitError(f"{frames_dir}: TSDF fusion produced an empty mesh")
     write_ply(out_dir / "mesh_raw.ply", verts, faces)
@@ -109,12 +133,14 @@ def run(
         "voxel_size": round(voxel, 8),
         "fusion": cfg.fusion,
         "fused_points": int(len(pts)),
+        "hull": hull,
         "mesh_raw_vertices": len(verts),
         "mesh_raw_faces": len(faces),
         "timings": {
             "depth_s": round(t_depth, 2),
             "filter_s": round(t_filter, 2),
             "fusion_s": round(t_fuse, 2),
+            "hull_s": hull.get("seconds", 0.0),
         },
         "config": asdict(cfg),
     }

@@ -280,6 +280,8 @@ def run(
         with atomic_dir(dense_out) as tmp:
             write_ply(tmp / "mesh_raw.ply", v, f)
             write_ply(tmp / "fused.ply", v, np.zeros((0, 3), np.int32))
+            # the imported mesh is G's surface as it is: no visual hull filled it
+            write_ply(tmp / "hull.ply", np.zeros((0, 3)), np.zeros((0, 3), np.int32))
             write_json(
                 tmp / "summary.json",
                 {"imported": str(mesh_path), "mesh_raw_vertices": len(v), "mesh_raw_faces": len(f)},

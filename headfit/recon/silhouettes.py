@@ -9,7 +9,8 @@ Rays go through the SfM camera including its lens distortion (pixel centres at
 +0.5, COLMAP's convention), so masks line up with the original frames.
 
 An edge pixel of a mask is the rim of a hole in G, not the head's outline, where
-its ray meets G within `RIM_EDGES` median edge lengths of an open boundary of G:
+its ray meets G within `RIM_EDGES` median edge lengths of an open boundary of G
+or of a point the dense stage took from the visual hull (`headfit.recon.hull`):
 such pixels have the value 128 (`RIM`) instead of 255, and stage 2 takes no scalp
 feature there (a hole at the top of G would otherwise flatten the fitted scalp).
 
@@ -32,7 +33,7 @@ import numpy as np
 from headfit.core.atomic import atomic_dir, read_json, write_json
 from headfit.core.errors import HeadfitError, InputError
 from headfit.core.log import Progress, get_logger
-from headfit.core.meshio import read_mesh
+from headfit.core.meshio import read_mesh, read_points
 from headfit.core.render import RIM, make_scene, mark_rims, open_boundary_vertices, silhouette
 from headfit.recon.segment import NO_RIM, SilhouetteConfig, refine
 
@@ -57,10 +58,13 @@ def run(
     frames: list[str] | None = None,
     cfg: SilhouetteConfig | None = None,
     frames_dir: Path | str | None = None,
+    hull_points: Path | str | None = None,
 ) -> dict:
     """Write `silhouettes/NNNN.png` for each of `frames` that SfM registered (every
     registered frame when `frames` is None), and a summary. `refine: image` reads the
-    frames from `frames_dir` (default: the `frames/` folder beside `sfm_dir`)."""
+    frames from `frames_dir` (default: the `frames/` folder beside `sfm_dir`). Edge
+    pixels on G's surface near `hull_points` (SfM space PLY, the dense stage's
+    `hull.ply`) are rims too."""
     from scipy.spatial import cKDTree
 
     from headfit.core.cameras import load_model
@@ -71,8 +75,12 @@ def run(
     verts, faces = read_mesh(mesh_path)
     rec = load_model(sfm_dir)
     scene = make_scene(verts, faces, threads)
-    rim = open_boundary_vertices(faces)
-    rim_tree = cKDTree(verts[rim]) if len(rim) else None
+    rim_pts = verts[open_boundary_vertices(faces)]
+    if hull_points is not None:
+        # where G's surface comes from the visual hull (dense/hull.ply), its outline
+        # is no better than the outlines the hull was carved from: the frame's decides
+        rim_pts = np.vstack([rim_pts, read_points(hull_points)])
+    rim_tree = cKDTree(rim_pts) if len(rim_pts) else None
     e = verts[faces[:, 1]] - verts[faces[:, 0]]
     radius = RIM_EDGES * float(np.median(np.linalg.norm(e, axis=1))) if len(faces) else 0.0
     rims: dict[str, int] = {}
@@ -109,6 +117,7 @@ def run(
                 "config": asdict(cfg),
                 "refined": refined,  # refine: image, per frame
                 "mesh": str(mesh_path),
+                "hull": str(hull_points) if hull_points is not None else None,
                 "sampled_only": frames is not None,
                 "seconds": round(time.perf_counter() - t0, 2),
             },

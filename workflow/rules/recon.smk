@@ -49,6 +49,7 @@ rule dense:
     output:
         mesh_raw=f"{RESULTS}/{{subject}}/{{video}}/dense/mesh_raw.ply",
         fused=f"{RESULTS}/{{subject}}/{{video}}/dense/fused.ply",
+        hull=f"{RESULTS}/{{subject}}/{{video}}/dense/hull.ply",
         summary=f"{RESULTS}/{{subject}}/{{video}}/dense/summary.json",
     log:
         f"{RESULTS}/{{subject}}/{{video}}/logs/dense.log",
@@ -115,6 +116,7 @@ rule silhouettes:
         sfm=f"{RESULTS}/{{subject}}/{{video}}/sfm/summary.json",
         allpose=f"{RESULTS}/{{subject}}/{{video}}/fit/allpose.json",
         frames=f"{RESULTS}/{{subject}}/{{video}}/frames",
+        hull=f"{RESULTS}/{{subject}}/{{video}}/dense/hull.ply",
     output:
         directory(f"{RESULTS}/{{subject}}/{{video}}/silhouettes"),
     log:
@@ -134,5 +136,6 @@ rule silhouettes:
         "silhouettes: {wildcards.subject}/{wildcards.video}"
     shell:
         "headfit silhouettes --mesh {input.G:q} --sfm {params.sfm_dir:q} --allpose {input.allpose:q}"
-        " --frames {input.frames:q} --out-dir {output:q} --threads {threads} {params.options}"
+        " --frames {input.frames:q} --hull {input.hull:q} --out-dir {output:q}"
+        " --threads {threads} {params.options}"
         " > {log:q} 2>&1"

@@ -389,6 +389,41 @@ properties:
         exclusiveMinimum: 0
         default: 4.0
         description: Poisson surface further than this many voxels from every sample is removed
+      hull_fill:
+        type: string
+        enum: [image, none]
+        default: image
+        description: "image: fill the holes of the head's top (poisson only) from a visual hull of the head's outlines in the frames (G's mask refined by the image, as in silhouettes); none: the depth samples alone"
+      hull_views:
+        type: integer
+        minimum: 4
+        default: 24
+        description: frames the visual hull is carved from, evenly spread over the registered ones
+      hull_max_side:
+        type: integer
+        minimum: 64
+        default: 640
+        description: long side (px) of those frames
+      hull_outliers:
+        type: integer
+        minimum: 0
+        default: 2
+        description: masks cut too small that the hull outvotes (it is the intersection of the outlines' cones)
+      hull_step_voxels:
+        type: number
+        exclusiveMinimum: 0
+        default: 1.5
+        description: the hull's grid step in fusion voxels
+      hull_under_voxels:
+        type: number
+        minimum: 0
+        default: 20.0
+        description: a hull point with surface this many voxels beneath it bridges a concavity the depth maps saw, and is not added
+      hull_min_points:
+        type: integer
+        minimum: 0
+        default: 100
+        description: fewer hull points than this are strays, not a hole, and nothing is filled
       trunc_voxels:
         type: number
         default: 4.0
