@@ -149,20 +149,48 @@ def hull_field(
     return field, count
 
 
+COARSE = 4  # the field is first sampled every COARSE grid steps
+
+
 def hull_points(
     views: list[HullView], lo: np.ndarray, hi: np.ndarray, step: float, outliers: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """Points (M, 3) on the hull's surface inside the box `lo`..`hi` (SfM space) and
     their outward unit normals (M, 3): the field's zero level on a grid of `step`,
     each grid point next to it moved there by a Newton step along the field's
-    gradient. Only points that at least half the views see."""
+    gradient. Only points that at least half the views see.
+
+    The field is sampled every `COARSE` steps first and at full resolution only
+    where it is within 2 * COARSE + 2 steps of zero: it changes by about one unit
+    per unit moved (a distance to the cones), so further out it is clipped anyway.
+    A box around a real head and its room then costs a shell, not a volume."""
     axes = [np.arange(a, b + step, step) for a, b in zip(lo, hi, strict=True)]
     shape = tuple(len(a) for a in axes)
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    field, count = hull_field(grid, views, outliers)
-    # unseen (inf) and far values clipped: the gradient only matters near the level
-    field = np.clip(np.nan_to_num(field, posinf=2 * step), -2 * step, 2 * step).reshape(shape)
-    seen = (count >= len(views) / 2).reshape(shape)
+    cidx = [np.arange(0, n, COARSE) for n in shape]
+    cgrid = np.stack(
+        np.meshgrid(*[a[i] for a, i in zip(axes, cidx, strict=True)], indexing="ij"), axis=-1
+    )
+    cfield, ccount = hull_field(cgrid.reshape(-1, 3), views, outliers)
+    cfield = np.nan_to_num(cfield, posinf=np.inf).reshape(cgrid.shape[:3])
+    ccount = ccount.reshape(cgrid.shape[:3])
+    # every fine point's nearest coarse point
+    near = np.ix_(
+        *[
+            np.minimum(np.round(np.arange(n) / COARSE).astype(int), len(i) - 1)
+            for n, i in zip(shape, cidx, strict=True)
+        ]
+    )
+    coarse = cfield[near]
+    field = np.clip(coarse, -2 * step, 2 * step).astype(np.float64)
+    count = ccount[near]
+    todo = np.abs(coarse) <= (2 * COARSE + 2) * step
+    idx = np.nonzero(todo)
+    if len(idx[0]):
+        pts = np.stack([axes[k][idx[k]] for k in range(3)], axis=1)
+        f, c = hull_field(pts, views, outliers)
+        field[idx] = np.clip(np.nan_to_num(f, posinf=2 * step), -2 * step, 2 * step)
+        count[idx] = c
+    seen = count >= len(views) / 2
     inside = field > 0
     crossing = np.zeros(shape, bool)  # a neighbour on the other side of the level
     for ax in range(3):
@@ -178,7 +206,9 @@ def hull_points(
     gn = np.linalg.norm(gs, axis=1)
     ok = gn > 1e-6
     gs, phi, gn = gs[ok], phi[ok], gn[ok]
-    pts = grid.reshape(*shape, 3)[sel][ok] - (phi / gn**2)[:, None] * gs
+    where = np.nonzero(sel)
+    base = np.stack([axes[k][where[k]] for k in range(3)], axis=1)[ok]
+    pts = base - (phi / gn**2)[:, None] * gs
     return pts, -gs / gn[:, None]
 
 
