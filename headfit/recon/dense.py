@@ -82,7 +82,7 @@ class DenseConfig:
     hull_fill: str = "image"
     hull_views: int = 24
     hull_max_side: int = 640
-    hull_outliers: int = 2
+    hull_outliers: int = 1
     hull_step_voxels: float = 1.5
     hull_under_voxels: float = 20.0
     hull_min_points: int = 100

@@ -19,7 +19,8 @@ Here, in `views` frames evenly spread over the registered ones:
    the cone of that outline; the hull's field at a point is the (`outliers`+1)-th
    smallest of those over the frames that see it: a visual hull is the intersection
    of the cones, so one mask cut too small would carve the head; this many are
-   outvoted;
+   outvoted. A frame whose cut was not trusted keeps G's mask, holes and all, and
+   is left out;
 3. the field's zero level on a grid of `step_voxels` fusion voxels, refined by a
    Newton step along its gradient, gives surface points with outward normals.
 
@@ -50,7 +51,7 @@ import numpy as np
 
 from headfit.core.errors import HeadfitError, InputError
 from headfit.core.log import get_logger
-from headfit.recon.segment import SilhouetteConfig, refine
+from headfit.recon.segment import NO_RIM, SilhouetteConfig, refine
 
 log = get_logger()
 
@@ -62,7 +63,9 @@ class HullConfig:
     fill: str = "image"  # image: fill G's top holes from the frames' outlines; none: off
     views: int = 24  # frames the hull is carved from, evenly spread
     max_side: int = 640  # their long side (px)
-    outliers: int = 2  # masks cut too small that the hull outvotes
+    # masks cut too small that the hull outvotes: each one more costs accuracy (the
+    # hull's points lie 0.0 / 0.5 / 1.3 mm outside the bald benchmark heads with 0 / 1 / 2)
+    outliers: int = 1
     step_voxels: float = 1.5  # grid step, in fusion voxels
     # a hull point with the surface this many fusion voxels beneath it bridges a
     # concavity (around an ear, behind a bun of hair) the depth maps saw: not a hole
@@ -226,6 +229,7 @@ def hull_views(
         picks = sorted({int(round(x)) for x in np.linspace(0, len(images) - 1, cfg.views)})
     seg = SilhouetteConfig()
     out: list[HullView] = []
+    dropped: list[str] = []
     refined = 0
     for i in picks:
         im = images[i]
@@ -245,9 +249,14 @@ def hull_views(
         mask = silhouette(scene, small, R, t)
         mask = mark_rims(mask, scene, small, R, t, rim_tree, rim_radius)
         head, figures = refine(frame, mask, seg)
+        if not figures["refined"] and figures["reason"] != NO_RIM:
+            # G's own mask, holes and all (the cut was not trusted): too small at the
+            # top by construction, it would carve the head the hull is to fill
+            dropped.append(im.name)
+            continue
         refined += bool(figures["refined"])
         out.append(HullView(im.name, small, R, t, signed_distance(head)))
-    return out, {"views": len(out), "refined_views": refined}
+    return out, {"views": len(out), "refined_views": refined, "dropped_views": dropped}
 
 
 def hull_samples(
@@ -281,6 +290,9 @@ def hull_samples(
     rim_radius = 3.0 * float(np.median(np.linalg.norm(e, axis=1)))
     views, vstats = hull_views(rec, frames_dir, scene, rim_tree, rim_radius, cfg)
     stats.update(vstats)
+    if len(views) < max(4, 2 * cfg.outliers + 2):
+        log.warning("dense: only %d frames with a trusted outline: no visual hull", len(views))
+        return np.zeros((0, 3)), np.zeros((0, 3)), stats
     poses = [im.cam_from_world().matrix() for im in rec.images.values() if im.has_pose]
     Rs = np.array([p[:, :3] for p in poses])
     centres = np.array([-p[:, :3].T @ p[:, 3] for p in poses])

@@ -52,6 +52,9 @@ class SilhouetteConfig:
     cut_size: int = 256  # the cut runs where sqrt(G's mask area) is this many px
     iterations: int = 4  # GrabCut's
     max_change: float = 0.25  # of G's mask area: a larger change keeps G's mask
+    # the cut also decides where G's surface came from the dense stage's visual hull
+    # (dense/hull.ply), whose outline errs outward; false: G's outline stands there
+    hull_rims: bool = True
 
     def __post_init__(self) -> None:
         if self.refine not in ("none", "image"):

@@ -76,7 +76,7 @@ def run(
     rec = load_model(sfm_dir)
     scene = make_scene(verts, faces, threads)
     rim_pts = verts[open_boundary_vertices(faces)]
-    if hull_points is not None:
+    if hull_points is not None and cfg.hull_rims:
         # where G's surface comes from the visual hull (dense/hull.ply), its outline
         # is no better than the outlines the hull was carved from: the frame's decides
         rim_pts = np.vstack([rim_pts, read_points(hull_points)])

@@ -407,8 +407,8 @@ properties:
       hull_outliers:
         type: integer
         minimum: 0
-        default: 2
-        description: masks cut too small that the hull outvotes (it is the intersection of the outlines' cones)
+        default: 1
+        description: masks cut too small that the hull outvotes (it is the intersection of the outlines' cones); each one more costs accuracy
       hull_step_voxels:
         type: number
         exclusiveMinimum: 0
@@ -513,6 +513,10 @@ properties:
         default: 0.25
         description: a cut changing more than this fraction of G's mask area is not trusted (the frame keeps G's mask)
         exclusiveMinimum: 0
+      hull_rims:
+        type: boolean
+        default: true
+        description: "the cut also decides where G's surface came from the dense stage's visual hull (dense/hull.ply), whose outline errs outward; false: G's outline stands there"
   fit:
     type: object
     default: {}
