@@ -39,7 +39,9 @@ TARGET_TOP = 0.90
 TARGET_SCALP_MM = 2.0
 
 
-def run_subject(cache: Path, seed: int, sets: list[str] | None = None) -> dict:
+def run_subject(
+    cache: Path, seed: int, sets: list[str] | None = None, reuse: bool = False
+) -> dict:
     work = (cache / f"bald_seed{seed}").resolve()
     prepare(work, seed, 250, spec=";scalp=bald_skin")
     override(work, sets or [])
@@ -47,8 +49,11 @@ def run_subject(cache: Path, seed: int, sets: list[str] | None = None) -> dict:
     if not (work / video).is_file():
         print(f"rendering the bald-skin video of seed {seed} once into {work} ...")
         snakemake(work, video)
-    shutil.rmtree(work / "results" / SUBJECT, ignore_errors=True)  # a cold run
-    seconds = snakemake(work, "--forcerun", "frames")
+    if reuse:  # the earlier run's results, with only what changed since rerun
+        seconds = snakemake(work, "--rerun-triggers", "mtime", "params", "input")
+    else:
+        shutil.rmtree(work / "results" / SUBJECT, ignore_errors=True)  # a cold run
+        seconds = snakemake(work, "--forcerun", "frames")
     out = work / "results" / SUBJECT / VIDEO
     metrics = json.loads((out / "eval" / "metrics.json").read_text())
     g = json.loads((out / "mesh" / "summary.json").read_text())["truth"]
@@ -60,6 +65,7 @@ def run_subject(cache: Path, seed: int, sets: list[str] | None = None) -> dict:
     }
     record = {
         "seed": seed,
+        "reused": reuse,
         "contrast_2mm": region_contrast(SynthConfig(seed=seed, scalp="bald_skin")),
         "seconds": round(seconds, 1),
         "stage_seconds": {k: v["seconds"] for k, v in stage_figures(work).items()},
@@ -94,10 +100,16 @@ def main() -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
     p.add_argument("--set", action="append", default=[], help="section.key=value override")
     p.add_argument("--tag", default="", help="names bald_<tag>.json (with --set)")
+    p.add_argument(
+        "--reuse",
+        action="store_true",
+        help="keep each subject's earlier run and rerun only the rules whose inputs or"
+        " options changed (seconds are then that rerun's)",
+    )
     args = p.parse_args()
     if args.set and not args.tag:
         raise SystemExit("--set needs a --tag for its record")
-    subjects = [run_subject(args.cache, s, args.set) for s in args.seeds]
+    subjects = [run_subject(args.cache, s, args.set, args.reuse) for s in args.seeds]
 
     def mean(key: str) -> float:
         return round(sum(r[key] for r in subjects) / len(subjects), 4)
