@@ -53,6 +53,13 @@ def test_faces_landmarks_yaw_and_split(video: Path):
     assert len(rec["frontal"]) >= 6
 
 
+def _iou(a: list[int], b: list[int]) -> float:
+    w = max(0, min(a[2], b[2]) - max(a[0], b[0]))
+    h = max(0, min(a[3], b[3]) - max(a[1], b[1]))
+    area = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1])
+    return w * h / (area - w * h)
+
+
 def test_second_face_is_not_taken(video: Path, tmp_path: Path):
     """Paste a smaller copy of the subject's face (a poster) into every frame."""
     src = (
@@ -77,10 +84,11 @@ def test_second_face_is_not_taken(video: Path, tmp_path: Path):
         if a["face"] is None or b["face"] is None:
             continue
         two += b["n_faces"] >= 2
-        assert np.allclose(a["face"]["box"], b["face"]["box"], atol=12), (
-            a["file"],
-            b["face"]["box"],
-        )
+        # the same face, not the poster (top left, IoU 0 with the subject); not the
+        # same box to the pixel: re-encoding the frame moves a weak detection's yaw
+        # across refine_max_yaw (frame 10: 24.0 -> 25.2 degrees), and its box is then
+        # not redrawn
+        assert _iou(a["face"]["box"], b["face"]["box"]) >= 0.6, (a["file"], b["face"]["box"])
     assert two >= 3  # the poster was detected in several frames, and never chosen
 
 
