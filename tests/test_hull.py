@@ -18,6 +18,7 @@ from scipy.spatial.transform import Rotation
 from headfit.core import render
 from headfit.core.errors import HeadfitError
 from headfit.recon import hull
+from headfit.recon.segment import SilhouetteConfig
 
 W, H, F = 320, 240, 300.0
 
@@ -150,6 +151,41 @@ def test_only_the_missing_cap_is_filled_from_the_frames(tmp_path):
     assert len(none) == 0 and off["points"] == 0
 
 
+def test_frames_whose_cut_was_not_trusted_are_left_out(tmp_path, monkeypatch):
+    """A frame whose cut was not trusted keeps G's mask, holes and all: too small at
+    the top, it would carve the cap away. Such frames are left out and named; with
+    too few trusted frames left there is no hull at all."""
+    rec = write_capture(tmp_path, orbit())
+    v, f = sphere(5)
+    keep = v[f].mean(axis=1)[:, 1] < 0.6
+    used, inv = np.unique(f[keep], return_inverse=True)
+    mv, mf = v[used], inv.reshape(-1, 3)
+    voxel = 0.02
+    args = (mv, mf, mv, rec, tmp_path / "frames", np.zeros(3), voxel, 4 * voxel)
+    real_refine = hull.refine
+    calls = []
+
+    def distrust(every: int):
+        def refine(frame, mask, cfg):
+            calls.append(len(calls))
+            if len(calls) % every:
+                return real_refine(frame, mask, cfg)
+            return mask > 0, {"refined": False, "reason": "the cut changed too much"}
+
+        return refine
+
+    monkeypatch.setattr(hull, "refine", distrust(3))
+    pts, _, stats = hull.hull_samples(*args, hull.HullConfig())
+    assert stats["dropped_views"] == [f"{i:04d}.png" for i in range(2, 24, 3)]
+    assert stats["views"] == 24 - 8 and len(pts) > 100
+    assert np.abs(np.linalg.norm(pts, axis=1) - 1).mean() < 0.015  # still on the sphere
+    calls.clear()
+    monkeypatch.setattr(hull, "refine", distrust(1))  # no frame trusted
+    none, _, stats = hull.hull_samples(*args, hull.HullConfig())
+    assert len(none) == 0 and stats["views"] == 0 and len(stats["dropped_views"]) == 24
+    assert stats["points"] == 0 and "up" not in stats
+
+
 def test_the_up_direction_survives_rolled_photos():
     poses = orbit()
     R = np.array([p[0] for p in poses])
@@ -190,6 +226,16 @@ def test_silhouettes_let_the_frame_decide_where_g_comes_from_the_hull(tmp_path):
 
     plain = run("plain", None)
     assert sum(plain["rim_pixels"].values()) == 0
+    # hull_rims: false, G's outline stands over the hull's surface too
+    silhouettes.run(
+        tmp_path / "G.ply",
+        tmp_path / "sfm",
+        tmp_path / "no_rims",
+        hull_points=tmp_path / "hull.ply",
+        cfg=SilhouetteConfig(hull_rims=False),
+    )
+    no_rims = json.loads((tmp_path / "no_rims" / "silhouettes.json").read_text())
+    assert sum(no_rims["rim_pixels"].values()) == 0
     assert all(not r["refined"] for r in plain["refined"].values())
     marked = run("marked", tmp_path / "hull.ply")
     assert all(n > 0 for n in marked["rim_pixels"].values())

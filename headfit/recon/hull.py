@@ -32,7 +32,8 @@ instance: the hull is far from every sample there, but above the surface, not ov
 hole), above the head's centre along the up direction of the orbit (below it, chin,
 neck and shoulders hide each other from an orbit at head height and the hull bulges
 out), and seen by at least half the hull frames. Fewer than `min_points` of them are
-strays, not a hole, and nothing is filled. They join the depth samples for a second Poisson solve.
+strays, not a hole, and nothing is filled. They join the depth samples for a second
+Poisson solve.
 
 Frames and units: SfM space in, SfM space out; image quantities in pixels of the
 hull frames (long side `max_side`), pixel centres at +0.5 as in COLMAP.
