@@ -119,18 +119,24 @@ def write_capture(folder: Path, poses) -> pycolmap.Reconstruction:
     return rec
 
 
+def capless(rec, folder: Path, voxel: float = 0.02) -> tuple:
+    """`hull_samples`' arguments for a Poisson surface that is the sphere without its
+    cap above y = 0.6, its vertices as the depth samples, the frames in `folder`."""
+    v, f = sphere(5)
+    keep = v[f].mean(axis=1)[:, 1] < 0.6
+    used, inv = np.unique(f[keep], return_inverse=True)
+    mv, mf = v[used], inv.reshape(-1, 3)
+    return (mv, mf, mv, rec, folder / "frames", np.zeros(3), voxel, 4 * voxel)
+
+
 def test_only_the_missing_cap_is_filled_from_the_frames(tmp_path):
     """The Poisson surface is the sphere without its cap above y = 0.6, its samples
     are its vertices; the frames show the whole sphere. The hull fills the cap, on
     the sphere, and adds nothing where the surface has samples."""
     poses = orbit()
     rec = write_capture(tmp_path, poses)
-    v, f = sphere(5)
-    keep = v[f].mean(axis=1)[:, 1] < 0.6
-    used, inv = np.unique(f[keep], return_inverse=True)
-    mv, mf = v[used], inv.reshape(-1, 3)
     voxel = 0.02
-    args = (mv, mf, mv, rec, tmp_path / "frames", np.zeros(3), voxel, 4 * voxel)
+    args = capless(rec, tmp_path, voxel)
     pts, nrm, stats = hull.hull_samples(*args, hull.HullConfig())
     assert stats["views"] == 24 and stats["refined_views"] >= 20
     assert np.allclose(stats["up"], [0, 1, 0], atol=0.05)
@@ -139,6 +145,7 @@ def test_only_the_missing_cap_is_filled_from_the_frames(tmp_path):
     r = np.linalg.norm(pts, axis=1)
     assert np.abs(r - 1).mean() < 0.015
     # the cap is covered: every true cap point within two voxels of a hull point
+    v, _ = sphere(5)
     cap = v[v[:, 1] > 0.7]
     from scipy.spatial import cKDTree
 
@@ -156,12 +163,7 @@ def test_frames_whose_cut_was_not_trusted_are_left_out(tmp_path, monkeypatch):
     the top, it would carve the cap away. Such frames are left out and named; with
     too few trusted frames left there is no hull at all."""
     rec = write_capture(tmp_path, orbit())
-    v, f = sphere(5)
-    keep = v[f].mean(axis=1)[:, 1] < 0.6
-    used, inv = np.unique(f[keep], return_inverse=True)
-    mv, mf = v[used], inv.reshape(-1, 3)
-    voxel = 0.02
-    args = (mv, mf, mv, rec, tmp_path / "frames", np.zeros(3), voxel, 4 * voxel)
+    args = capless(rec, tmp_path)
     real_refine = hull.refine
     calls = []
 
