@@ -35,14 +35,16 @@ def test_chamfer_between_concentric_spheres_is_the_gap():
 
 def test_ratios_of_a_box_measured_by_hand():
     # a 160 wide, 220 high face-on box; a 200 long side view
+    # the vertex off to one side and the eurions at different heights: an
+    # anthropometer still reads 220 high and 160 wide
     portrait = {
         "view": "portrait",
-        "points": {"vertex": [100, 10], "menton": [100, 230], "left": [20, 80], "right": [180, 80]},
+        "points": {"vertex": [130, 10], "menton": [100, 230], "left": [20, 70], "right": [180, 80]},
     }
     lateral = {
         "view": "lateral",
         "points": {
-            "vertex": [100, 10],
+            "vertex": [60, 10],
             "menton": [100, 230],
             "glabella": [200, 90],
             "opisthocranion": [0, 90],
@@ -67,11 +69,37 @@ def test_image_points_of_the_model_seen_face_on_and_from_the_side():
     r = ratios([{"view": "portrait", "points": front}, {"view": "lateral", "points": side}])
     width = front["right"][0] - front["left"][0]
     assert width == pytest.approx(hm["breadth_mm"], rel=0.03)
-    # lateral: |vertex - menton| in the side view (it has a forward part) over length
+    # lateral: the vertex-menton height along the vertical (not its forward part)
     vm = np.array(hm["vertex"]) - np.array(hm["menton"])
-    assert r["lateral_height_length"] == pytest.approx(
-        np.hypot(vm[1], vm[2]) / hm["length_mm"], rel=0.03
-    )
+    assert r["lateral_height_length"] == pytest.approx(abs(vm[1]) / hm["length_mm"], rel=0.03)
+
+
+def test_lateral_ratio_of_a_flat_top_does_not_jump_with_pitch():
+    """A flat-topped head seen from the side: under a tenth of a degree of pitch its
+    top-most point runs from the front of the plateau to its back, but the height
+    an anthropometer reads (and so the ratio) barely moves."""
+    from headfit.models.annotations import image_points
+
+    model = load_model("open")
+    v = model.mean.copy()
+    cranium = ~model.regions["ears"] & ~model.regions["neck"]
+    top = v[cranium, 1].max() - 6.0
+    v[:, 1] = np.minimum(v[:, 1], top)  # a plateau 6 mm below the vertex
+    out = []
+    for deg in (-0.05, 0.05):
+        a = np.radians(deg)
+        c, s = np.cos(a), np.sin(a)
+
+        def side(p, c=c, s=s):  # pitch about x, then seen from +x (u = z, v = -y)
+            y, z = c * p[:, 1] - s * p[:, 2], s * p[:, 1] + c * p[:, 2]
+            return np.stack([z, -y], 1)
+
+        pts = image_points(model, v, side, "lateral")
+        out.append((pts["vertex"][0], ratios([{"view": "lateral", "points": pts}])))
+    (u0, r0), (u1, r1) = out
+    assert abs(u1 - u0) > 40  # the vertex moved across the plateau (mm)
+    a, b = r0["lateral_height_length"], r1["lateral_height_length"]
+    assert abs(a - b) / a < 0.002
 
 
 def test_reproducibility_of_a_known_displacement():

@@ -19,8 +19,14 @@ File format (JSON), one per video:
   the chin, `left`/`right` the widest points of the head above the ears (eurion) in
   the portrait (frontal) frame, `glabella` (between the brows) and `opisthocranion`
   (the back of the head) in the lateral (profile) frame.
-- Ratios: portrait height/width = |vertex - menton| / |left - right|; lateral
-  height/length = |vertex - menton| / |glabella - opisthocranion|.
+- Ratios: portrait height/width = (v_menton - v_vertex) / (u_right - u_left);
+  lateral height/length = (v_menton - v_vertex) / |glabella - opisthocranion|.
+  Height and breadth are projective, as an anthropometer takes them: height along
+  the upright frame's vertical, breadth along its horizontal. The head length is
+  the caliper's straight distance. Each is then a continuous function of the head's
+  outline: the top-most point of a flat-topped head can jump sideways under a
+  fraction of a degree of pitch, and a straight vertex-menton distance would jump
+  with it (up to 2 points of ratio error on the benchmark heads).
 """
 
 from __future__ import annotations
@@ -44,9 +50,10 @@ def ratios(measurements: list[dict[str, Any]]) -> dict[str, float]:
     out = {}
     for m in measurements:
         p = {k: np.asarray(v, dtype=float) for k, v in m["points"].items()}
-        height = np.linalg.norm(p["vertex"] - p["menton"])
+        height = abs(p["menton"][1] - p["vertex"][1])  # along the frame's vertical (px)
         if m["view"] == "portrait":
-            out["portrait_height_width"] = float(height / np.linalg.norm(p["left"] - p["right"]))
+            breadth = abs(p["right"][0] - p["left"][0])  # along its horizontal
+            out["portrait_height_width"] = float(height / breadth)
         else:
             out["lateral_height_length"] = float(
                 height / np.linalg.norm(p["glabella"] - p["opisthocranion"])
