@@ -205,9 +205,10 @@ def test_bad_hull_options_are_refused():
 
 
 def test_silhouettes_let_the_frame_decide_where_g_comes_from_the_hull(tmp_path):
-    """A whole sphere as G: its outline is G's own (no rim), unless the dense stage
-    says its cap came from the hull (`hull.ply`): then the cap's edge pixels are rims,
-    and the frame's outline decides there."""
+    """A whole sphere as G whose cap the dense stage says came from the hull
+    (`hull.ply`). `keep`: G's outline stands, no rim; `rims` (the default): the
+    cap's edge pixels are rims; `drop`: the cap's faces are left out, so the cap
+    is a hole whose rim the frame's outline decides. Both cuts give the sphere."""
     from headfit.core.meshio import read_points, write_ply
     from headfit.recon import silhouettes
 
@@ -220,36 +221,42 @@ def test_silhouettes_let_the_frame_decide_where_g_comes_from_the_hull(tmp_path):
     write_ply(tmp_path / "empty.ply", np.zeros((0, 3)), np.zeros((0, 3), np.int32))
     assert read_points(tmp_path / "empty.ply").shape == (0, 3)
 
-    def run(name: str, hull_points):
+    def run(name: str, hull_points, mode: str = "rims"):
         silhouettes.run(
-            tmp_path / "G.ply", tmp_path / "sfm", tmp_path / name, hull_points=hull_points
+            tmp_path / "G.ply",
+            tmp_path / "sfm",
+            tmp_path / name,
+            hull_points=hull_points,
+            cfg=SilhouetteConfig(hull_surface=mode),
         )
         return json.loads((tmp_path / name / "silhouettes.json").read_text())
 
     plain = run("plain", None)
-    assert sum(plain["rim_pixels"].values()) == 0
-    # hull_rims: false, G's outline stands over the hull's surface too
-    silhouettes.run(
-        tmp_path / "G.ply",
-        tmp_path / "sfm",
-        tmp_path / "no_rims",
-        hull_points=tmp_path / "hull.ply",
-        cfg=SilhouetteConfig(hull_rims=False),
-    )
-    no_rims = json.loads((tmp_path / "no_rims" / "silhouettes.json").read_text())
-    assert sum(no_rims["rim_pixels"].values()) == 0
+    assert sum(plain["rim_pixels"].values()) == 0 and plain["hull_faces_removed"] == 0
     assert all(not r["refined"] for r in plain["refined"].values())
-    marked = run("marked", tmp_path / "hull.ply")
-    assert all(n > 0 for n in marked["rim_pixels"].values())
-    for name in marked["frames"]:
-        mask = cv2.imread(str(tmp_path / "marked" / name.replace(".png", ".png")), 0)
-        rows = np.nonzero((mask == render.RIM).any(axis=1))[0]
-        head = np.nonzero((mask > 0).any(axis=1))[0]
-        # the cap's rows only: the top fifth of the sphere's height
-        assert rows.max() < head.min() + 0.25 * (head.max() - head.min())
-        # the frame's outline is the sphere's: the refined mask is G's within a pixel
-        g = cv2.imread(str(tmp_path / "plain" / name), 0) > 0
-        assert ((mask > 0) != g).sum() < 2 * len(head)
+    surface = run("keep", tmp_path / "hull.ply", "keep")
+    assert sum(surface["rim_pixels"].values()) == 0 and surface["hull_faces_removed"] == 0
+    # drop: the faces around the cap's points are gone (about the cap above y = 0.8)
+    hole = run("drop", tmp_path / "hull.ply", "drop")
+    cap_faces = int((v[f].mean(axis=1)[:, 1] > 0.8).sum())
+    assert 0.8 * cap_faces < hole["hull_faces_removed"] < 1.6 * cap_faces
+    for name, rec in (("rims", run("rims", tmp_path / "hull.ply")), ("drop", hole)):
+        assert all(n > 0 for n in rec["rim_pixels"].values()), name
+        assert all(r["refined"] for r in rec["refined"].values()), name
+        for frame in rec["frames"]:
+            mask = cv2.imread(str(tmp_path / name / frame.replace(".png", ".png")), 0)
+            rows = np.nonzero((mask == render.RIM).any(axis=1))[0]
+            head = np.nonzero((mask > 0).any(axis=1))[0]
+            # the cap's rows only: the top fifth of the sphere's height
+            assert rows.max() < head.min() + 0.25 * (head.max() - head.min())
+            # the frame's outline is the sphere's: the refined mask is G's within a pixel
+            g = cv2.imread(str(tmp_path / "plain" / frame), 0) > 0
+            assert ((mask > 0) != g).sum() < 2 * len(head), (name, frame)
+
+
+def test_bad_silhouette_options_are_refused():
+    with pytest.raises(HeadfitError, match="hull_surface must be drop, rims or keep"):
+        SilhouetteConfig(hull_surface="yes")
 
 
 def test_the_dense_schema_defaults_are_the_dataclass():

@@ -52,11 +52,16 @@ class SilhouetteConfig:
     cut_size: int = 256  # the cut runs where sqrt(G's mask area) is this many px
     iterations: int = 4  # GrabCut's
     max_change: float = 0.25  # of G's mask area: a larger change keeps G's mask
-    # the cut also decides where G's surface came from the dense stage's visual hull
-    # (dense/hull.ply), whose outline errs outward; false: G's outline stands there
-    hull_rims: bool = True
+    # G's surface that came from the dense stage's visual hull (dense/hull.ply):
+    # rims: keep it, the cut decides along it; drop: cast G without it, its holes'
+    # rims cut as any; keep: its outline stands (it errs outward)
+    hull_surface: str = "rims"
 
     def __post_init__(self) -> None:
+        if self.hull_surface not in ("drop", "rims", "keep"):
+            raise HeadfitError(
+                f"silhouettes: hull_surface must be drop, rims or keep, not {self.hull_surface!r}"
+            )
         if self.refine not in ("none", "image"):
             raise HeadfitError(f"silhouettes: refine must be none or image, not {self.refine!r}")
         if not (0 <= self.tolerance <= self.band <= 1 and 0 <= self.core < self.band):

@@ -9,10 +9,17 @@ Rays go through the SfM camera including its lens distortion (pixel centres at
 +0.5, COLMAP's convention), so masks line up with the original frames.
 
 An edge pixel of a mask is the rim of a hole in G, not the head's outline, where
-its ray meets G within `RIM_EDGES` median edge lengths of an open boundary of G
-or of a point the dense stage took from the visual hull (`headfit.recon.hull`):
-such pixels have the value 128 (`RIM`) instead of 255, and stage 2 takes no scalp
-feature there (a hole at the top of G would otherwise flatten the fitted scalp).
+its ray meets G within `RIM_EDGES` median edge lengths of an open boundary of G:
+such pixels have the value 128 (`RIM`) instead of 255 (with `fit.scalp_rims:
+skip`, stage 2 takes no scalp feature there).
+
+Where G's surface came from the dense stage's visual hull (`headfit.recon.hull`,
+its points in `dense/hull.ply`), `hull_surface` decides: `rims` (the default) keeps
+the hull's surface and marks its edge pixels as rims, so the frame's outline
+decides there; `drop` casts G without the hull's faces, so the masks are those of
+the depth samples' surface and the frame's outline decides at its holes' rims;
+`keep` takes the hull's outline as G's (it errs outward: a visual hull holds the
+head).
 
 With `refine: image` (the default, `headfit.recon.segment`) each mask is then moved
 to the head's outline in the frame itself, within a band around the rims of G's
@@ -74,12 +81,16 @@ def run(
     frames_dir = Path(frames_dir) if frames_dir else Path(sfm_dir).parent / "frames"
     verts, faces = read_mesh(mesh_path)
     rec = load_model(sfm_dir)
+    hull_pts = read_points(hull_points) if hull_points is not None else np.zeros((0, 3))
+    n_faces = len(faces)
+    if cfg.hull_surface == "drop":
+        faces = without_hull(verts, faces, hull_pts)
     scene = make_scene(verts, faces, threads)
     rim_pts = verts[open_boundary_vertices(faces)]
-    if hull_points is not None and cfg.hull_rims:
-        # where G's surface comes from the visual hull (dense/hull.ply), its outline
-        # is no better than the outlines the hull was carved from: the frame's decides
-        rim_pts = np.vstack([rim_pts, read_points(hull_points)])
+    if cfg.hull_surface == "rims" and len(hull_pts):
+        # where G's surface comes from the visual hull, its outline is no better than
+        # the outlines the hull was carved from: the frame's decides
+        rim_pts = np.vstack([rim_pts, hull_pts])
     rim_tree = cKDTree(rim_pts) if len(rim_pts) else None
     e = verts[faces[:, 1]] - verts[faces[:, 0]]
     radius = RIM_EDGES * float(np.median(np.linalg.norm(e, axis=1))) if len(faces) else 0.0
@@ -118,6 +129,7 @@ def run(
                 "refined": refined,  # refine: image, per frame
                 "mesh": str(mesh_path),
                 "hull": str(hull_points) if hull_points is not None else None,
+                "hull_faces_removed": n_faces - len(faces),
                 "sampled_only": frames is not None,
                 "seconds": round(time.perf_counter() - t0, 2),
             },
@@ -136,6 +148,21 @@ def run(
         )
     log.info("silhouettes: %d frames in %.1f s", len(coverage), time.perf_counter() - t0)
     return coverage
+
+
+def without_hull(verts: np.ndarray, faces: np.ndarray, hull_pts: np.ndarray) -> np.ndarray:
+    """G's faces (F, 3) less those the visual hull made: the faces whose centre lies
+    within two of the hull points' spacings of one (`hull_pts` (M, 3), SfM space as
+    `verts`). The hull's points lie only where no depth sample is near, so what is
+    left is the surface of the depth samples, with the holes they left."""
+    from scipy.spatial import cKDTree
+
+    if len(hull_pts) < 2 or not len(faces):
+        return faces
+    tree = cKDTree(hull_pts)
+    spacing = float(np.median(tree.query(hull_pts, k=2)[0][:, 1]))
+    d, _ = tree.query(verts[faces].mean(axis=1), distance_upper_bound=2.0 * spacing)
+    return faces[~np.isfinite(d)]
 
 
 def _refined(mask: np.ndarray, frame: Path, cfg: SilhouetteConfig) -> tuple[np.ndarray, dict]:

@@ -513,10 +513,11 @@ properties:
         default: 0.25
         description: a cut changing more than this fraction of G's mask area is not trusted (the frame keeps G's mask)
         exclusiveMinimum: 0
-      hull_rims:
-        type: boolean
-        default: true
-        description: "the cut also decides where G's surface came from the dense stage's visual hull (dense/hull.ply), whose outline errs outward; false: G's outline stands there"
+      hull_surface:
+        type: string
+        enum: [rims, drop, keep]
+        default: rims
+        description: "G's surface that came from the dense stage's visual hull (dense/hull.ply): rims keeps it with the frame's cut deciding along it, drop casts G without it (its holes' rims cut from the frame as any), keep takes its outline (which errs outward)"
   fit:
     type: object
     default: {}
