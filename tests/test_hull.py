@@ -254,6 +254,32 @@ def test_silhouettes_let_the_frame_decide_where_g_comes_from_the_hull(tmp_path):
             assert ((mask > 0) != g).sum() < 2 * len(head), (name, frame)
 
 
+def test_silhouettes_name_a_missing_or_all_covering_hull(tmp_path):
+    """A missing hull.ply is named; a hull over all of G leaves nothing to cast
+    under `drop`, and says so. Neither leaves a silhouettes folder behind."""
+    from headfit.core.errors import InputError
+    from headfit.core.meshio import write_ply
+    from headfit.recon import silhouettes
+
+    write_capture(tmp_path, orbit(6))
+    v, f = sphere()
+    write_ply(tmp_path / "G.ply", v, f)
+    with pytest.raises(InputError, match="x.ply.*point file not found"):
+        silhouettes.run(
+            tmp_path / "G.ply", tmp_path / "sfm", tmp_path / "a", hull_points=tmp_path / "x.ply"
+        )
+    write_ply(tmp_path / "hull.ply", v, np.zeros((0, 3), np.int32), normals=v)
+    with pytest.raises(HeadfitError, match="drop leaves no surface to cast"):
+        silhouettes.run(
+            tmp_path / "G.ply",
+            tmp_path / "sfm",
+            tmp_path / "b",
+            hull_points=tmp_path / "hull.ply",
+            cfg=SilhouetteConfig(hull_surface="drop"),
+        )
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
 def test_bad_silhouette_options_are_refused():
     with pytest.raises(HeadfitError, match="hull_surface must be drop, rims or keep"):
         SilhouetteConfig(hull_surface="yes")

@@ -85,6 +85,11 @@ def run(
     n_faces = len(faces)
     if cfg.hull_surface == "drop":
         faces = without_hull(verts, faces, hull_pts)
+        if n_faces and not len(faces):
+            raise HeadfitError(
+                f"{mesh_path}: every face lies near a point of {hull_points}, so "
+                "hull_surface: drop leaves no surface to cast; use rims or keep"
+            )
     scene = make_scene(verts, faces, threads)
     rim_pts = verts[open_boundary_vertices(faces)]
     if cfg.hull_surface == "rims" and len(hull_pts):
