@@ -278,6 +278,26 @@ def _shift(H: np.ndarray) -> np.ndarray:
     return Ti @ H @ T
 
 
+def mean_of_smallest(costs: list[np.ndarray], k: int) -> np.ndarray:
+    """Per pixel, the mean of the `k` smallest of `costs` (arrays of one shape).
+
+    An odd-even transposition network of elementwise min/max: np.partition along a
+    short first axis walks the arrays pixel by pixel and costs ten times more."""
+    vals = list(costs)
+    n = len(vals)
+    if k >= n:
+        return np.mean(vals, axis=0, dtype=np.float32)
+    for rnd in range(n):
+        for i in range(rnd % 2, n - 1, 2):
+            lo = np.minimum(vals[i], vals[i + 1])
+            vals[i + 1] = np.maximum(vals[i], vals[i + 1])
+            vals[i] = lo
+    out = vals[0].copy()
+    for v in vals[1:k]:
+        out += v
+    return out / np.float32(k) if k > 1 else out
+
+
 def plane_sweep(
     ref: View,
     ref_img: np.ndarray,
@@ -307,8 +327,8 @@ def plane_sweep(
     cost = np.empty((n_planes, h_, w_), np.float32)
     e3 = np.array([0.0, 0.0, 1.0])
     for k, inv in enumerate(inv_d):
-        per_src = np.empty((len(rel), h_, w_), np.float32)
-        for j, (src, img, R, t) in enumerate(rel):
+        per_src = []
+        for src, img, R, t in rel:
             H = src.K @ (R + np.outer(t, e3) * inv) @ Kr_inv  # ref pixel -> src pixel
             warped = cv2.warpPerspective(
                 img,
@@ -318,15 +338,20 @@ def plane_sweep(
                 borderMode=cv2.BORDER_CONSTANT,
                 borderValue=-1000.0,
             )
+            # in place where it can be: the allocations cost as much as the arithmetic
             mu_s = _box(warped, w)
-            var_s = np.maximum(_box(warped * warped, w) - mu_s * mu_s, 0)
-            cov = _box(warped * ref_img, w) - mu_s * mu_r
-            ncc = cov / np.sqrt(var_r * var_s + 1e-6)
+            var_s = _box(warped * warped, w)
+            var_s -= mu_s * mu_s
+            np.maximum(var_s, 0, out=var_s)
+            cov = _box(np.multiply(warped, ref_img, out=warped), w)
+            cov -= np.multiply(mu_s, mu_r, out=mu_s)
+            var_s *= var_r
+            var_s += 1e-6
+            cov /= np.sqrt(var_s, out=var_s)  # the NCC
             # Out-of-image samples (-1000) make var_s huge: NCC ~ 0, cost ~ 1.
-            per_src[j] = 1.0 - np.clip(ncc, -1, 1)
-        if n_keep < len(rel):
-            per_src.partition(n_keep - 1, axis=0)
-        cost[k] = per_src[:n_keep].mean(0)
+            np.clip(cov, -1, 1, out=cov)
+            per_src.append(np.subtract(1.0, cov, out=cov))
+        cost[k] = mean_of_smallest(per_src, n_keep)
     best = np.argmin(cost, axis=0)
     rows, cols = np.indices(best.shape)
     c0 = cost[best, rows, cols]
