@@ -702,6 +702,19 @@ def test_deterministic_sfm_matches_on_one_thread(tmp_path, monkeypatch):
     assert [threads for threads, _ in seen] == [2, 2]
 
 
+def test_mean_of_smallest_matches_a_partition_for_every_count():
+    # the sweep's cost per plane: the mean of the best half of its sources' costs
+    rng = np.random.default_rng(3)
+    for n in range(1, 7):
+        costs = rng.random((n, 9, 11)).astype(np.float32)
+        costs[..., 0] = 0.5  # ties
+        for k in range(1, n + 1):
+            want = np.sort(costs, axis=0)[:k].mean(0)
+            got = dense.mean_of_smallest(list(costs), k)
+            assert got.dtype == np.float32
+            np.testing.assert_allclose(got, want, rtol=1e-6, atol=0)
+
+
 def test_coarse_sweeps_fill_smooth_texture_the_fine_window_misses():
     """A fronto-parallel plane at depth 10 whose texture varies only slowly (a 7-px
     window sees less grey-level spread than min_texture): the full-size sweep keeps
