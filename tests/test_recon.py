@@ -741,6 +741,38 @@ def test_coarse_sweeps_fill_smooth_texture_the_fine_window_misses():
     assert np.array_equal(both[fine > 0], fine[fine > 0])
 
 
+def test_a_cropped_sweep_gives_the_full_sweeps_depths_inside_its_box():
+    """The sweep on the box holding the ROI's sparse points: the same depths as the
+    whole frame's sweep away from the box's edge, and nothing outside it."""
+    rng = np.random.default_rng(1)
+    size, disparity = 256, 16  # a textured plane at depth 10, as above
+    tex = cv2.GaussianBlur(rng.normal(0, 1, (size, size + disparity)), (0, 0), 1.0)
+    tex = (128 + 20 * tex / tex.std()).astype(np.float32)
+    K = np.array([[320.0, 0, size / 2], [0, 320.0, size / 2], [0, 0, 1]])
+    ref = dense.View("ref", K, np.eye(3), np.zeros(3), size, size, np.zeros(0, np.int64))
+    src = dense.View("src", K, np.eye(3), np.array([-0.5, 0, 0]), size, size, np.zeros(0))
+    ref_img, src_img = tex[:, :size].copy(), tex[:, disparity:].copy()
+    cfg = dense.DenseConfig()
+    # sparse points on the plane over the pixel box [80, 160) x [60, 140)
+    uv = rng.uniform([80, 60], [160, 140], (400, 2))
+    pts = np.column_stack([(uv - size / 2) / 320.0 * 10.0, np.full(len(uv), 10.0)])
+    assert dense.sweep_window(ref, pts, -1, cfg.window) is None  # the switch
+    box = dense.sweep_window(ref, pts, 0.1, cfg.window)
+    x0, y0, x1, y1 = box
+    # the middle 96% of the points, grown by 10% of 80 px and the window
+    assert 80 - 16 < x0 < 80 and 160 < x1 < 160 + 16
+    assert 60 - 16 < y0 < 60 and 140 < y1 < 140 + 16
+    full, _ = dense.plane_sweep(ref, ref_img, [(src, src_img)], 8.0, 12.0, cfg)
+    crop, _ = dense.plane_sweep(
+        dense.cropped_view(ref, box), ref_img[y0:y1, x0:x1].copy(), [(src, src_img)], 8.0, 12.0, cfg
+    )
+    inner = np.s_[y0 + 4 : y1 - 4, x0 + 4 : x1 - 4]  # the window's reach from the edge
+    assert (full[inner] > 0).mean() > 0.9
+    np.testing.assert_array_equal(crop[4:-4, 4:-4], full[inner])
+    # a box that is most of the frame sweeps the whole frame
+    assert dense.sweep_window(ref, pts, 2.0, cfg.window) is None
+
+
 def test_silhouette_marks_the_rim_of_a_hole_not_the_outline():
     """A unit sphere with its top cap cut off, seen from the side: the top of its
     silhouette is the hole's rim (RIM), its sides are the outline (255)."""

@@ -67,6 +67,12 @@ class DenseConfig:
     # skin has contrast at scales a 7-pixel window at 640 px does not span
     coarse_levels: int = 0
     roi_radius: float = 0.6  # ROI radius as a fraction of the median camera distance
+    # sweep only the box of the frame holding the head: the middle 96% of the ROI's
+    # sparse points as they project, grown by this fraction of its longer side (the
+    # ROI sphere itself spans the whole frame; its background walls cost half the
+    # sweep). At 0.3 no consistent sample within 3 voxels of G was lost on the
+    # benchmark video (0.2 lost 0.003%); crop_margin < 0 sweeps the whole frame.
+    crop_margin: float = 0.3
     consistency_rel: float = 0.004
     min_consistent: int = 2
     voxel_rel: float = 1.0 / 300.0  # fusion voxel as a fraction of the camera distance
@@ -417,6 +423,38 @@ def multiscale_sweep(
     return depth, ncc
 
 
+def sweep_window(
+    view: View, roi_points: np.ndarray, margin: float, window: int
+) -> tuple[int, int, int, int] | None:
+    """The box (x0, y0, x1, y1; work pixels, end exclusive) of `view` the sweep needs:
+    the middle 96% of the ROI's sparse points (`roi_points`, (N, 3) SfM space,
+    occluded or not) as they project, grown by `margin` of its longer side and by the
+    NCC window. None (the whole frame) for a negative margin, fewer than 20 points in
+    the frame, or a box that is most of the frame anyway."""
+    if margin < 0 or len(roi_points) == 0:
+        return None
+    uv, _, inside = project(roi_points, view)
+    if inside.sum() < 20:
+        return None
+    lo, hi = np.percentile(uv[inside], [2, 98], axis=0)
+    grow = margin * float((hi - lo).max()) + window
+    x0, y0 = (max(0, int(math.floor(c - grow))) for c in lo)
+    x1 = min(view.width, int(math.ceil(hi[0] + grow)))
+    y1 = min(view.height, int(math.ceil(hi[1] + grow)))
+    if (x1 - x0) * (y1 - y0) > 0.9 * view.width * view.height:
+        return None
+    return x0, y0, x1, y1
+
+
+def cropped_view(view: View, box: tuple[int, int, int, int]) -> View:
+    """`view` restricted to the pixel box (x0, y0, x1, y1): the principal point moves."""
+    x0, y0, x1, y1 = box
+    K = view.K.copy()
+    K[0, 2] -= x0
+    K[1, 2] -= y0
+    return replace(view, K=K, width=x1 - x0, height=y1 - y0)
+
+
 def mask_roi(depth: np.ndarray, view: View, roi: Roi) -> np.ndarray:
     """Zero the depths whose 3D point falls outside the ROI sphere."""
     pts = backproject(depth, view)
@@ -463,23 +501,30 @@ def consistency_filter(
         d = depths[r]
         has = d.ravel() > 0
         pts = backproject(d, views[r]).reshape(-1, 3)[has]
-        idx = np.flatnonzero(has)
-        count = np.zeros(has.shape, np.int32)
+        count = np.zeros(len(pts), np.int32)
         for o in refs:
             if o == r:
                 continue
             ang = np.degrees(np.arccos(np.clip(d_dirs[r] @ d_dirs[o], -1, 1)))
             if ang > 2 * cfg.max_angle_deg:
                 continue
-            uv, z, inside = project(pts, views[o])
-            ui = np.floor(np.where(inside, uv[:, 0], 0)).astype(np.int64)
-            vi = np.floor(np.where(inside, uv[:, 1], 0)).astype(np.int64)
-            zo = np.zeros_like(z)
-            zo[inside] = depths[o][vi[inside], ui[inside]]
-            ok = inside & (zo > 0) & (np.abs(zo - z) <= cfg.consistency_rel * z)
-            count[idx[ok]] += 1
-        keep = (count >= cfg.min_consistent).reshape(d.shape)
-        return np.where(keep, d, 0).astype(np.float32)
+            # `project`, on the points that land in front of the camera only
+            vo = views[o]
+            pc = pts @ vo.R.T + vo.t
+            front = np.flatnonzero(pc[:, 2] > 0)
+            pc = pc[front]
+            z = pc[:, 2]
+            u = pc[:, 0] / z * vo.K[0, 0] + vo.K[0, 2]
+            v = pc[:, 1] / z * vo.K[1, 1] + vo.K[1, 2]
+            inside = (u >= 0) & (u < vo.width) & (v >= 0) & (v < vo.height)
+            front, z = front[inside], z[inside]
+            flat = v[inside].astype(np.int64) * vo.width + u[inside].astype(np.int64)
+            zo = depths[o].ravel()[flat]
+            ok = (zo > 0) & (np.abs(zo - z) <= cfg.consistency_rel * z)
+            count[front[ok]] += 1
+        keep = np.zeros(has.shape, bool)
+        keep[np.flatnonzero(has)] = count >= cfg.min_consistent
+        return np.where(keep.reshape(d.shape), d, 0).astype(np.float32)
 
     with ThreadPoolExecutor(max_workers=max(1, cfg.threads)) as pool:
         return dict(zip(refs, pool.map(check, refs), strict=True))
@@ -613,6 +658,7 @@ DEPTH_OPTIONS = (
     "min_texture",
     "coarse_levels",
     "roi_radius",
+    "crop_margin",
 )
 
 
@@ -697,9 +743,22 @@ def compute_depth_maps(
             log.warning("dense: %s has no neighbour in range; skipped", views[r].name)
             return np.zeros((views[r].height, views[r].width), np.float32)
         near, far = depth_range(views[r], points3d, roi, roi_points)
-        depth, ncc = multiscale_sweep(
-            views[r], image(r), [(views[s], image(s)) for s in srcs], near, far, cfg
-        )
+        srcs_img = [(views[s], image(s)) for s in srcs]
+        box = sweep_window(views[r], roi_points, cfg.crop_margin, cfg.window)
+        if box is None:
+            depth, ncc = multiscale_sweep(views[r], image(r), srcs_img, near, far, cfg)
+        else:
+            x0, y0, x1, y1 = box
+            depth = np.zeros((views[r].height, views[r].width), np.float32)
+            ncc = np.zeros_like(depth)
+            depth[y0:y1, x0:x1], ncc[y0:y1, x0:x1] = multiscale_sweep(
+                cropped_view(views[r], box),
+                np.ascontiguousarray(image(r)[y0:y1, x0:x1]),
+                srcs_img,
+                near,
+                far,
+                cfg,
+            )
         depth = mask_roi(depth, views[r], roi)
         save_depth(path, depth, ncc, views[r])
         return depth

@@ -358,6 +358,10 @@ properties:
         default: 0.6
         description: region of interest radius / median camera distance to the head
         minimum: 0
+      crop_margin:
+        type: number
+        default: 0.3
+        description: "sweep only the box holding the middle 96% of the ROI's sparse points, grown by this fraction of its longer side (< 0: the whole frame)"
       consistency_rel:
         type: number
         default: 0.004
