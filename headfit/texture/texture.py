@@ -35,7 +35,10 @@ The absolute scale of albedo x illumination is not observable without a colour
 chart: albedo is reported relative to a surface lit head-on by the fitted light.
 
 Work is split over `threads` worker processes by a fixed stride of frames and the
-sums are added in stride order, so the result does not depend on scheduling.
+sums are added in stride order, so the result does not depend on scheduling. The
+default is one: on 2 cores two workers took 20.7 s against 17.3 s for one on the
+benchmark video (starting them and sending them the job costs more than they
+gain), and a one-thread texture lets the workflow evaluate the video beside it.
 `frame_step` 2 (the default) uses every other registered frame, and at most
 `max_frames` (90) frames are used (a larger step where there are more), so a
 video's cost is bounded: on the benchmark (250 frames at 1080p, step 3) the albedo
@@ -89,7 +92,7 @@ class TextureConfig:
     onto_g_mm: float = 6.0  # colours from G along each texel's normal, this far at most
     scalp_map_size: int = 512
     scalp_map_max_deg: float = 90.0  # angular radius of the scalp map
-    threads: int = 2
+    threads: int = 1
 
     def __post_init__(self) -> None:
         if not 64 <= self.size <= 8192:
@@ -625,11 +628,13 @@ def _accumulate(ids: list[int]) -> tuple[np.ndarray, np.ndarray]:
     for i, _, vis, px, cos, dist, ew, img in _frames_seen(job, ids, reduced=False):
         rgb = sample(img, px) / job.gains[i]
         w = view_weight(cos, dist, job.d_ref, ew) * job.sharp_w[i]
-        W += np.bincount(vis, weights=w, minlength=n)
+        # a frame sees each point at most once (`observe`): plain indexed sums,
+        # not bincounts over all n points per frame
+        W[vis] += w
         for c in range(3):
-            acc[c] += np.bincount(vis, weights=w * rgb[:, c], minlength=n)
-        acc[3] += np.bincount(vis, weights=w * cos, minlength=n)
-        views += np.bincount(vis, minlength=n).astype(np.int32)
+            acc[c, vis] += w * rgb[:, c]
+        acc[3, vis] += w * cos
+        views[vis] += 1
     return acc, W, views
 
 

@@ -724,7 +724,8 @@ properties:
       threads:
         type: integer
         minimum: 1
-        default: 2
+        default: 1
+        description: worker processes (one is faster on 2 cores, and lets the evaluation run beside it)
   compare:
     type: object
     default: {}
