@@ -773,6 +773,32 @@ def test_a_cropped_sweep_gives_the_full_sweeps_depths_inside_its_box():
     assert dense.sweep_window(ref, pts, 2.0, cfg.window) is None
 
 
+def test_poisson_resolution_does_not_follow_a_stray_sample():
+    """G's Poisson cells are a fixed share of the fusion voxel: one sample far from the
+    head (it widens the samples' box by 3x) leaves the head's surface as it was;
+    over the bounding box alone (poisson_leaf_voxels 0) it coarsens it."""
+    rng = np.random.default_rng(2)
+    n = rng.normal(size=(40000, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    stray_p, stray_n = np.array([[4.0, 0.0, 0.0]]), np.array([[1.0, 0.0, 0.0]])
+    voxel = 0.02
+
+    def head_vertices(points, normals, leaf):
+        v, f = dense.fuse_poisson(
+            points, normals, voxel, dense.DenseConfig(poisson_leaf_voxels=leaf)
+        )
+        r = np.linalg.norm(v, axis=1)
+        near = np.abs(r - 1) < 0.1
+        assert np.abs(r[near] - 1).mean() < 0.2 * voxel  # the sphere, to a fraction of a voxel
+        return int(near.sum())
+
+    with_stray = (np.vstack([n, stray_p]), np.vstack([n, stray_n]))
+    fixed, fixed_stray = head_vertices(n, n, 1.1), head_vertices(*with_stray, 1.1)
+    assert abs(fixed_stray - fixed) < 0.05 * fixed
+    box, box_stray = head_vertices(n, n, 0), head_vertices(*with_stray, 0)
+    assert box_stray < 0.8 * box  # 37% fewer vertices when written
+
+
 def test_silhouette_marks_the_rim_of_a_hole_not_the_outline():
     """A unit sphere with its top cap cut off, seen from the side: the top of its
     silhouette is the hole's rim (RIM), its sides are the outline (255)."""

@@ -82,6 +82,10 @@ class DenseConfig:
     # with the photographer's masks against 0.96 with poisson)
     fusion: str = "poisson"
     poisson_depth: int = 8  # octree depth over the samples' bounding box
+    # the finest Poisson cell in fusion voxels (0: the bounding box over 2^depth):
+    # over the bounding box alone, a few stray samples set G's resolution (the
+    # sweep's box moved it from 1.02-1.12 to 0.90 voxels on the benchmark videos)
+    poisson_leaf_voxels: float = 1.1
     trim_voxels: float = 4.0  # drop Poisson surface further than this from any sample
     # poisson: fill the holes of the head's top from a visual hull of the frames'
     # outlines (`headfit.recon.hull`): image, or none (the samples alone)
@@ -109,6 +113,8 @@ class DenseConfig:
             raise HeadfitError(f"dense: fusion must be poisson or tsdf, not {self.fusion!r}")
         if not 5 <= self.poisson_depth <= 12 or self.trim_voxels <= 0:
             raise HeadfitError("dense: poisson_depth in 5..12, trim_voxels > 0")
+        if self.poisson_leaf_voxels < 0:
+            raise HeadfitError("dense: poisson_leaf_voxels must be >= 0")
         self.hull  # noqa: B018 (checks the hull's options)
 
     @property
@@ -619,8 +625,15 @@ def fuse_poisson(
 
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     pc.normals = o3d.utility.Vector3dVector(normals)
+    depth, scale = cfg.poisson_depth, 1.1  # Open3D's default box: 1.1 x the samples'
+    if cfg.poisson_leaf_voxels > 0 and len(points):
+        # the cube of side 2^depth leaves: at least the samples' box, grown by 10%
+        extent = float(np.ptp(points, axis=0).max())
+        leaf = cfg.poisson_leaf_voxels * voxel
+        depth = max(cfg.poisson_depth, math.ceil(math.log2(1.1 * extent / leaf)))
+        scale = 2.0**depth * leaf / extent
     mesh, _ = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
-        pc, depth=cfg.poisson_depth, n_threads=1
+        pc, depth=depth, scale=scale, n_threads=1
     )
     V, F = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
     if not len(F):

@@ -388,6 +388,11 @@ properties:
         maximum: 12
         default: 8
         description: octree depth of the Poisson surface over the samples' bounding box
+      poisson_leaf_voxels:
+        type: number
+        minimum: 0
+        default: 1.1
+        description: "the Poisson octree's finest cell in fusion voxels, whatever the samples' extent (0: the bounding box over 2^poisson_depth, which a few stray samples set)"
       trim_voxels:
         type: number
         exclusiveMinimum: 0
