@@ -508,15 +508,19 @@ def consistency_filter(
         has = d.ravel() > 0
         pts = backproject(d, views[r]).reshape(-1, 3)[has]
         count = np.zeros(len(pts), np.int32)
-        for o in refs:
-            if o == r:
-                continue
-            ang = np.degrees(np.arccos(np.clip(d_dirs[r] @ d_dirs[o], -1, 1)))
-            if ang > 2 * cfg.max_angle_deg:
-                continue
+        others = [o for o in refs if o != r]
+        ang = np.degrees(np.arccos(np.clip([d_dirs[r] @ d_dirs[o] for o in others], -1, 1)))
+        # nearest views first, and a point leaves the check once enough maps agree
+        # with it (its count is then past the bar; the kept set is the same)
+        todo = np.arange(len(pts))
+        for o in [
+            others[i] for i in np.argsort(ang, kind="stable") if ang[i] <= 2 * cfg.max_angle_deg
+        ]:
+            if not len(todo):
+                break
             # `project`, on the points that land in front of the camera only
             vo = views[o]
-            pc = pts @ vo.R.T + vo.t
+            pc = pts[todo] @ vo.R.T + vo.t
             front = np.flatnonzero(pc[:, 2] > 0)
             pc = pc[front]
             z = pc[:, 2]
@@ -527,7 +531,8 @@ def consistency_filter(
             flat = v[inside].astype(np.int64) * vo.width + u[inside].astype(np.int64)
             zo = depths[o].ravel()[flat]
             ok = (zo > 0) & (np.abs(zo - z) <= cfg.consistency_rel * z)
-            count[front[ok]] += 1
+            count[todo[front[ok]]] += 1
+            todo = todo[count[todo] < cfg.min_consistent]
         keep = np.zeros(has.shape, bool)
         keep[np.flatnonzero(has)] = count >= cfg.min_consistent
         return np.where(keep.reshape(d.shape), d, 0).astype(np.float32)
