@@ -221,11 +221,12 @@ def test_silhouettes_let_the_frame_decide_where_g_comes_from_the_hull(tmp_path):
     write_ply(tmp_path / "empty.ply", np.zeros((0, 3)), np.zeros((0, 3), np.int32))
     assert read_points(tmp_path / "empty.ply").shape == (0, 3)
 
-    def run(name: str, hull_points, mode: str = "rims"):
+    def run(name: str, hull_points, mode: str = "rims", threads: int = 1):
         silhouettes.run(
             tmp_path / "G.ply",
             tmp_path / "sfm",
             tmp_path / name,
+            threads=threads,
             hull_points=hull_points,
             cfg=SilhouetteConfig(hull_surface=mode),
         )
@@ -252,6 +253,12 @@ def test_silhouettes_let_the_frame_decide_where_g_comes_from_the_hull(tmp_path):
             # the frame's outline is the sphere's: the refined mask is G's within a pixel
             g = cv2.imread(str(tmp_path / "plain" / frame), 0) > 0
             assert ((mask > 0) != g).sum() < 2 * len(head), (name, frame)
+    # frames cut on two threads: the same masks, byte for byte
+    two = run("rims_two_threads", tmp_path / "hull.ply", threads=2)
+    for frame in two["frames"]:
+        name = Path(frame).stem + ".png"
+        a = (tmp_path / "rims" / name).read_bytes()
+        assert a == (tmp_path / "rims_two_threads" / name).read_bytes(), frame
 
 
 def test_silhouettes_name_a_missing_or_all_covering_hull(tmp_path):

@@ -30,6 +30,7 @@ outline still runs along G's rim.
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -112,14 +113,23 @@ def run(
     if cfg.refine == "image" and not frames_dir.is_dir():
         raise InputError(frames_dir, "no frames folder here: refine: image reads the frames")
     progress = Progress("silhouettes", len(images))
-    with atomic_dir(out_dir) as tmp:
-        for im in images:
-            cam = rec.cameras[im.camera_id]
-            m = im.cam_from_world().matrix()
-            mask = silhouette(scene, cam, m[:, :3], m[:, 3])
-            mask = mark_rims(mask, scene, cam, m[:, :3], m[:, 3], rim_tree, radius)
-            if cfg.refine == "image":
-                mask, refined[im.name] = _refined(mask, frames_dir / im.name, cfg)
+
+    def one(im) -> tuple[np.ndarray, dict | None]:
+        cam = rec.cameras[im.camera_id]
+        m = im.cam_from_world().matrix()
+        mask = silhouette(scene, cam, m[:, :3], m[:, 3])
+        mask = mark_rims(mask, scene, cam, m[:, :3], m[:, 3], rim_tree, radius)
+        if cfg.refine == "image":
+            return _refined(mask, frames_dir / im.name, cfg)
+        return mask, None
+
+    # frames on `threads` threads: the cut seeds its own RNG per frame (OpenCV's is
+    # per thread), and the masks are written in frame order, so they do not depend
+    # on the thread count
+    with atomic_dir(out_dir) as tmp, ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
+        for im, (mask, figures) in zip(images, pool.map(one, images), strict=True):
+            if figures is not None:
+                refined[im.name] = figures
             if not cv2.imwrite(str(tmp / (Path(im.name).stem + ".png")), mask):
                 raise HeadfitError(f"could not write the silhouette of {im.name}")
             coverage[im.name] = round(float((mask > 0).mean()), 5)
