@@ -42,6 +42,7 @@ hull frames (long side `max_side`), pixel centres at +0.5 as in COLMAP.
 from __future__ import annotations
 
 import copy
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -216,10 +217,18 @@ def hull_points(
 
 
 def hull_views(
-    rec, frames_dir: Path, scene, rim_tree, rim_radius: float, cfg: HullConfig
+    rec,
+    frames_dir: Path,
+    scene,
+    rim_tree,
+    rim_radius: float,
+    cfg: HullConfig,
+    threads: int = 1,
 ) -> tuple[list[HullView], dict[str, Any]]:
     """The hull's frames: `cfg.views` registered frames evenly spread (by name), each
-    with the head's signed distance image from the mesh's mask refined in the frame."""
+    with the head's signed distance image from the mesh's mask refined in the frame
+    (frames on `threads` threads: each cut seeds its own RNG, so the views do not
+    depend on the thread count)."""
     from headfit.core.render import mark_rims, silhouette
 
     images = [im for im in sorted(rec.images.values(), key=lambda i: i.name) if im.has_pose]
@@ -231,7 +240,8 @@ def hull_views(
     out: list[HullView] = []
     dropped: list[str] = []
     refined = 0
-    for i in picks:
+
+    def one(i: int):
         im = images[i]
         cam = rec.cameras[im.camera_id]
         scale = min(1.0, cfg.max_side / max(cam.width, cam.height))
@@ -249,13 +259,17 @@ def hull_views(
         mask = silhouette(scene, small, R, t)
         mask = mark_rims(mask, scene, small, R, t, rim_tree, rim_radius)
         head, figures = refine(frame, mask, seg)
-        if not figures["refined"] and figures["reason"] != NO_RIM:
-            # G's own mask, holes and all (the cut was not trusted): too small at the
-            # top by construction, it would carve the head the hull is to fill
-            dropped.append(im.name)
-            continue
-        refined += bool(figures["refined"])
-        out.append(HullView(im.name, small, R, t, signed_distance(head)))
+        return im.name, small, R, t, head, figures
+
+    with ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
+        for name, small, R, t, head, figures in pool.map(one, picks):
+            if not figures["refined"] and figures["reason"] != NO_RIM:
+                # G's own mask, holes and all (the cut was not trusted): too small at
+                # the top by construction, it would carve the head the hull is to fill
+                dropped.append(name)
+                continue
+            refined += bool(figures["refined"])
+            out.append(HullView(name, small, R, t, signed_distance(head)))
     return out, {"views": len(out), "refined_views": refined, "dropped_views": dropped}
 
 
@@ -288,7 +302,7 @@ def hull_samples(
     rim_tree = cKDTree(vertices[rim]) if len(rim) else None
     e = vertices[faces[:, 1]] - vertices[faces[:, 0]]
     rim_radius = 3.0 * float(np.median(np.linalg.norm(e, axis=1)))
-    views, vstats = hull_views(rec, frames_dir, scene, rim_tree, rim_radius, cfg)
+    views, vstats = hull_views(rec, frames_dir, scene, rim_tree, rim_radius, cfg, threads)
     stats.update(vstats)
     if len(views) < max(4, 2 * cfg.outliers + 2):
         log.warning("dense: only %d frames with a trusted outline: no visual hull", len(views))
