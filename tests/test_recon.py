@@ -715,18 +715,24 @@ def test_mean_of_smallest_matches_a_partition_for_every_count():
             np.testing.assert_allclose(got, want, rtol=1e-6, atol=0)
 
 
+def _plane_pair(rng, blur: float, contrast: float):
+    """A reference and a source view of a fronto-parallel textured plane at depth 10,
+    256 px square (disparity 16 px: f * baseline / depth = 320 * 0.5 / 10), the
+    texture blurred by `blur` px with grey-level sd `contrast`: views and images."""
+    size, disparity = 256, 16
+    tex = cv2.GaussianBlur(rng.normal(0, 1, (size, size + disparity)), (0, 0), blur)
+    tex = (128 + contrast * tex / tex.std()).astype(np.float32)
+    K = np.array([[320.0, 0, size / 2], [0, 320.0, size / 2], [0, 0, 1]])
+    ref = dense.View("ref", K, np.eye(3), np.zeros(3), size, size, np.zeros(0, np.int64))
+    src = dense.View("src", K, np.eye(3), np.array([-0.5, 0, 0]), size, size, np.zeros(0))
+    return ref, src, tex[:, :size].copy(), tex[:, disparity:].copy()
+
+
 def test_coarse_sweeps_fill_smooth_texture_the_fine_window_misses():
     """A fronto-parallel plane at depth 10 whose texture varies only slowly (a 7-px
     window sees less grey-level spread than min_texture): the full-size sweep keeps
     few pixels, two coarse levels recover most of them at the true depth."""
-    rng = np.random.default_rng(0)
-    size, disparity = 256, 16  # f * baseline / depth = 320 * 0.5 / 10
-    tex = cv2.GaussianBlur(rng.normal(0, 1, (size, size + disparity)), (0, 0), 4.0)
-    tex = (128 + 2.5 * tex / tex.std()).astype(np.float32)
-    K = np.array([[320.0, 0, size / 2], [0, 320.0, size / 2], [0, 0, 1]])
-    ref = dense.View("ref", K, np.eye(3), np.zeros(3), size, size, np.zeros(0, np.int64))
-    src = dense.View("src", K, np.eye(3), np.array([-0.5, 0, 0]), size, size, np.zeros(0))
-    ref_img, src_img = tex[:, :size].copy(), tex[:, disparity:].copy()
+    ref, src, ref_img, src_img = _plane_pair(np.random.default_rng(0), 4.0, 2.5)
     cfg = dense.DenseConfig(min_texture=1.5, min_ncc=0.5)
     fine, _ = dense.multiscale_sweep(ref, ref_img, [(src, src_img)], 8.0, 12.0, cfg)
     both, _ = dense.multiscale_sweep(
@@ -745,13 +751,8 @@ def test_a_cropped_sweep_gives_the_full_sweeps_depths_inside_its_box():
     """The sweep on the box holding the ROI's sparse points: the same depths as the
     whole frame's sweep away from the box's edge, and nothing outside it."""
     rng = np.random.default_rng(1)
-    size, disparity = 256, 16  # a textured plane at depth 10, as above
-    tex = cv2.GaussianBlur(rng.normal(0, 1, (size, size + disparity)), (0, 0), 1.0)
-    tex = (128 + 20 * tex / tex.std()).astype(np.float32)
-    K = np.array([[320.0, 0, size / 2], [0, 320.0, size / 2], [0, 0, 1]])
-    ref = dense.View("ref", K, np.eye(3), np.zeros(3), size, size, np.zeros(0, np.int64))
-    src = dense.View("src", K, np.eye(3), np.array([-0.5, 0, 0]), size, size, np.zeros(0))
-    ref_img, src_img = tex[:, :size].copy(), tex[:, disparity:].copy()
+    size = 256
+    ref, src, ref_img, src_img = _plane_pair(rng, 1.0, 20.0)
     cfg = dense.DenseConfig()
     # sparse points on the plane over the pixel box [80, 160) x [60, 140)
     uv = rng.uniform([80, 60], [160, 140], (400, 2))
