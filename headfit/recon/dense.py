@@ -615,6 +615,35 @@ def voxel_average(
     return p / count[:, None], n, np.bincount(inv, weights=values) / count
 
 
+MAX_POISSON_DEPTH = 12  # the schema's bound on poisson_depth: 4096 cells a side
+
+
+def poisson_grid(points: np.ndarray, voxel: float, cfg: DenseConfig) -> tuple[int, float]:
+    """Octree depth and box scale (Open3D's `depth` and `scale`: the cube is `scale`
+    times the samples' box) whose finest cells are `poisson_leaf_voxels` fusion voxels
+    (`points` (N, 3) and `voxel` in SfM units). Samples spread so far that this takes
+    a depth over 12 (strays far from the head) get depth 12 over their box, coarser
+    cells than asked; so do `poisson_leaf_voxels: 0` (at `poisson_depth`) and samples
+    that span nothing."""
+    extent = float(np.ptp(points, axis=0).max()) if len(points) else 0.0
+    if cfg.poisson_leaf_voxels <= 0 or extent <= 0 or voxel <= 0:
+        return cfg.poisson_depth, 1.1  # Open3D's default box: 1.1 x the samples'
+    leaf = cfg.poisson_leaf_voxels * voxel
+    # the cube of side 2^depth leaves: at least the samples' box, grown by 10%
+    depth = max(cfg.poisson_depth, math.ceil(math.log2(1.1 * extent / leaf)))
+    if depth > MAX_POISSON_DEPTH:
+        log.warning(
+            "dense: the depth samples span %.3g SfM units, %.0f cells of %.2f voxels: "
+            "Poisson at depth %d over their box, coarser cells",
+            extent,
+            extent / leaf,
+            cfg.poisson_leaf_voxels,
+            MAX_POISSON_DEPTH,
+        )
+        return MAX_POISSON_DEPTH, 1.1
+    return depth, 2.0**depth * leaf / extent
+
+
 def fuse_poisson(
     points: np.ndarray, normals: np.ndarray, voxel: float, cfg: DenseConfig
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -630,13 +659,7 @@ def fuse_poisson(
 
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     pc.normals = o3d.utility.Vector3dVector(normals)
-    depth, scale = cfg.poisson_depth, 1.1  # Open3D's default box: 1.1 x the samples'
-    if cfg.poisson_leaf_voxels > 0 and len(points):
-        # the cube of side 2^depth leaves: at least the samples' box, grown by 10%
-        extent = float(np.ptp(points, axis=0).max())
-        leaf = cfg.poisson_leaf_voxels * voxel
-        depth = max(cfg.poisson_depth, math.ceil(math.log2(1.1 * extent / leaf)))
-        scale = 2.0**depth * leaf / extent
+    depth, scale = poisson_grid(points, voxel, cfg)
     mesh, _ = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
         pc, depth=depth, scale=scale, n_threads=1
     )
