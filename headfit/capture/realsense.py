@@ -96,8 +96,7 @@ def read_recording(
         # Playback can hand the same frame over twice (seen on a slower machine: every
         # depth frame twice); a frame is known by its stream and number.
         seen: set[tuple[int, int]] = set()
-        # the end: five empty waits (0.5 s) after the playback has stopped
-        while idle < 5 and (max_frames is None or len(raw_depth) < max_frames):
+        while idle < 20 and (max_frames is None or len(raw_depth) < max_frames):
             ok, f = queue.try_wait_for_frame(100)
             if not ok:
                 idle += 1 if playback.current_status() == rs.playback_status.stopped else 0
