@@ -37,11 +37,15 @@ class ScalpFeatures:
     direction: np.ndarray  # (M, 2) unit image direction of each feature
 
 
-def directions(up: np.ndarray, n_points: int) -> np.ndarray:
+SPAN_DEG = 90.0
+
+
+def directions(up: np.ndarray, n_points: int, span_deg: float | None = None) -> np.ndarray:
     """(n, 2) unit image directions from the head's left through up to its right."""
+    span = np.radians(SPAN_DEG if span_deg is None else span_deg)
     up = up / np.linalg.norm(up)
     right = np.array([-up[1], up[0]])  # image axes: y down, so this is up turned clockwise
-    ang = np.linspace(-np.pi / 2, np.pi / 2, n_points)
+    ang = np.linspace(-span, span, n_points)
     return np.cos(ang)[:, None] * up + np.sin(ang)[:, None] * right
 
 
@@ -103,6 +107,103 @@ def features(
         )
         if not inside or np.linalg.norm(q - scalp_px[j]) > max_offset_px:
             continue
+        out_v.append(int(scalp_vertices[j]))
+        out_m.append(scalp_px[j])
+        out_i.append(q)
+        out_d.append(d)
+    if not out_v:
+        return empty
+    return ScalpFeatures(np.array(out_v), np.array(out_m), np.array(out_i), np.array(out_d))
+
+
+def filled(mask: np.ndarray) -> np.ndarray:
+    """The mask with the holes inside its outline filled (uint8 0/255)."""
+    m = (mask > 0).astype(np.uint8)
+    h, w = m.shape
+    pad = np.zeros((h + 2, w + 2), np.uint8)
+    pad[1:-1, 1:-1] = m
+    seen = np.zeros((h + 4, w + 4), np.uint8)
+    cv2.floodFill(pad, seen, (0, 0), 2)
+    return np.where(pad[1:-1, 1:-1] == 2, 0, 255).astype(np.uint8)
+
+
+def crossing(mask: np.ndarray, origin: np.ndarray, d: np.ndarray, reach: float) -> float | None:
+    """Signed distance t (px) from `origin` along the unit direction `d` to the nearest
+    place where the ray leaves the silhouette (inside behind, outside ahead), within
+    `reach`; None where it does not cross there.
+
+    The mask is read bilinearly as 0/1 and the crossing is where it falls through 0.5,
+    so the outline is located to a fraction of a pixel.
+    """
+    h, w = mask.shape
+    t = np.arange(-reach, reach + 0.25, 0.5)
+    pts = origin[None] + t[:, None] * d[None]
+    # pixel centres at +0.5: continuous coordinates of the pixel grid
+    x, y = pts[:, 0] - 0.5, pts[:, 1] - 0.5
+    ok = (x >= 0) & (y >= 0) & (x <= w - 1) & (y <= h - 1)
+    x0 = np.clip(np.floor(x).astype(int), 0, w - 2)
+    y0 = np.clip(np.floor(y).astype(int), 0, h - 2)
+    fx, fy = np.clip(x - x0, 0, 1), np.clip(y - y0, 0, 1)
+    m = (mask > 0).astype(np.float64)
+    val = (
+        m[y0, x0] * (1 - fx) * (1 - fy)
+        + m[y0, x0 + 1] * fx * (1 - fy)
+        + m[y0 + 1, x0] * (1 - fx) * fy
+        + m[y0 + 1, x0 + 1] * fx * fy
+    )
+    val[~ok] = np.nan
+    a, b = val[:-1], val[1:]
+    leaving = (a >= 0.5) & (b < 0.5)
+    if not leaving.any():
+        return None
+    k = np.nonzero(leaving)[0]
+    tk = t[k] + 0.5 * (a[k] - 0.5) / (a[k] - b[k])
+    return float(tk[np.argmin(np.abs(tk))])
+
+
+def normal_features(
+    scalp_px: np.ndarray,
+    scalp_vertices: np.ndarray,
+    up: np.ndarray,
+    mask: np.ndarray,
+    n_points: int = 13,
+    max_offset_px: float = 50.0,
+    skip_rims: bool = True,
+) -> ScalpFeatures:
+    """Scalp features matched along the model's outline normals.
+
+    Per direction d, the model's extreme scalp vertex is the point of its outline whose
+    normal is d; its image feature is where the line through it along d leaves G's
+    silhouette (the crossing nearest to it, within `max_offset_px`). Unlike the
+    silhouette's own extreme, which slides along a flat contour to its highest bump,
+    the match is set by the model's point, so each feature measures the outline only
+    across it. Same arguments and exclusions as `features`.
+    """
+    dirs = directions(up, n_points)
+    keep = np.isfinite(scalp_px).all(axis=1)
+    scalp_px, scalp_vertices = scalp_px[keep], scalp_vertices[keep]
+    empty = ScalpFeatures(np.zeros(0, int), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)))
+    if len(scalp_px) == 0 or not np.isfinite(max_offset_px):
+        return empty
+    h, w = mask.shape
+    solid = filled(mask)
+    out_v, out_m, out_i, out_d = [], [], [], []
+    for d in dirs:
+        j = int(np.argmax(scalp_px @ d))
+        t = crossing(solid, scalp_px[j], d, max_offset_px)
+        if t is None:
+            continue
+        q = scalp_px[j] + t * d
+        inside = BORDER_PX + 1 <= q[0] <= w - BORDER_PX - 1 and BORDER_PX + 1 <= q[1] <= h - (
+            BORDER_PX + 1
+        )
+        if not inside:
+            continue
+        if skip_rims:
+            # the last pixel inside, just behind the crossing
+            u, v = (q - 0.5 * d).astype(int)
+            if mask[v, u] == RIM:
+                continue
         out_v.append(int(scalp_vertices[j]))
         out_m.append(scalp_px[j])
         out_i.append(q)

@@ -110,15 +110,16 @@ def solve_pose(
     T0: Similarity,
     X: np.ndarray,
     obs: Observations,
-    outlier_factor: float = 3.0,
+    outlier_factor: float | dict[int, float] = 3.0,
     with_scale: bool = False,
 ) -> tuple[Similarity, np.ndarray]:
     """Refinement of T0 (model to SfM) minimising reprojection error (eq. 2).
 
     Levenberg-Marquardt over a rotation about the points' centroid and a shift
     (the paper's rigid T_opt), and with `with_scale` a scaling about the centroid.
-    Rows with an error above `outlier_factor` times the median (and above 2 px)
-    after a first solve are dropped and the pose solved again. Returns the pose
+    Rows with an error above `outlier_factor` times the median of their kind (and
+    above 2 px) after a first solve are dropped and the pose solved again; a dict
+    gives the factor per kind (`Observations.kind`). Returns the pose
     and the inlier mask.
     """
     Z0 = T0.apply(X)
@@ -145,7 +146,12 @@ def solve_pose(
             of_kind = obs.kind == kind
             base = err[inlier & of_kind]
             if len(base):
-                limit = max(outlier_factor * float(np.median(base)), 2.0)
+                f = (
+                    outlier_factor.get(int(kind), 3.0)
+                    if isinstance(outlier_factor, dict)
+                    else outlier_factor
+                )
+                limit = max(f * float(np.median(base)), 2.0)
                 new &= ~of_kind | (err <= limit)
         if new.sum() < 4 or np.array_equal(new, inlier):
             break

@@ -32,6 +32,7 @@ from headfit.core.geometry import Similarity, umeyama
 from headfit.core.log import get_logger
 from headfit.core.meshio import read_mesh, write_ply
 from headfit.fit.scalp import features as scalp_features
+from headfit.fit.scalp import normal_features
 from headfit.fit.solve import (
     Observations,
     keypoints,
@@ -62,6 +63,9 @@ class FitConfig:
     scalp_points: int = 13  # 3: the paper's left, top, right; odd n > 3: denser contour
     scalp_weight: float = 1.0  # weight of a scalp feature against a landmark
     scalp_residual: str = "point"  # point: 2D offset; normal: across the contour only
+    # extreme: the silhouette's furthest point per direction (the paper); normal: where
+    # the model outline's normal through its extreme point crosses the silhouette
+    scalp_match: str = "extreme"
     scalp_max_offset: float = 0.15  # ignore features further apart than this x head width
     # A frame's scalp features are used only where G's silhouette (grown by 10% of the
     # head's width) holds this share of the projected upper head (else G has a hole
@@ -82,6 +86,7 @@ class FitConfig:
     pose_scale: bool = True
     min_fit_frames: int = 2
     outlier_factor: float = 3.0  # drop keypoints beyond this times the median error
+    scalp_outlier_factor: float = 3.0  # the same for stage 2's scalp features
     # The subject's faces, checked against G and the cameras (`headfit.subject`): a
     # face is the subject's when its landmarks lie within `subject_tau` (RMS / the
     # inter-ocular distance) of the consensus of the frames, which must hold at least
@@ -104,6 +109,8 @@ class FitConfig:
             raise HeadfitError("fit: scalp_residual must be 'normal' or 'point'")
         if self.stage2_landmarks not in ("all", "visible"):
             raise HeadfitError("fit: stage2_landmarks must be 'all' or 'visible'")
+        if self.scalp_match not in ("extreme", "normal"):
+            raise HeadfitError("fit: scalp_match must be 'extreme' or 'normal'")
         if self.scalp_rims not in ("skip", "use"):
             raise HeadfitError("fit: scalp_rims must be 'skip' or 'use'")
         if self.stage2_start not in ("front", "mean"):
@@ -305,7 +312,8 @@ def align_and_fit(
         T_sim = umeyama(model.landmarks(verts)[ok], g_landmarks[ok])
         obs = build(alpha, T_prev or T_sim)
         X = keypoints(verts, obs)
-        T, inlier = solve_pose(T_sim, X, obs, cfg.outlier_factor, cfg.pose_scale)
+        factors = {0: cfg.outlier_factor, 1: cfg.scalp_outlier_factor}
+        T, inlier = solve_pose(T_sim, X, obs, factors, cfg.pose_scale)
         err = reprojection_px(T, X, obs)
         row = {
             "iteration": i,
@@ -749,7 +757,8 @@ def stage2_observations(
             width = float(np.ptp(px[ok] @ np.array([up[1], -up[0]]) / np.linalg.norm(up)))
             if not eligible[i]:
                 continue
-            sf = scalp_features(
+            match = normal_features if cfg.scalp_match == "normal" else scalp_features
+            sf = match(
                 px,
                 scalp,
                 up,
