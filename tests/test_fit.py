@@ -150,6 +150,58 @@ def test_scalp_features_on_a_known_silhouette():
     np.testing.assert_array_equal(sf.vertex, [180, 90, 0])
 
 
+def test_scalp_features_along_the_model_outline_normals():
+    h, w, c, r = 400, 600, np.array([300.5, 220.5]), 100.0
+    mask = np.zeros((h, w), np.uint8)
+    cv2.circle(mask, (300, 220), 100, 255, -1)
+    ang = np.radians(np.linspace(0, 180, 181))
+    model_px = c + (r - 10) * np.stack([np.cos(ang), -np.sin(ang)], axis=1)
+    up = np.array([0.0, -1.0])
+    sf = scalp.normal_features(model_px, np.arange(181), up, mask, 3, 50.0)
+    # the outline along each direction from the model's extreme point, to a fraction
+    # of a pixel (the rasterised disc's edge is within half a pixel of the radius)
+    np.testing.assert_array_equal(sf.vertex, [180, 90, 0])
+    np.testing.assert_allclose(np.linalg.norm(sf.image_px - c, axis=1), r, atol=0.6)
+    np.testing.assert_allclose(sf.image_px - sf.model_px, 10 * sf.direction, atol=0.6)
+    # A model larger than the silhouette is matched inwards, along the same normals.
+    big = c + (r + 8) * np.stack([np.cos(ang), -np.sin(ang)], axis=1)
+    sf = scalp.normal_features(big, np.arange(181), up, mask, 3, 50.0)
+    np.testing.assert_allclose(((sf.image_px - sf.model_px) * sf.direction).sum(1), -8, atol=0.6)
+    # A flat top with a narrow bump off to the side: the silhouette's own extreme
+    # slides to the bump; the normal match stays over the model's top point.
+    flat = np.zeros((h, w), np.uint8)
+    flat[100:300, 150:450] = 255
+    flat[80:100, 400:410] = 255  # the bump, 20 px high
+    xs = np.linspace(160, 440, 281)
+    arc = np.stack([xs, 110 + (xs - 300) ** 2 / 4000], axis=1)
+    normal = scalp.normal_features(arc, np.arange(281), up, flat, 3, 50.0)
+    extreme = scalp.features(arc, np.arange(281), up, flat, 3, 150.0)
+    top_n = normal.image_px[normal.vertex == 140][0]
+    top_e = extreme.image_px[extreme.vertex == 140][0]
+    np.testing.assert_allclose(top_n, [300.0, 100.0], atol=0.5)
+    assert top_e[1] < 81 and 400 <= top_e[0] <= 410
+    # A hole inside the outline (seen through G) is not the outline.
+    holed = mask.copy()
+    cv2.circle(holed, (300, 125), 4, 0, -1)  # 5 px above the model's top point
+    sf = scalp.normal_features(model_px, np.arange(181), up, holed, 3, 50.0)
+    np.testing.assert_allclose(sf.image_px[1], c + [0, -r], atol=0.6)
+    # The top of the outline marked as a hole's rim: skipped, or used as the paper.
+    rim = mask.copy()
+    rim[100:140][rim[100:140] > 0] = scalp.RIM
+    sf = scalp.normal_features(model_px, np.arange(181), up, rim, 3, 50.0)
+    np.testing.assert_array_equal(sf.vertex, [180, 0])
+    sf = scalp.normal_features(model_px, np.arange(181), up, rim, 3, 50.0, skip_rims=False)
+    np.testing.assert_array_equal(sf.vertex, [180, 90, 0])
+    # No crossing within reach (a hole in G there): no feature.
+    sf = scalp.normal_features(model_px - [0, 40], np.arange(181), up, mask, 3, 25.0)
+    assert 90 not in sf.vertex
+    # An outline cut by the frame's border is the frame, not the head.
+    cut = mask.copy()
+    cut[200:240, :] = 255  # a band through the model's left and right points
+    sf = scalp.normal_features(model_px, np.arange(181), up, cut, 3, 400.0)
+    assert list(sf.vertex) == [90]
+
+
 def test_sampling_picks_one_frame_per_step_within_the_elevation_limit():
     angles = {f"{i:04d}.jpg": (az, 10.0) for i, az in enumerate(np.arange(-180, 180, 5.0))}
     angles["high.jpg"] = (0.0, 60.0)

@@ -1,19 +1,28 @@
-"""Adaptive scalp features (paper, stage 2): extreme points of the upper head.
+"""Adaptive scalp features (paper, stage 2): the upper head's outline.
 
 In one frame, the model's scalp features are the vertices of the projected
 `scalp_top` region that lie furthest left, up and right in the head's own image
 axes (up = the projected model +y axis, so a tilted camera does not change which
-points are chosen). The image's features are the points of the edge of G's
-silhouette that lie furthest in the same directions, among the edge pixels at or
-above the lowest projected `scalp_top` vertex (the upper head: above the ears,
-clear of the shoulders).
+points are chosen): the points of the model's outline whose normals are those
+directions. Each is matched to G's silhouette in one of two ways:
+
+- `normal_features` (the default, `fit.scalp_match: normal`): where the line
+  through the model's point along its direction leaves the silhouette (holes inside
+  the outline filled). The match is set by the model's point, so a feature
+  measures the outline across it and nowhere else.
+- `features` (`extreme`, the paper): the edge point of the silhouette that lies
+  furthest in the same direction, among the edge pixels at or above the lowest
+  projected `scalp_top` vertex (the upper head: above the ears, clear of the
+  shoulders). On a flat or bumpy contour that point slides along the outline to
+  its highest bump, which made stage 2 follow sub-pixel changes of G's masks
+  (docs/limits.md).
 
 `n_points` = 3 is the paper (left, top, right); an odd n > 3 adds directions
 evenly spaced between them, a denser use of the same contour.
 
-A direction whose silhouette extreme lies on the rim of a hole in G (mask value
-`RIM`, see `headfit.recon.silhouettes`) gives no feature: there the silhouette is
-where G stops, not where the head does.
+A direction whose match lies on the rim of a hole in G (mask value `RIM`, see
+`headfit.recon.silhouettes`) gives no feature when rims are skipped: there the
+silhouette is where G stops, not where the head does.
 
 All points are frame pixels (top-left pixel centre at (0.5, 0.5)).
 """
@@ -37,15 +46,11 @@ class ScalpFeatures:
     direction: np.ndarray  # (M, 2) unit image direction of each feature
 
 
-SPAN_DEG = 90.0
-
-
-def directions(up: np.ndarray, n_points: int, span_deg: float | None = None) -> np.ndarray:
+def directions(up: np.ndarray, n_points: int) -> np.ndarray:
     """(n, 2) unit image directions from the head's left through up to its right."""
-    span = np.radians(SPAN_DEG if span_deg is None else span_deg)
     up = up / np.linalg.norm(up)
     right = np.array([-up[1], up[0]])  # image axes: y down, so this is up turned clockwise
-    ang = np.linspace(-span, span, n_points)
+    ang = np.linspace(-np.pi / 2, np.pi / 2, n_points)
     return np.cos(ang)[:, None] * up + np.sin(ang)[:, None] * right
 
 
@@ -117,41 +122,44 @@ def features(
 
 
 def filled(mask: np.ndarray) -> np.ndarray:
-    """The mask with the holes inside its outline filled (uint8 0/255)."""
+    """The silhouette with the holes inside its outline filled (uint8 0/255): a hole
+    seen through G is not the head's outline."""
     m = (mask > 0).astype(np.uint8)
     h, w = m.shape
     pad = np.zeros((h + 2, w + 2), np.uint8)
     pad[1:-1, 1:-1] = m
     seen = np.zeros((h + 4, w + 4), np.uint8)
-    cv2.floodFill(pad, seen, (0, 0), 2)
+    cv2.floodFill(pad, seen, (0, 0), 2)  # the background: reachable from outside
     return np.where(pad[1:-1, 1:-1] == 2, 0, 255).astype(np.uint8)
 
 
 def crossing(mask: np.ndarray, origin: np.ndarray, d: np.ndarray, reach: float) -> float | None:
-    """Signed distance t (px) from `origin` along the unit direction `d` to the nearest
-    place where the ray leaves the silhouette (inside behind, outside ahead), within
-    `reach`; None where it does not cross there.
+    """Signed distance t (px) from `origin` along the unit direction `d` to the
+    nearest place where the line leaves the silhouette (inside behind, outside
+    ahead), within `reach`; None where it does not leave it there.
 
-    The mask is read bilinearly as 0/1 and the crossing is where it falls through 0.5,
-    so the outline is located to a fraction of a pixel.
+    The mask is read bilinearly as 0/1 and the crossing is where that falls through
+    0.5, which locates the outline to a fraction of a pixel.
     """
     h, w = mask.shape
     t = np.arange(-reach, reach + 0.25, 0.5)
     pts = origin[None] + t[:, None] * d[None]
-    # pixel centres at +0.5: continuous coordinates of the pixel grid
-    x, y = pts[:, 0] - 0.5, pts[:, 1] - 0.5
+    x, y = pts[:, 0] - 0.5, pts[:, 1] - 0.5  # pixel centres at +0.5
     ok = (x >= 0) & (y >= 0) & (x <= w - 1) & (y <= h - 1)
     x0 = np.clip(np.floor(x).astype(int), 0, w - 2)
     y0 = np.clip(np.floor(y).astype(int), 0, h - 2)
     fx, fy = np.clip(x - x0, 0, 1), np.clip(y - y0, 0, 1)
-    m = (mask > 0).astype(np.float64)
+
+    def at(yy: np.ndarray, xx: np.ndarray) -> np.ndarray:
+        return (mask[yy, xx] > 0).astype(np.float64)
+
     val = (
-        m[y0, x0] * (1 - fx) * (1 - fy)
-        + m[y0, x0 + 1] * fx * (1 - fy)
-        + m[y0 + 1, x0] * (1 - fx) * fy
-        + m[y0 + 1, x0 + 1] * fx * fy
+        at(y0, x0) * (1 - fx) * (1 - fy)
+        + at(y0, x0 + 1) * fx * (1 - fy)
+        + at(y0 + 1, x0) * (1 - fx) * fy
+        + at(y0 + 1, x0 + 1) * fx * fy
     )
-    val[~ok] = np.nan
+    val[~ok] = np.nan  # off the frame: no crossing there
     a, b = val[:-1], val[1:]
     leaving = (a >= 0.5) & (b < 0.5)
     if not leaving.any():
@@ -169,28 +177,29 @@ def normal_features(
     n_points: int = 13,
     max_offset_px: float = 50.0,
     skip_rims: bool = True,
+    solid: np.ndarray | None = None,
 ) -> ScalpFeatures:
     """Scalp features matched along the model's outline normals.
 
-    Per direction d, the model's extreme scalp vertex is the point of its outline whose
-    normal is d; its image feature is where the line through it along d leaves G's
-    silhouette (the crossing nearest to it, within `max_offset_px`). Unlike the
-    silhouette's own extreme, which slides along a flat contour to its highest bump,
-    the match is set by the model's point, so each feature measures the outline only
-    across it. Same arguments and exclusions as `features`.
+    Per direction d, the model's extreme scalp vertex (the point of its outline
+    whose normal is d) is matched to where the line through it along d leaves G's
+    silhouette: the crossing nearest to it, within `max_offset_px`. `solid` is
+    `filled(mask)` where the caller keeps it; other arguments and exclusions as
+    `features`.
     """
     dirs = directions(up, n_points)
     keep = np.isfinite(scalp_px).all(axis=1)
     scalp_px, scalp_vertices = scalp_px[keep], scalp_vertices[keep]
     empty = ScalpFeatures(np.zeros(0, int), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)))
-    if len(scalp_px) == 0 or not np.isfinite(max_offset_px):
+    if len(scalp_px) == 0:
         return empty
+    solid = filled(mask) if solid is None else solid
+    reach = min(float(max_offset_px), float(max(mask.shape)))
     h, w = mask.shape
-    solid = filled(mask)
     out_v, out_m, out_i, out_d = [], [], [], []
     for d in dirs:
         j = int(np.argmax(scalp_px @ d))
-        t = crossing(solid, scalp_px[j], d, max_offset_px)
+        t = crossing(solid, scalp_px[j], d, reach)
         if t is None:
             continue
         q = scalp_px[j] + t * d
@@ -200,8 +209,7 @@ def normal_features(
         if not inside:
             continue
         if skip_rims:
-            # the last pixel inside, just behind the crossing
-            u, v = (q - 0.5 * d).astype(int)
+            u, v = (q - 0.5 * d).astype(int)  # the last pixel inside, just behind
             if mask[v, u] == RIM:
                 continue
         out_v.append(int(scalp_vertices[j]))

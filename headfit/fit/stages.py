@@ -32,7 +32,7 @@ from headfit.core.geometry import Similarity, umeyama
 from headfit.core.log import get_logger
 from headfit.core.meshio import read_mesh, write_ply
 from headfit.fit.scalp import features as scalp_features
-from headfit.fit.scalp import normal_features
+from headfit.fit.scalp import filled, normal_features
 from headfit.fit.solve import (
     Observations,
     keypoints,
@@ -53,7 +53,11 @@ class FitConfig:
     """Options of the fitting stages (config section `fit`); defaults from the paper."""
 
     model: str = "open"  # `open` or a model NPZ
-    iterations: int = 9  # per stage
+    iterations: int = 9  # stage 1
+    # Stage 2: with features matched across the outline it keeps converging past 9
+    # (benchmark scalp error, mean of six videos: 9 / 15 / 25 iterations 0.947 /
+    # 0.886 / 0.862 mm, docs/limits.md)
+    stage2_iterations: int = 15
     lam: float = 100.0  # the prior's weight (lambda), residuals in model mm
     n_components: int = 0  # 0: all of the model's components
     jawline: str = "frontal"  # none | frontal (|yaw| <= jaw_max_yaw_deg) | contour
@@ -61,11 +65,14 @@ class FitConfig:
     azimuth_step_deg: float = 15.0
     max_elevation_deg: float = 30.0
     scalp_points: int = 13  # 3: the paper's left, top, right; odd n > 3: denser contour
-    scalp_weight: float = 1.0  # weight of a scalp feature against a landmark
+    # weight of a scalp feature against a landmark: 13 scalp features per frame hold
+    # the whole upper head against 68 landmarks that hold the face
+    scalp_weight: float = 6.0
     scalp_residual: str = "point"  # point: 2D offset; normal: across the contour only
-    # extreme: the silhouette's furthest point per direction (the paper); normal: where
-    # the model outline's normal through its extreme point crosses the silhouette
-    scalp_match: str = "extreme"
+    # normal: where the model outline's normal through its extreme point crosses G's
+    # silhouette; extreme: the silhouette's own furthest point (the paper), which
+    # slides along a flat contour to its highest bump
+    scalp_match: str = "normal"
     scalp_max_offset: float = 0.15  # ignore features further apart than this x head width
     # A frame's scalp features are used only where G's silhouette (grown by 10% of the
     # head's width) holds this share of the projected upper head (else G has a hole
@@ -86,7 +93,9 @@ class FitConfig:
     pose_scale: bool = True
     min_fit_frames: int = 2
     outlier_factor: float = 3.0  # drop keypoints beyond this times the median error
-    scalp_outlier_factor: float = 3.0  # the same for stage 2's scalp features
+    # the same for stage 2's scalp features: matched across the outline their errors
+    # are small, and 3 times their median dropped the head's sides (docs/limits.md)
+    scalp_outlier_factor: float = 10.0
     # The subject's faces, checked against G and the cameras (`headfit.subject`): a
     # face is the subject's when its landmarks lie within `subject_tau` (RMS / the
     # inter-ocular distance) of the consensus of the frames, which must hold at least
@@ -117,8 +126,10 @@ class FitConfig:
             raise HeadfitError("fit: stage2_start must be 'front' or 'mean'")
         if self.scalp_points < 3 or self.scalp_points % 2 == 0:
             raise HeadfitError("fit: scalp_points must be odd and at least 3")
-        if self.iterations < 1 or self.lam < 0 or self.azimuth_step_deg <= 0:
-            raise HeadfitError("fit: iterations >= 1, lam >= 0, azimuth_step_deg > 0")
+        if min(self.iterations, self.stage2_iterations) < 1 or self.lam < 0:
+            raise HeadfitError("fit: iterations and stage2_iterations >= 1, lam >= 0")
+        if self.azimuth_step_deg <= 0 or self.scalp_outlier_factor <= 0:
+            raise HeadfitError("fit: azimuth_step_deg and scalp_outlier_factor must be > 0")
         if self.min_fit_frames < 2:
             raise HeadfitError("fit: min_fit_frames must be at least 2 (one view has no depth)")
         if min(self.subject_tau, self.max_frame_rms_iod, self.max_landmark_rms_iod) <= 0:
@@ -739,6 +750,9 @@ def stage2_observations(
             "stage 2: scalp features from %d of %d sampled frames", sum(eligible), len(eligible)
         )
 
+    # the outlines, filled once: matched along normals, a hole seen through G is not one
+    solids = [filled(m) if cfg.scalp_match == "normal" else m for m in masks]
+
     def build(alpha: np.ndarray, T: Similarity) -> Observations:
         verts = model.shape(alpha)
         up_pts = T.apply(np.array([[0.0, 0.0, 0.0], [0.0, 50.0, 0.0]]))
@@ -757,16 +771,12 @@ def stage2_observations(
             width = float(np.ptp(px[ok] @ np.array([up[1], -up[0]]) / np.linalg.norm(up)))
             if not eligible[i]:
                 continue
-            match = normal_features if cfg.scalp_match == "normal" else scalp_features
-            sf = match(
-                px,
-                scalp,
-                up,
-                mask,
-                cfg.scalp_points,
-                cfg.scalp_max_offset * width,
-                skip_rims=cfg.scalp_rims == "skip",
-            )
+            args = (px, scalp, up, mask, cfg.scalp_points, cfg.scalp_max_offset * width)
+            skip = cfg.scalp_rims == "skip"
+            if cfg.scalp_match == "normal":
+                sf = normal_features(*args, skip_rims=skip, solid=solids[i])
+            else:
+                sf = scalp_features(*args, skip_rims=skip)
             if len(sf.vertex) and cfg.scalp_residual == "normal":
                 # An extreme point is only defined across the contour: keep the
                 # silhouette's offset along the direction, none along the tangent.
@@ -857,7 +867,8 @@ def stage2(
     S_front = model.shape(alpha_front)
     build = stage2_observations(model, cfg, [views[n] for n in names], masks, S_front, T_front)
     alpha0 = alpha_front if cfg.stage2_start == "front" else np.zeros(model.n_components)
-    res = align_and_fit(model, cfg, g_lm, build, alpha0)
+    cfg2 = dataclasses.replace(cfg, iterations=cfg.stage2_iterations)
+    res = align_and_fit(model, cfg2, g_lm, build, alpha0)
     T = res["T"]
     _write_final(out_dir, model, res["alpha"], T)
     angles = camera_angles(T, views)

@@ -541,7 +541,12 @@ properties:
         type: integer
         minimum: 1
         default: 9
-        description: align-and-fit iterations per stage
+        description: align-and-fit iterations of stage 1
+      stage2_iterations:
+        type: integer
+        minimum: 1
+        default: 15
+        description: align-and-fit iterations of stage 2
       lam:
         type: number
         minimum: 0
@@ -578,7 +583,13 @@ properties:
       scalp_weight:
         type: number
         minimum: 0
-        default: 1.0
+        default: 6.0
+        description: weight of a scalp feature against a landmark
+      scalp_match:
+        type: string
+        enum: [normal, extreme]
+        default: normal
+        description: "normal: where the model outline's normal through its extreme scalp point crosses G's silhouette; extreme: the silhouette's own furthest point per direction (the paper)"
       scalp_residual:
         type: string
         enum: [normal, point]
@@ -621,6 +632,12 @@ properties:
         type: number
         exclusiveMinimum: 0
         default: 3.0
+        description: drop landmarks whose error is above this times their median
+      scalp_outlier_factor:
+        type: number
+        exclusiveMinimum: 0
+        default: 10.0
+        description: drop scalp features whose error is above this times their median
       subject_tau:
         type: number
         exclusiveMinimum: 0
