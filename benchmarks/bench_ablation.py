@@ -27,13 +27,23 @@ from common import parser, write  # noqa: E402
 VARIANTS: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("default", (), "the config's defaults"),
     ("scalp_points_3", ("--scalp-points=3",), "the paper's 3 scalp points (left, top, right)"),
-    ("scalp_residual_normal", ("--scalp-residual=normal",), "features across the contour only"),
+    (
+        "scalp_match_extreme",
+        ("--scalp-match=extreme",),
+        "the silhouette's own extreme per direction (the paper)",
+    ),
+    ("scalp_weight_1", ("--scalp-weight=1",), "scalp term weighted 1 (default 6)"),
+    (
+        "scalp_outlier_3",
+        ("--scalp-outlier-factor=3",),
+        "scalp features beyond 3 times their median dropped (default 10)",
+    ),
+    ("stage2_iterations_9", ("--stage2-iterations=9",), "stage 2 with stage 1's 9 iterations"),
     ("jawline_contour", ("--jawline=contour",), "jawline matched to the occluding contour"),
     ("jawline_none", ("--jawline=none",), "no jawline points"),
     ("lam_30", ("--lam=30",), "shape regulariser lambda 30 (default 100)"),
     ("rigid_t_opt", ("--pose-scale=false",), "T_opt without scale (rigid)"),
     ("stage2_from_mean", ("--stage2-start=mean",), "stage 2 started from the mean shape"),
-    ("scalp_weight_5", ("--scalp-weight=5",), "scalp term weighted 5 (default 1)"),
 )
 
 
