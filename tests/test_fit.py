@@ -110,6 +110,30 @@ def test_linear_fit_recovers_a_known_alpha_as_lambda_goes_to_zero(model):
     assert np.abs(strong / np.sqrt(model.eigenvalues)).max() < 0.01
 
 
+def test_an_anchor_holds_its_vertices_against_the_data(model):
+    # Observations of a head away from the mean; an anchor holding its face where
+    # the mean shape has it.
+    views, T = _views(n=6), _true_T()
+    truth = model.shape(model.sample_alpha(seed=3, sd=1.0))
+    obs = _observe(model, views, T, truth, np.arange(0, model.n_vertices, 3))
+    k = model.n_components
+    face = np.nonzero(model.regions["face"])[0]
+
+    def fit_with(anchor):
+        alpha = np.zeros(k)
+        for _ in range(10):
+            alpha, _ = solve_shape(model, T, alpha, obs, 1e-6, k, anchor=anchor)
+        return alpha
+
+    def face_off(alpha):  # mm from the mean's face
+        return float(np.abs(model.shape(alpha)[face] - model.mean[face]).max())
+
+    free = fit_with(None)
+    assert face_off(free) > 1.0  # the data move the face
+    assert face_off(fit_with((face, model.mean[face], 1e9))) < 0.05
+    np.testing.assert_allclose(fit_with((face, model.mean[face], 0.0)), free)
+
+
 def test_scalp_features_on_a_known_silhouette():
     # cv2's disk about pixel (300, 220) is centred at (300.5, 220.5) in pixel-centre
     # coordinates (the top-left pixel's centre is (0.5, 0.5)).

@@ -170,11 +170,14 @@ def solve_shape(
     lam: float,
     k: int,
     inlier: np.ndarray | None = None,
+    anchor: tuple[np.ndarray, np.ndarray, float] | None = None,
 ) -> tuple[np.ndarray, float]:
     """alpha (k,) minimising eq. 4 by its linearisation (eq. 5), and the data RMS (mm).
 
     Each observed keypoint is back-projected along its ray to the depth of the
-    current model point, then mapped into model space with T's inverse.
+    current model point, then mapped into model space with T's inverse. `anchor`
+    (vertex indices (A,), their targets (A, 3) in model mm, a total weight in
+    keypoints) adds a term that holds those vertices where they are asked to be.
     """
     keep = (obs.w > 0) if inlier is None else inlier & (obs.w > 0)
     o = obs.subset(keep)
@@ -189,6 +192,12 @@ def solve_shape(
     Y_model = T.inverse().apply(Y_sfm)
     A = np.einsum("o,oik,oil->kl", o.w, B, B) + lam * np.diag(1.0 / model.eigenvalues[:k])
     b = np.einsum("o,oik,oi->k", o.w, B, Y_model - mean)
+    if anchor is not None and anchor[2] > 0:
+        idx, target, weight = anchor
+        Ua = model.U[:, :k].reshape(model.n_vertices, 3, k)[idx].reshape(-1, k)
+        wa = weight / len(idx)
+        A += wa * Ua.T @ Ua
+        b += wa * Ua.T @ (np.asarray(target, float) - model.mean[idx]).ravel()
     new = np.zeros(model.n_components)
     new[:k] = np.linalg.solve(A, b)
     if not np.isfinite(new).all():

@@ -58,6 +58,11 @@ class FitConfig:
     # (benchmark scalp error, mean of six videos: 9 / 15 / 25 iterations 0.947 /
     # 0.886 / 0.862 mm, docs/limits.md)
     stage2_iterations: int = 15
+    # Stage 2 holds S_front's face (model space) with this weight, counted in
+    # landmarks. On Livia 1600 made the passes agree better (head 2.19 -> 1.69% of
+    # the head's width) and S_final's scalp further from G (Table 3 2.3 / 4.1 ->
+    # 3.5 / 6.8 mm); on the benchmark the scalp got worse (docs/limits.md).
+    stage2_face_weight: float = 0.0
     lam: float = 100.0  # the prior's weight (lambda), residuals in model mm
     n_components: int = 0  # 0: all of the model's components
     jawline: str = "frontal"  # none | frontal (|yaw| <= jaw_max_yaw_deg) | contour
@@ -128,6 +133,8 @@ class FitConfig:
             raise HeadfitError("fit: scalp_points must be odd and at least 3")
         if min(self.iterations, self.stage2_iterations) < 1 or self.lam < 0:
             raise HeadfitError("fit: iterations and stage2_iterations >= 1, lam >= 0")
+        if self.stage2_face_weight < 0:
+            raise HeadfitError("fit: stage2_face_weight must be >= 0")
         if self.azimuth_step_deg <= 0 or self.scalp_outlier_factor <= 0:
             raise HeadfitError("fit: azimuth_step_deg and scalp_outlier_factor must be > 0")
         if self.min_fit_frames < 2:
@@ -304,6 +311,7 @@ def align_and_fit(
     build: Callable[[np.ndarray, Similarity], Observations],
     alpha0: np.ndarray,
     fit_shape: bool = True,
+    anchor: tuple[np.ndarray, np.ndarray, float] | None = None,
 ) -> dict[str, Any]:
     """Alternate Umeyama (T_sim), LM (T_opt) and the linear shape fit, `cfg.iterations`
     times, then align the final shape once more. Returns alpha, the transforms of the
@@ -341,7 +349,7 @@ def align_and_fit(
         if i == n_iter or not fit_shape:
             history.append(row)
             break
-        alpha, rms_mm = solve_shape(model, T, alpha, obs, cfg.lam, k, inlier)
+        alpha, rms_mm = solve_shape(model, T, alpha, obs, cfg.lam, k, inlier, anchor)
         row["shape_rms_mm"] = rms_mm
         history.append(row)
         log.debug("iteration %d: %s", i, row)
@@ -868,7 +876,9 @@ def stage2(
     build = stage2_observations(model, cfg, [views[n] for n in names], masks, S_front, T_front)
     alpha0 = alpha_front if cfg.stage2_start == "front" else np.zeros(model.n_components)
     cfg2 = dataclasses.replace(cfg, iterations=cfg.stage2_iterations)
-    res = align_and_fit(model, cfg2, g_lm, build, alpha0)
+    face = np.nonzero(model.regions["face"])[0]
+    anchor = (face, S_front[face], cfg.stage2_face_weight)
+    res = align_and_fit(model, cfg2, g_lm, build, alpha0, anchor=anchor)
     T = res["T"]
     _write_final(out_dir, model, res["alpha"], T)
     angles = camera_angles(T, views)

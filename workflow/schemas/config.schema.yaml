@@ -547,6 +547,11 @@ properties:
         minimum: 1
         default: 15
         description: align-and-fit iterations of stage 2
+      stage2_face_weight:
+        type: number
+        minimum: 0
+        default: 0.0
+        description: "stage 2 holds S_front's face (model space) with this weight, counted in landmarks (0: only S_front's projected landmarks hold it)"
       lam:
         type: number
         minimum: 0
