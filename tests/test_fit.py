@@ -410,6 +410,37 @@ def test_stage1_stops_when_its_landmarks_stay_far_from_the_head(tmp_path, model)
     assert not (tmp_path / "fit" / "stage1.json").exists()
 
 
+def test_a_drifting_alternation_keeps_its_best_iterate(model):
+    # Landmarks of the mean head on G and in the frames; from the 4th call on the
+    # builder's observations drift (each call moves them 3 px further), as a fit
+    # that G's outlines cannot hold wanders off after converging.
+    views, T_true = _views(n=6), _true_T()
+    vids = model.faces[model.landmark_faces[17:], 0]
+    g = np.full((68, 3), np.nan)
+    g[17:] = T_true.apply(model.landmarks(model.mean)[17:])
+    calls = []
+
+    def build(alpha, T):
+        calls.append(1)
+        obs = _observe(model, views, T_true, model.mean, vids)
+        shift = 3.0 * max(0, len(calls) - 3) / views[0].focal
+        obs.xy = obs.xy + shift
+        return obs
+
+    cfg = fit.FitConfig(iterations=8)
+    last = fit.align_and_fit(model, cfg, g, build, np.zeros(model.n_components))
+    calls.clear()
+    best = fit.align_and_fit(model, cfg, g, build, np.zeros(model.n_components), keep_best=True)
+    rms = [r["reprojection_rms_px"] for r in best["history"]]
+    assert last["chosen_iteration"] == len(last["history"]) - 1
+    assert best["chosen_iteration"] == int(np.argmin(rms)) < 4
+    assert min(rms) < 0.5 < rms[-1]
+    # the returned head is the chosen iterate's: it reprojects onto the first frames
+    X = keypoints(model.shape(best["alpha"]), _observe(model, views, T_true, model.mean, vids))
+    undrifted = _observe(model, views, T_true, model.mean, vids)
+    assert np.sqrt(np.mean(reprojection_px(best["T"], X, undrifted) ** 2)) < 0.5
+
+
 def test_collinear_landmarks_are_a_clear_error(model):
     g = np.full((68, 3), np.nan)
     g[17:] = np.outer(np.linspace(0, 1, 51), [1.0, 2.0, 3.0])

@@ -173,8 +173,10 @@ def test_synth_rows_run_through_every_stage(synth_chain: Path):
     metrics = json.loads((out / "eval/metrics.json").read_text())
     final = metrics["meshes"]["S_final"]
     # A small, partial capture (60 degrees, a coarse G): the chain is tested here, the
-    # accuracy in bench_fit. Scalp features come from 3 frames and S_final's scalp is
-    # about 10 mm from the truth (S_front's 5 mm): a broken fit is much further off.
+    # accuracy in bench_fit. Scalp features come from 5 frames whose G outlines are
+    # 3-16% larger than the true head's; S_final's scalp is about 5 mm from the truth
+    # (S_front's 5 mm; 17 mm when stage 2 kept its last iterate, not its best): a
+    # broken fit is much further off.
     assert 0 < final["truth"]["scalp_surface_mm"] < 15.0
     assert final["truth"]["landmarks_withheld_rms_px"]["no_jawline"] < 10.0
     table = (workdir / "results/tables/table3_chamfer_G.csv").read_text().splitlines()

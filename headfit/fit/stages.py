@@ -312,10 +312,15 @@ def align_and_fit(
     alpha0: np.ndarray,
     fit_shape: bool = True,
     anchor: tuple[np.ndarray, np.ndarray, float] | None = None,
+    keep_best: bool = False,
 ) -> dict[str, Any]:
     """Alternate Umeyama (T_sim), LM (T_opt) and the linear shape fit, `cfg.iterations`
     times, then align the final shape once more. Returns alpha, the transforms of the
-    final shape and of the first iteration (S(alpha0)), and per-iteration residuals."""
+    final shape and of the first iteration (S(alpha0)), and per-iteration residuals.
+
+    With `keep_best`, the result is the iterate whose reprojection RMS (inliers) was
+    the lowest, not the last: where the observations cannot pin the head down (a
+    partial orbit, a coarse G) the alternation can drift away after converging."""
     k = cfg.components(model)
     ok = np.isfinite(g_landmarks).all(axis=1) & model.landmark_valid
     ok[JAWLINE] = False  # contour points do not lie on fixed vertices, nor on G
@@ -325,6 +330,7 @@ def align_and_fit(
     history: list[dict[str, Any]] = []
     T_prev: Similarity | None = None
     first: dict[str, Any] | None = None
+    best: dict[str, Any] | None = None
     n_iter = cfg.iterations if fit_shape else 1
     for i in range(n_iter + 1):
         verts = model.shape(alpha)
@@ -345,6 +351,10 @@ def align_and_fit(
         }
         if first is None:
             first = {"T_sim": T_sim, "T": T}
+        rms_i = row["reprojection_rms_px"]
+        if best is None or (rms_i is not None and rms_i < best["rms"]):
+            best = {"rms": rms_i, "i": i, "alpha": alpha, "T": T, "T_sim": T_sim}
+            best.update(obs=obs, inlier=inlier)
         T_prev = T
         if i == n_iter or not fit_shape:
             history.append(row)
@@ -353,10 +363,15 @@ def align_and_fit(
         row["shape_rms_mm"] = rms_mm
         history.append(row)
         log.debug("iteration %d: %s", i, row)
+    chosen = len(history) - 1
+    if keep_best and best is not None:
+        alpha, T, T_sim = best["alpha"], best["T"], best["T_sim"]
+        obs, inlier, chosen = best["obs"], best["inlier"], best["i"]
     for arr in (alpha, T.R, T.t):
         if not np.isfinite(arr).all():
             raise HeadfitError("fit: non-finite result")
     return {
+        "chosen_iteration": chosen,
         "alpha": alpha,
         "T_sim": T_sim,
         "T": T,
@@ -878,7 +893,7 @@ def stage2(
     cfg2 = dataclasses.replace(cfg, iterations=cfg.stage2_iterations)
     face = np.nonzero(model.regions["face"])[0]
     anchor = (face, S_front[face], cfg.stage2_face_weight)
-    res = align_and_fit(model, cfg2, g_lm, build, alpha0, anchor=anchor)
+    res = align_and_fit(model, cfg2, g_lm, build, alpha0, anchor=anchor, keep_best=True)
     T = res["T"]
     _write_final(out_dir, model, res["alpha"], T)
     angles = camera_angles(T, views)
@@ -894,6 +909,7 @@ def stage2(
         "T_opt": res["T_opt"].tolist(),
         "T": _sim_record(T),
         "residuals": res["history"],
+        "chosen_iteration": res["chosen_iteration"],
         "frames": names,
         "n_scalp_features": int((obs.kind == 1).sum()),
         "config": dataclasses.asdict(cfg),
