@@ -134,15 +134,20 @@ def test_an_anchor_holds_its_vertices_against_the_data(model):
     np.testing.assert_allclose(fit_with((face, model.mean[face], 0.0)), free)
 
 
-def test_scalp_features_on_a_known_silhouette():
-    # cv2's disk about pixel (300, 220) is centred at (300.5, 220.5) in pixel-centre
-    # coordinates (the top-left pixel's centre is (0.5, 0.5)).
-    h, w, c, r = 400, 600, np.array([300.5, 220.5]), 100.0
-    mask = np.zeros((h, w), np.uint8)
+def _disc_and_arc(inset: float = 10.0):
+    """A disc silhouette of radius 100 px and the model's scalp: an arc of 181 points
+    above its centre, `inset` px inside the disc's edge. cv2's disc about pixel
+    (300, 220) is centred at (300.5, 220.5) in pixel-centre coordinates (the top-left
+    pixel's centre is (0.5, 0.5))."""
+    c, r = np.array([300.5, 220.5]), 100.0
+    mask = np.zeros((400, 600), np.uint8)
     cv2.circle(mask, (300, 220), 100, 255, -1)
-    # The model's scalp: a smaller arc above the centre, 10 px inside the mask's edge.
     ang = np.radians(np.linspace(0, 180, 181))
-    model_px = c + (r - 10) * np.stack([np.cos(ang), -np.sin(ang)], axis=1)
+    return mask, c, r, c + (r - inset) * np.stack([np.cos(ang), -np.sin(ang)], axis=1)
+
+
+def test_scalp_features_on_a_known_silhouette():
+    mask, c, r, model_px = _disc_and_arc()
     sf = scalp.features(model_px, np.arange(181), np.array([0.0, -1.0]), mask, n_points=3)
     assert len(sf.vertex) == 3
     # left, top, right of the upper half of the disk: each at the radius along its
@@ -175,11 +180,8 @@ def test_scalp_features_on_a_known_silhouette():
 
 
 def test_scalp_features_along_the_model_outline_normals():
-    h, w, c, r = 400, 600, np.array([300.5, 220.5]), 100.0
-    mask = np.zeros((h, w), np.uint8)
-    cv2.circle(mask, (300, 220), 100, 255, -1)
-    ang = np.radians(np.linspace(0, 180, 181))
-    model_px = c + (r - 10) * np.stack([np.cos(ang), -np.sin(ang)], axis=1)
+    mask, c, r, model_px = _disc_and_arc()
+    h, w = mask.shape
     up = np.array([0.0, -1.0])
     sf = scalp.normal_features(model_px, np.arange(181), up, mask, 3, 50.0)
     # the outline along each direction from the model's extreme point, to a fraction
@@ -188,7 +190,7 @@ def test_scalp_features_along_the_model_outline_normals():
     np.testing.assert_allclose(np.linalg.norm(sf.image_px - c, axis=1), r, atol=0.6)
     np.testing.assert_allclose(sf.image_px - sf.model_px, 10 * sf.direction, atol=0.6)
     # A model larger than the silhouette is matched inwards, along the same normals.
-    big = c + (r + 8) * np.stack([np.cos(ang), -np.sin(ang)], axis=1)
+    big = _disc_and_arc(inset=-8.0)[3]
     sf = scalp.normal_features(big, np.arange(181), up, mask, 3, 50.0)
     np.testing.assert_allclose(((sf.image_px - sf.model_px) * sf.direction).sum(1), -8, atol=0.6)
     # A flat top with a narrow bump off to the side: the silhouette's own extreme

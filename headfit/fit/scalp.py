@@ -66,6 +66,21 @@ def silhouette_edge(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([u + 0.5, v + 0.5], axis=1).astype(np.float64), mask[v, u] == RIM
 
 
+def _in_frame(q: np.ndarray, shape: tuple[int, ...]) -> bool:
+    """Whether the point q (px) lies clear of the frame's border band."""
+    h, w = shape[:2]
+    lo = BORDER_PX + 1
+    return bool(lo <= q[0] <= w - lo and lo <= q[1] <= h - lo)
+
+
+def _pack(rows: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]) -> ScalpFeatures:
+    """ScalpFeatures from (vertex, model_px, image_px, direction) rows."""
+    if not rows:
+        return ScalpFeatures(np.zeros(0, int), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)))
+    v, m, i, d = zip(*rows, strict=True)
+    return ScalpFeatures(np.array(v), np.array(m), np.array(i), np.array(d))
+
+
 def features(
     scalp_px: np.ndarray,
     scalp_vertices: np.ndarray,
@@ -88,16 +103,14 @@ def features(
     up_u = up / np.linalg.norm(up)
     keep = np.isfinite(scalp_px).all(axis=1)
     scalp_px, scalp_vertices = scalp_px[keep], scalp_vertices[keep]
-    empty = ScalpFeatures(np.zeros(0, int), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)))
     if len(edge) == 0 or len(scalp_px) == 0:
-        return empty
+        return _pack([])
     level = float((scalp_px @ up_u).min())
     upper = edge @ up_u >= level
     band, band_rim = edge[upper], on_rim[upper]
     if len(band) == 0:
-        return empty
-    h, w = mask.shape
-    out_v, out_m, out_i, out_d = [], [], [], []
+        return _pack([])
+    rows = []
     for d in dirs:
         j = int(np.argmax(scalp_px @ d))
         proj = band @ d
@@ -107,18 +120,10 @@ def features(
         q = band[at].mean(axis=0)
         if skip_rims and band_rim[at].mean() > 0.5:
             continue
-        inside = BORDER_PX + 1 <= q[0] <= w - BORDER_PX - 1 and BORDER_PX + 1 <= q[1] <= h - (
-            BORDER_PX + 1
-        )
-        if not inside or np.linalg.norm(q - scalp_px[j]) > max_offset_px:
+        if not _in_frame(q, mask.shape) or np.linalg.norm(q - scalp_px[j]) > max_offset_px:
             continue
-        out_v.append(int(scalp_vertices[j]))
-        out_m.append(scalp_px[j])
-        out_i.append(q)
-        out_d.append(d)
-    if not out_v:
-        return empty
-    return ScalpFeatures(np.array(out_v), np.array(out_m), np.array(out_i), np.array(out_d))
+        rows.append((int(scalp_vertices[j]), scalp_px[j], q, d))
+    return _pack(rows)
 
 
 def filled(mask: np.ndarray) -> np.ndarray:
@@ -190,32 +195,22 @@ def normal_features(
     dirs = directions(up, n_points)
     keep = np.isfinite(scalp_px).all(axis=1)
     scalp_px, scalp_vertices = scalp_px[keep], scalp_vertices[keep]
-    empty = ScalpFeatures(np.zeros(0, int), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)))
     if len(scalp_px) == 0:
-        return empty
+        return _pack([])
     solid = filled(mask) if solid is None else solid
     reach = min(float(max_offset_px), float(max(mask.shape)))
-    h, w = mask.shape
-    out_v, out_m, out_i, out_d = [], [], [], []
+    rows = []
     for d in dirs:
         j = int(np.argmax(scalp_px @ d))
         t = crossing(solid, scalp_px[j], d, reach)
         if t is None:
             continue
         q = scalp_px[j] + t * d
-        inside = BORDER_PX + 1 <= q[0] <= w - BORDER_PX - 1 and BORDER_PX + 1 <= q[1] <= h - (
-            BORDER_PX + 1
-        )
-        if not inside:
+        if not _in_frame(q, mask.shape):
             continue
         if skip_rims:
             u, v = (q - 0.5 * d).astype(int)  # the last pixel inside, just behind
             if mask[v, u] == RIM:
                 continue
-        out_v.append(int(scalp_vertices[j]))
-        out_m.append(scalp_px[j])
-        out_i.append(q)
-        out_d.append(d)
-    if not out_v:
-        return empty
-    return ScalpFeatures(np.array(out_v), np.array(out_m), np.array(out_i), np.array(out_d))
+        rows.append((int(scalp_vertices[j]), scalp_px[j], q, d))
+    return _pack(rows)

@@ -61,7 +61,8 @@ class FitConfig:
     # Stage 2 holds S_front's face (model space) with this weight, counted in
     # landmarks. On Livia 1600 made the passes agree better (head 2.19 -> 1.69% of
     # the head's width) and S_final's scalp further from G (Table 3 2.3 / 4.1 ->
-    # 3.5 / 6.8 mm); on the benchmark the scalp got worse (docs/limits.md).
+    # 3.5 / 6.8 mm; stage 2's last iterate); on the benchmark the scalp got worse
+    # (docs/limits.md).
     stage2_face_weight: float = 0.0
     lam: float = 100.0  # the prior's weight (lambda), residuals in model mm
     n_components: int = 0  # 0: all of the model's components
