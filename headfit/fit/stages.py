@@ -919,12 +919,14 @@ def stage2(
     atomic.write_json(out_dir / "stage2.json", record)
     h = res["history"]
     log.info(
-        "%s: stage 2 on %d frames (%d scalp features), RMS %.2f px -> %.2f px in %.1f s",
+        "%s: stage 2 on %d frames (%d scalp features), RMS %.2f px -> %.2f px "
+        "(iterate %d kept) in %.1f s",
         video or stage1_json,
         len(names),
         record["n_scalp_features"],
         h[0]["reprojection_rms_px"],
-        h[-1]["reprojection_rms_px"],
+        h[res["chosen_iteration"]]["reprojection_rms_px"],
+        res["chosen_iteration"],
         record["seconds"],
     )
     return record
