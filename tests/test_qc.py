@@ -166,6 +166,22 @@ def test_the_partial_orbit_fails_naming_the_orbit(baseline):
     assert rec["figures"]["stage1_rms_iod"] < 0.05 and rec["figures"]["g_coverage"] > 0.8
 
 
+def test_stage2_rms_is_read_at_the_iterate_stage_2_kept(baseline, tmp_path: Path):
+    v = _copy(baseline[0], tmp_path / "v")
+    path = v / "fit/stage2.json"
+    s2 = json.loads(path.read_text())
+    rows = s2["residuals"]
+    for i, r in enumerate(rows):  # each iterate's landmark RMS told apart
+        r["landmarks_rms_px"] = 1.0 + i
+    s2["chosen_iteration"] = 2
+    path.write_text(json.dumps(s2))
+    first = _qc(v)["figures"]["stage2_rms_iod"]
+    s2["chosen_iteration"] = len(rows) - 1
+    path.write_text(json.dumps(s2))
+    last = _qc(v)["figures"]["stage2_rms_iod"]
+    assert last / first == pytest.approx(len(rows) / 3.0, rel=5e-3)  # figures: 4 decimals
+
+
 def test_fault_blurred_frames(baseline, tmp_path: Path):
     v = _copy(baseline[0], tmp_path / "v")
     for p in (v / "frames").glob("*.jpg"):

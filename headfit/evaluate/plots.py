@@ -37,6 +37,8 @@ def residuals_plot(stages: dict[str, dict], out: Path, title: str) -> None:
             vals = [r.get(key) for r in rows]
             if any(v is not None for v in vals):
                 ax.plot(it, [float("nan") if v is None else v for v in vals], "o-", label=label)
+        if "chosen_iteration" in rec:  # the iterate stage 2 kept
+            ax.axvline(rec["chosen_iteration"], color="0.5", ls="--", lw=1, label="kept")
         ax.set_xlabel("iteration")
         ax.set_ylabel("reprojection RMS (px)")
         ax.set_title(name)

@@ -233,7 +233,11 @@ def measure(video_dir: Path | str, model_spec: str = "open", cfg: QcConfig | Non
         put("face_disagreement", None, "landmarks.json, fit/faces.json, fit/stage1.json")
     if stage2 is not None and stage2.get("residuals") and faces is not None and stage1:
         iod = _median_iod(faces, list(stage1.get("frames", [])))
-        lm_px = stage2["residuals"][-1].get("landmarks_rms_px")
+        rows = stage2["residuals"]
+        # the iterate stage 2 kept (older records: the last)
+        lm_px = rows[min(int(stage2.get("chosen_iteration", len(rows) - 1)), len(rows) - 1)].get(
+            "landmarks_rms_px"
+        )
         put(
             "stage2_rms_iod",
             round(lm_px / iod, 4) if iod and lm_px is not None else None,
