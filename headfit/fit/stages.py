@@ -352,8 +352,10 @@ def align_and_fit(
         }
         if first is None:
             first = {"T_sim": T_sim, "T": T}
+        # an iterate without inliers has no RMS: it is never the best
         rms_i = row["reprojection_rms_px"]
-        if best is None or (rms_i is not None and rms_i < best["rms"]):
+        rms_i = math.inf if rms_i is None else rms_i
+        if best is None or rms_i < best["rms"]:
             best = {"rms": rms_i, "i": i, "alpha": alpha, "T": T, "T_sim": T_sim}
             best.update(obs=obs, inlier=inlier)
         T_prev = T
