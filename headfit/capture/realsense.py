@@ -86,12 +86,19 @@ def read_recording(
         by_sensor.setdefault(id(sensor), (sensor, []))[1].append(prof)
     raw_depth: list[tuple[float, np.ndarray]] = []
     raw_color: list[tuple[float, np.ndarray]] = []
-    started = []
+    opened, started = [], []
     try:
+        # Playback starts with the first sensor started: a frame of a stream whose
+        # sensor is not started yet is lost (seen: the only colour frame, 1 read in
+        # 20). So every sensor is opened and started while playback is paused.
         for sensor, profs in by_sensor.values():
             sensor.open(profs)
+            opened.append(sensor)
+        playback.pause()
+        for sensor in opened:
             sensor.start(queue)
             started.append(sensor)
+        playback.resume()
         idle = 0
         # Playback can hand the same frame over twice (seen on a slower machine: every
         # depth frame twice); a frame is known by its stream and number.
@@ -118,6 +125,7 @@ def read_recording(
     finally:
         for sensor in started:
             sensor.stop()
+        for sensor in opened:
             sensor.close()
     if not raw_depth:
         raise InputError(path, "recording holds no depth frames")
