@@ -400,6 +400,30 @@ def test_stage1_drops_a_fit_frame_whose_points_stay_off(tmp_path, model):
     assert "0002.jpg" not in rec["frames"] and rec["landmarks_rms_iod"] < 0.02
 
 
+def test_stage1_drops_a_frame_beyond_its_tightest_majority_bound(tmp_path, model):
+    """Points 7% of the inter-ocular distance off in one of three fit frames: within
+    the loosest bound (12%), beyond the tightest (6%), at which the other two are
+    still a majority, so it is dropped; with no tighter bound it is kept."""
+    _tiny_inputs(tmp_path, model, n_fit=3)
+    lm = json.loads((tmp_path / "landmarks.json").read_text())
+    f = lm["frames"][2]
+    pts = np.array(f["candidates"][0]["points"])
+    iod = np.linalg.norm(pts[36] - pts[45])
+    pts[17:] += [0.07 * iod, 0.0]
+    f["candidates"][0]["points"] = f["face"]["points"] = pts.tolist()
+    (tmp_path / "landmarks.json").write_text(json.dumps(lm))
+    rec = _stage1(tmp_path)
+    assert rec["frame_rms_iod_bound"] == 0.06
+    assert [d["file"] for d in rec["dropped_frames"]] == ["0002.jpg"]
+    assert 0.06 < rec["dropped_frames"][0]["rms_iod"] < 0.12
+    loose = fit.FitConfig(iterations=2, frame_rms_iod_steps=())
+    rec = fit.stage1(
+        tmp_path / "G.ply", tmp_path / "sfm", tmp_path / "landmarks.json", tmp_path / "fit", loose
+    )
+    assert rec["frame_rms_iod_bound"] == 0.12 and rec["dropped_frames"] == []
+    assert "0002.jpg" in rec["frames"] and rec["landmarks_rms_iod"] > 0.02
+
+
 def test_stage1_stops_when_its_landmarks_stay_far_from_the_head(tmp_path, model):
     """Landmarks 14% of the inter-ocular distance off in every frame (a wrong head):
     stage 1 stops with one line, and leaves no result."""
@@ -463,6 +487,8 @@ def test_fit_config_rejects_bad_values():
         fit.FitConfig(jawline="maybe")
     with pytest.raises(HeadfitError, match="odd"):
         fit.FitConfig(scalp_points=4)
+    with pytest.raises(HeadfitError, match="frame_rms_iod_steps"):
+        fit.FitConfig(frame_rms_iod_steps=(0.06, 0.2))  # looser than max_frame_rms_iod
 
 
 def test_schema_defaults_equal_the_fit_defaults():
@@ -471,6 +497,7 @@ def test_schema_defaults_equal_the_fit_defaults():
     schema = yaml.safe_load((ROOT / "workflow/schemas/config.schema.yaml").read_text())
     props = schema["properties"]["fit"]["properties"]
     want = {f.name: f.default for f in dataclasses.fields(fit.FitConfig)}
+    want = {k: list(v) if isinstance(v, tuple) else v for k, v in want.items()}  # YAML lists
     assert {k: v["default"] for k, v in props.items()} == want
 
 

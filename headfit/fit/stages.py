@@ -108,9 +108,13 @@ class FitConfig:
     # `subject_min_share` of the frames with a near-frontal face.
     subject_tau: float = 0.15
     subject_min_share: float = 0.5
-    # Stage 1 fits on the largest set of fit frames that one head explains within
-    # this (landmark RMS / IOD, no jawline; RANSAC over pairs of frames), which must
-    # be a majority of them; the others are dropped.
+    # Stage 1 fits on the largest set of fit frames that one head explains within a
+    # bound (landmark RMS / IOD, no jawline; RANSAC over pairs of frames): the first
+    # of `frame_rms_iod_steps` at which that set is a majority of the fit frames,
+    # else `max_frame_rms_iod`, where it must be one. The others are dropped. The
+    # tighter bounds leave out dlib's worse faces (turned, seen from above): on the
+    # benchmark S_front's face came closer to the truth (docs/limits.md).
+    frame_rms_iod_steps: tuple[float, ...] = (0.06, 0.08)
     max_frame_rms_iod: float = 0.12
     # A stage 1 whose fit frames' landmark RMS (no jawline) stays above this share of
     # the inter-ocular distance stops the video: its head would be wrong.
@@ -143,6 +147,10 @@ class FitConfig:
         if min(self.subject_tau, self.max_frame_rms_iod, self.max_landmark_rms_iod) <= 0:
             raise HeadfitError(
                 "fit: subject_tau, max_frame_rms_iod and max_landmark_rms_iod must be > 0"
+            )
+        if any(not 0 < b <= self.max_frame_rms_iod for b in self.frame_rms_iod_steps):
+            raise HeadfitError(
+                "fit: every frame_rms_iod_steps bound must be > 0 and <= max_frame_rms_iod"
             )
         if not 0 < self.subject_min_share <= 1:
             raise HeadfitError("fit: subject_min_share must be in (0, 1]")
@@ -498,20 +506,22 @@ def frame_consensus(
     g_lm: np.ndarray,
     frames: list[FrameLandmarks],
     max_pairs: int = 45,
-) -> tuple[list[int], list[float]]:
+) -> tuple[list[int], list[float], float]:
     """RANSAC over frames: the largest set of frames whose landmarks one head explains.
 
     Each hypothesis is the head (pose and shape, two iterations) fitted to a pair of
-    frames; a frame agrees with it when its landmark RMS under it is at most
-    `max_frame_rms_iod` of its IOD. Returns the agreeing frames' positions in
-    `frames` (the best hypothesis: most frames, then the smallest truncated sum) and
-    every frame's residual under it."""
+    frames; a frame agrees with it when its landmark RMS under it is at most a bound
+    of its IOD. The bound is the first of `cfg.frame_rms_iod_steps` (tightest first)
+    at which the agreeing set is a majority of the frames, else
+    `cfg.max_frame_rms_iod`. Returns the agreeing frames' positions in `frames` (the
+    best hypothesis: most frames, then the smallest truncated sum), every frame's
+    residual under it, and the bound."""
     n = len(frames)
     pairs = [(a, b) for a in range(n) for b in range(a + 1, n)]
     if len(pairs) > max_pairs:  # evenly spread, deterministic
         pairs = [pairs[int(i)] for i in np.round(np.linspace(0, len(pairs) - 1, max_pairs))]
     quick = dataclasses.replace(cfg, iterations=2)
-    best_key, best = None, (list(range(n)), [0.0] * n)
+    hypotheses = []
     for a, b in pairs:
         sub = [dataclasses.replace(frames[a], index=0), dataclasses.replace(frames[b], index=1)]
         try:
@@ -525,12 +535,18 @@ def frame_consensus(
         except HeadfitError:
             continue
         verts = model.shape(res["alpha"])
-        rel = [_frame_rms(model, verts, res["T"], f)[1] for f in frames]
-        inl = [i for i, r in enumerate(rel) if r <= cfg.max_frame_rms_iod]
-        key = (len(inl), -float(np.minimum(rel, cfg.max_frame_rms_iod).sum()))
-        if best_key is None or key > best_key:
-            best_key, best = key, (inl, rel)
-    return best
+        hypotheses.append([_frame_rms(model, verts, res["T"], f)[1] for f in frames])
+    bounds = sorted(cfg.frame_rms_iod_steps) + [cfg.max_frame_rms_iod]
+    for bound in bounds:
+        best_key, best = None, (list(range(n)), [0.0] * n)
+        for rel in hypotheses:
+            inl = [i for i, r in enumerate(rel) if r <= bound]
+            key = (len(inl), -float(np.minimum(rel, bound).sum()))
+            if best_key is None or key > best_key:
+                best_key, best = key, (inl, rel)
+        if len(best[0]) > n / 2:
+            break
+    return best[0], best[1], bound
 
 
 def _fit_rms_iod(rows: list[dict[str, Any]]) -> float:
@@ -554,8 +570,9 @@ def stage1(
 
     Frames whose faces disagree with the consensus of the frames on G are left out
     (`faces.json`); of the fit frames, stage 1 fits on the largest set that one head
-    explains within `max_frame_rms_iod` (`frame_consensus`), which must be a
-    majority, and lists the others. A fit whose landmark RMS stays above
+    explains within the tightest bound of `frame_rms_iod_steps` at which it is a
+    majority, else within `max_frame_rms_iod`, where it must be one
+    (`frame_consensus`), and lists the others. A fit whose landmark RMS stays above
     `max_landmark_rms_iod` stops the video."""
     cfg = cfg or FitConfig()
     out_dir = Path(out_dir)
@@ -569,8 +586,9 @@ def stage1(
     faces = subject_faces(model, lm, views, scene, cfg, out_dir, name)
     frames, g_lm, hits = _frames_on_g(faces, views, scene, list(faces["fit"]), cfg, name)
     dropped: list[dict[str, Any]] = []
+    bound: float | None = None  # two frames: no consensus to take
     if len(frames) >= 3:
-        agree, rel = frame_consensus(model, cfg, g_lm, frames)
+        agree, rel, bound = frame_consensus(model, cfg, g_lm, frames)
         if len(agree) <= len(frames) / 2:  # never fit on a minority
             raise HeadfitError(
                 f"{name}: stage 1's fit frames do not agree: the largest set that one head "
@@ -582,15 +600,17 @@ def stage1(
                 if i not in agree:
                     log.info(
                         "%s: stage 1 drops %s: its landmarks are %.1f%% of its IOD from the "
-                        "head that the other fit frames agree on",
+                        "head that the other fit frames agree on (bound %.0f%%)",
                         name,
                         f.view.name,
                         100 * rel[i],
+                        100 * bound,
                     )
                     dropped.append(
                         {
                             "file": f.view.name,
                             "rms_iod": round(rel[i], 4),
+                            "bound_iod": bound,
                             "reason": "landmarks disagree with the other fit frames' head",
                         }
                     )
@@ -625,6 +645,7 @@ def stage1(
         "frame_residuals": rows,
         "landmarks_rms_iod": round(rms_iod, 4),
         "dropped_frames": dropped,
+        "frame_rms_iod_bound": bound,
         "rejected_frames": faces["consensus"]["rejected"],
         "consensus": {
             k: faces["consensus"][k] for k in ("frames_with_faces", "frames_agreeing", "changed")

@@ -655,11 +655,18 @@ properties:
         maximum: 1
         default: 0.5
         description: the consensus must hold this share of the frames whose faces agree with it or with another face
+      frame_rms_iod_steps:
+        type: array
+        items:
+          type: number
+          exclusiveMinimum: 0
+        default: [0.06, 0.08]
+        description: stage 1 fits on the largest set of fit frames that one head explains within the first of these bounds (landmark RMS / inter-ocular distance, no jawline; tightest first) at which that set is a majority of the fit frames, else within max_frame_rms_iod
       max_frame_rms_iod:
         type: number
         exclusiveMinimum: 0
         default: 0.12
-        description: stage 1 fits on the largest set of fit frames that one head explains within this (landmark RMS / inter-ocular distance, no jawline), which must be a majority
+        description: the loosest bound of stage 1's consensus over its fit frames (see frame_rms_iod_steps); the set that one head explains within it must be a majority, or the video stops
       max_landmark_rms_iod:
         type: number
         exclusiveMinimum: 0
