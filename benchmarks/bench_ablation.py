@@ -44,6 +44,11 @@ VARIANTS: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("lam_30", ("--lam=30",), "shape regulariser lambda 30 (default 100)"),
     ("rigid_t_opt", ("--pose-scale=false",), "T_opt without scale (rigid)"),
     ("stage2_from_mean", ("--stage2-start=mean",), "stage 2 started from the mean shape"),
+    (
+        "consensus_12pct_only",
+        ("--frame-rms-iod-steps=0.12",),
+        "stage 1's frame consensus at 12% of the IOD only (default: 6%, then 8%, then 12%)",
+    ),
 )
 
 

@@ -254,6 +254,22 @@ def test_fault_another_face_in_half_the_fit_frames(baseline, tmp_path: Path):
     assert r["value"] == pytest.approx(len(bad) / len(lm["fit"]), abs=1e-3)
 
 
+def test_frames_dropped_by_a_tighter_bound_are_not_another_face(baseline, tmp_path: Path):
+    """Stage 1's consensus drops half the fit frames: beyond its loosest bound (12% of
+    the IOD) they count as faces that disagree, within it (the subject's face with
+    worse points, left out by a tighter bound) they do not."""
+    v = _copy(baseline[0], tmp_path / "v")
+    fit = json.loads((v / "landmarks.json").read_text())["fit"]
+    path = v / "fit/stage1.json"
+    s1 = json.loads(path.read_text())
+    half = fit[::2]
+    for rms in (0.07, 0.2):
+        s1["dropped_frames"] = [{"file": f, "rms_iod": rms, "bound_iod": 0.06} for f in half]
+        path.write_text(json.dumps(s1))
+        value = _qc(v)["figures"]["face_disagreement"]
+        assert value == (pytest.approx(len(half) / len(fit), abs=1e-3) if rms > 0.12 else 0.0)
+
+
 def test_livia_as_fitted_before_the_robust_stage_1_is_not_ok():
     """Livia pass 1's figures as the workflow wrote them before the subject check
     (stage 1 at 233 px on 1280x1920 frames, S_final 32 mm from G; issue [real])."""

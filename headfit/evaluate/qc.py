@@ -223,7 +223,14 @@ def measure(video_dir: Path | str, model_spec: str = "open", cfg: QcConfig | Non
             for r in (faces.get("consensus") or {}).get("rejected", [])
             if r.get("reason") in ("another face", "agree with no face")
         }
-        other |= {r["file"] for r in stage1.get("dropped_frames", [])}
+        # frames dropped only by the consensus's tighter bounds are the subject's
+        # face with worse points, not another face
+        loose = float((stage1.get("config") or {}).get("max_frame_rms_iod", 0.0))
+        other |= {
+            r["file"]
+            for r in stage1.get("dropped_frames", [])
+            if r.get("rms_iod") is None or r["rms_iod"] > loose
+        }
         put(
             "face_disagreement",
             round(len(other & fit) / len(fit), 4),
