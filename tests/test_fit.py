@@ -383,17 +383,23 @@ def test_another_face_seen_more_often_than_the_subject_stops_the_fit(tmp_path, m
     assert not (tmp_path / "fit" / "stage1.json").exists()
 
 
-def test_stage1_drops_a_fit_frame_whose_points_stay_off(tmp_path, model):
-    """The subject's points shifted by 14% of the inter-ocular distance in one fit
-    frame: within the subject check's tolerance, but not the fit's."""
+def _off_in_one_fit_frame(tmp_path: Path, model, share: float) -> None:
+    """`_tiny_inputs` with three fit frames, the third one's points (but the jawline)
+    shifted sideways by `share` of its inter-ocular distance."""
     _tiny_inputs(tmp_path, model, n_fit=3)
     lm = json.loads((tmp_path / "landmarks.json").read_text())
     f = lm["frames"][2]
     pts = np.array(f["candidates"][0]["points"])
     iod = np.linalg.norm(pts[36] - pts[45])
-    pts[17:] += [0.14 * iod, 0.0]
+    pts[17:] += [share * iod, 0.0]
     f["candidates"][0]["points"] = f["face"]["points"] = pts.tolist()
     (tmp_path / "landmarks.json").write_text(json.dumps(lm))
+
+
+def test_stage1_drops_a_fit_frame_whose_points_stay_off(tmp_path, model):
+    """The subject's points shifted by 14% of the inter-ocular distance in one fit
+    frame: within the subject check's tolerance, but not the fit's."""
+    _off_in_one_fit_frame(tmp_path, model, 0.14)
     rec = _stage1(tmp_path)
     assert [d["file"] for d in rec["dropped_frames"]] == ["0002.jpg"]
     assert rec["dropped_frames"][0]["rms_iod"] > 0.12
@@ -404,14 +410,7 @@ def test_stage1_drops_a_frame_beyond_its_tightest_majority_bound(tmp_path, model
     """Points 7% of the inter-ocular distance off in one of three fit frames: within
     the loosest bound (12%), beyond the tightest (6%), at which the other two are
     still a majority, so it is dropped; with no tighter bound it is kept."""
-    _tiny_inputs(tmp_path, model, n_fit=3)
-    lm = json.loads((tmp_path / "landmarks.json").read_text())
-    f = lm["frames"][2]
-    pts = np.array(f["candidates"][0]["points"])
-    iod = np.linalg.norm(pts[36] - pts[45])
-    pts[17:] += [0.07 * iod, 0.0]
-    f["candidates"][0]["points"] = f["face"]["points"] = pts.tolist()
-    (tmp_path / "landmarks.json").write_text(json.dumps(lm))
+    _off_in_one_fit_frame(tmp_path, model, 0.07)
     rec = _stage1(tmp_path)
     assert rec["frame_rms_iod_bound"] == 0.06
     assert [d["file"] for d in rec["dropped_frames"]] == ["0002.jpg"]
