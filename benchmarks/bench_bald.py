@@ -39,9 +39,7 @@ TARGET_TOP = 0.90
 TARGET_SCALP_MM = 2.0
 
 
-def run_subject(
-    cache: Path, seed: int, sets: list[str] | None = None, reuse: bool = False
-) -> dict:
+def run_subject(cache: Path, seed: int, sets: list[str] | None = None, reuse: bool = False) -> dict:
     work = (cache / f"bald_seed{seed}").resolve()
     prepare(work, seed, 250, spec=";scalp=bald_skin")
     override(work, sets or [])

@@ -182,10 +182,10 @@ def _add_options(p: argparse.ArgumentParser, cls: type) -> None:
                 default=f.default,
                 metavar="BOOL",
             )
-        elif kind is tuple:  # numbers, comma-separated
+        elif kind is tuple:  # numbers, comma-separated ("" is none: a YAML [])
             p.add_argument(
                 flag,
-                type=lambda x: tuple(float(v) for v in x.split(",")),
+                type=lambda x: tuple(float(v) for v in x.split(",") if v.strip()),
                 default=f.default,
                 metavar="A,B,C",
                 help=f"default {','.join(map(str, f.default))}",

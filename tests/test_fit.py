@@ -526,3 +526,19 @@ def test_a_reference_head_is_mapped_onto_a_new_video(tmp_path, model):
         fit.reuse(
             bad, tmp_path / "G.ply", tmp_path / "sfm", tmp_path / "landmarks.json", tmp_path / "f2"
         )
+
+
+def test_the_cli_reads_the_consensus_bounds_as_the_workflow_writes_them():
+    """`cli_options` writes a YAML list as comma-separated numbers and [] as ''."""
+    from headfit.cli import build_parser
+
+    def steps(*flag: str):
+        args = build_parser(only="stage1").parse_args(
+            ["stage1", "--mesh", "G.ply", "--sfm", "s", "--landmarks", "l", "--out-dir", "o"]
+            + list(flag)
+        )
+        return args.frame_rms_iod_steps
+
+    assert steps() == (0.06, 0.08)
+    assert steps("--frame-rms-iod-steps", "0.05,0.1") == (0.05, 0.1)
+    assert steps("--frame-rms-iod-steps", "") == ()

@@ -506,7 +506,7 @@ def frame_consensus(
     g_lm: np.ndarray,
     frames: list[FrameLandmarks],
     max_pairs: int = 45,
-) -> tuple[list[int], list[float], float]:
+) -> tuple[list[int], list[float], float | None]:
     """RANSAC over frames: the largest set of frames whose landmarks one head explains.
 
     Each hypothesis is the head (pose and shape, two iterations) fitted to a pair of
@@ -515,7 +515,8 @@ def frame_consensus(
     at which the agreeing set is a majority of the frames, else
     `cfg.max_frame_rms_iod`. Returns the agreeing frames' positions in `frames` (the
     best hypothesis: most frames, then the smallest truncated sum), every frame's
-    residual under it, and the bound."""
+    residual under it, and the bound (None where no pair of frames could be fitted:
+    then every frame is kept)."""
     n = len(frames)
     pairs = [(a, b) for a in range(n) for b in range(a + 1, n)]
     if len(pairs) > max_pairs:  # evenly spread, deterministic
@@ -536,6 +537,8 @@ def frame_consensus(
             continue
         verts = model.shape(res["alpha"])
         hypotheses.append([_frame_rms(model, verts, res["T"], f)[1] for f in frames])
+    if not hypotheses:  # no pair could be fitted: nothing to take a consensus from
+        return list(range(n)), [0.0] * n, None
     bounds = sorted(cfg.frame_rms_iod_steps) + [cfg.max_frame_rms_iod]
     for bound in bounds:
         best_key, best = None, (list(range(n)), [0.0] * n)
