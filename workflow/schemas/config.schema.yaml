@@ -661,7 +661,7 @@ properties:
           type: number
           exclusiveMinimum: 0
         default: [0.06, 0.08]
-        description: stage 1 fits on the largest set of fit frames that one head explains within the first of these bounds (landmark RMS / inter-ocular distance, no jawline; tightest first) at which that set is a majority of the fit frames, else within max_frame_rms_iod ([]: max_frame_rms_iod alone)
+        description: stage 1 fits on the largest set of fit frames that one head explains within the first of these bounds (landmark RMS / inter-ocular distance, no jawline; tightest first) at which that set is a majority of the fit frames, else within max_frame_rms_iod (an empty list leaves max_frame_rms_iod alone)
       max_frame_rms_iod:
         type: number
         exclusiveMinimum: 0
