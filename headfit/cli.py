@@ -294,7 +294,7 @@ def cmd_stage1(args: argparse.Namespace) -> None:
 def cmd_allpose(args: argparse.Namespace) -> None:
     from headfit.fit.stages import allpose
 
-    allpose(args.stage1, args.sfm, args.out, _fit_config(args))
+    allpose(args.stage1, args.sfm, args.out, _fit_config(args), frames_meta=args.frames_meta)
 
 
 def cmd_stage2(args: argparse.Namespace) -> None:
@@ -624,8 +624,14 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--out-dir", type=Path, required=True, help="the fit/ folder")
     p.set_defaults(func=cmd_stage1)
 
-    p = fit_parser("allpose", "frames every 15 degrees around the head: fit/allpose.json")
+    p = fit_parser("allpose", "the frames stage 2 fits: fit/allpose.json")
     p.add_argument("--stage1", type=Path, required=True, help="fit/stage1.json")
+    p.add_argument(
+        "--frames-meta",
+        type=Path,
+        default=None,
+        help="frames.json (its source type sets fit.allpose_sample: auto; without it, bins)",
+    )
     p.add_argument("--out", type=Path, required=True, help="fit/allpose.json")
     p.set_defaults(func=cmd_allpose)
 

@@ -238,6 +238,46 @@ def test_sampling_picks_one_frame_per_step_within_the_elevation_limit():
     assert fit.sample_frames({"a.jpg": (0.0, 45.0)}, 15.0, 30.0) == []
 
 
+def test_a_photo_set_fits_every_photo_and_a_video_one_frame_per_step():
+    assert fit.sample_mode(fit.FitConfig(), "images") == "all"
+    assert fit.sample_mode(fit.FitConfig(), "video") == "bins"
+    assert fit.sample_mode(fit.FitConfig(), None) == "bins"
+    assert fit.sample_mode(fit.FitConfig(allpose_sample="all"), "video") == "all"
+    assert fit.sample_mode(fit.FitConfig(allpose_sample="bins"), "images") == "bins"
+    with pytest.raises(HeadfitError, match="allpose_sample"):
+        fit.FitConfig(allpose_sample="every")
+
+
+def test_spread_frames_keeps_every_view_or_spreads_the_ones_it_keeps():
+    # a photo set: 90 photos at head height every 4 degrees, 8 from above
+    angles = {f"{i:04d}.jpg": (az, 5.0) for i, az in enumerate(np.arange(-180, 180, 4.0))}
+    angles.update({f"top{i}.jpg": (az, 70.0) for i, az in enumerate(range(0, 360, 45))})
+    everything = fit.spread_frames(angles, 200)
+    assert [s["file"] for s in everything] == sorted(angles)  # no elevation limit
+    s = fit.spread_frames(angles, 12)
+    assert len(s) == 12 and "0045.jpg" in {x["file"] for x in s}  # azimuth 0: the face
+    ring = np.sort([x["azimuth_deg"] for x in s if x["elevation_deg"] < 30])
+    gaps = np.diff(np.concatenate([ring, ring[:1] + 360]))
+    assert len(ring) >= 8 and gaps.max() <= 60  # around the head, no side left out
+    assert any(x["elevation_deg"] > 30 for x in s)  # and the top, seen from above
+    assert fit.spread_frames(angles, 12) == s  # deterministic
+
+
+def test_allpose_takes_its_sample_from_the_source_type(tmp_path, model):
+    _tiny_inputs(tmp_path, model, n_fit=3)
+    _stage1(tmp_path)
+    meta = tmp_path / "frames.json"
+    args = (tmp_path / "fit/stage1.json", tmp_path / "sfm", tmp_path / "allpose.json")
+    meta.write_text(json.dumps({"source_type": "images"}))
+    rec = fit.allpose(*args, fit.FitConfig(max_sampled_frames=3), frames_meta=meta)
+    assert rec["sample"] == "all" and len(rec["sampled"]) == 3
+    assert json.loads((tmp_path / "allpose.json").read_text())["sampled"] == rec["sampled"]
+    assert len(fit.allpose(*args, fit.FitConfig(), frames_meta=meta)["sampled"]) == 6
+    meta.write_text(json.dumps({"source_type": "video"}))
+    rec = fit.allpose(*args, fit.FitConfig(azimuth_step_deg=90.0), frames_meta=meta)
+    assert rec["sample"] == "bins" and 1 <= len(rec["sampled"]) <= 3  # 6 views over 120 deg
+
+
 def test_camera_angles_in_the_head_frame(model):
     T = _true_T()
     views = {v.name: v for v in _views(n=5, span_deg=180)}

@@ -46,6 +46,7 @@ from headfit.models.model import JAWLINE, NON_JAWLINE, MorphableModel, load_mode
 log = get_logger()
 SCHEMA_VERSION = 1
 JAWLINES = ("none", "frontal", "contour")
+ALLPOSE_SAMPLES = ("auto", "bins", "all")
 
 
 @dataclass
@@ -68,6 +69,14 @@ class FitConfig:
     n_components: int = 0  # 0: all of the model's components
     jawline: str = "frontal"  # none | frontal (|yaw| <= jaw_max_yaw_deg) | contour
     jaw_max_yaw_deg: float = 15.0
+    # The all-pose sample, the frames stage 2 fits: `bins` (the paper) takes per
+    # `azimuth_step_deg` the frame nearest in azimuth within `max_elevation_deg`; `all`
+    # takes every registered frame, at any elevation, thinned to `max_sampled_frames`;
+    # `auto`: `all` for a photo set (each photo is its own view), `bins` for a video.
+    # On Livia `all` made the passes agree (reproducibility 2.22 -> 1.01% of the head's
+    # width, docs/limits.md).
+    allpose_sample: str = "auto"
+    max_sampled_frames: int = 60
     azimuth_step_deg: float = 15.0
     max_elevation_deg: float = 30.0
     scalp_points: int = 13  # 3: the paper's left, top, right; odd n > 3: denser contour
@@ -132,6 +141,10 @@ class FitConfig:
             raise HeadfitError("fit: scalp_match must be 'extreme' or 'normal'")
         if self.scalp_rims not in ("skip", "use"):
             raise HeadfitError("fit: scalp_rims must be 'skip' or 'use'")
+        if self.allpose_sample not in ALLPOSE_SAMPLES:
+            raise HeadfitError(f"fit: allpose_sample must be one of {ALLPOSE_SAMPLES}")
+        if self.max_sampled_frames < 2:
+            raise HeadfitError("fit: max_sampled_frames must be at least 2")
         if self.stage2_start not in ("front", "mean"):
             raise HeadfitError("fit: stage2_start must be 'front' or 'mean'")
         if self.scalp_points < 3 or self.scalp_points % 2 == 0:
@@ -717,24 +730,70 @@ def sample_frames(
     return out
 
 
+def spread_frames(angles: dict[str, tuple[float, float]], n_max: int) -> list[dict[str, Any]]:
+    """Every frame of `angles` (azimuth, elevation in degrees), or `n_max` of them spread
+    over the view directions: farthest-point sampling on the unit sphere, from the frame
+    nearest the front of the face (a photo set of hundreds need not cost hundreds)."""
+    names = sorted(angles)
+    az = np.radians([angles[n][0] for n in names])
+    el = np.radians([angles[n][1] for n in names])
+    dirs = np.stack([np.cos(el) * np.sin(az), np.sin(el), np.cos(el) * np.cos(az)], axis=1)
+    chosen = list(range(len(names)))
+    if len(names) > n_max:
+        chosen = [int(np.argmax(dirs[:, 2]))]
+        gap = 1.0 - dirs @ dirs[chosen[0]]  # 1 - cos: angular distance to the nearest chosen
+        while len(chosen) < n_max:
+            j = int(np.argmax(gap))
+            chosen.append(j)
+            gap = np.minimum(gap, 1.0 - dirs @ dirs[j])
+    return [
+        {
+            "file": names[j],
+            "azimuth_deg": round(float(np.degrees(az[j])), 3),
+            "elevation_deg": round(float(np.degrees(el[j])), 3),
+        }
+        for j in sorted(chosen)
+    ]
+
+
+def sample_mode(cfg: FitConfig, source_type: str | None) -> str:
+    """`bins` or `all`: what `allpose_sample: auto` means for this source."""
+    if cfg.allpose_sample != "auto":
+        return cfg.allpose_sample
+    return "all" if source_type == "images" else "bins"
+
+
 def allpose(
-    stage1_json: Path | str, sfm_dir: Path | str, out_path: Path | str, cfg: FitConfig | None = None
+    stage1_json: Path | str,
+    sfm_dir: Path | str,
+    out_path: Path | str,
+    cfg: FitConfig | None = None,
+    frames_meta: Path | str | None = None,
 ) -> dict[str, Any]:
-    """`fit/allpose.json`: frames every `azimuth_step_deg` around the head, and every
-    registered frame's angles."""
+    """`fit/allpose.json`: the frames stage 2 fits (`fit.allpose_sample`; the source type
+    comes from `frames_meta`, the frames stage's `frames.json`), and every registered
+    frame's angles."""
     cfg = cfg or FitConfig()
     s1 = atomic.read_json(stage1_json)
     views = load_views(sfm_dir)
     angles = camera_angles(sim_from_record(s1["T"]), views)
-    sampled = sample_frames(angles, cfg.azimuth_step_deg, cfg.max_elevation_deg)
+    source_type = atomic.read_json(frames_meta).get("source_type") if frames_meta else None
+    mode = sample_mode(cfg, source_type)
+    if mode == "all":
+        sampled = spread_frames(angles, cfg.max_sampled_frames)
+    else:
+        sampled = sample_frames(angles, cfg.azimuth_step_deg, cfg.max_elevation_deg)
     if not sampled:
         raise HeadfitError(
             f"{sfm_dir}: no registered frame within {cfg.max_elevation_deg} degrees of elevation"
         )
     record = {
         "schema_version": SCHEMA_VERSION,
+        "sample": mode,
+        "source_type": source_type,
         "step_deg": cfg.azimuth_step_deg,
         "max_elevation_deg": cfg.max_elevation_deg,
+        "max_sampled_frames": cfg.max_sampled_frames,
         "sampled": sampled,
         "angles": {
             n: {"azimuth_deg": round(a, 3), "elevation_deg": round(e, 3)}
@@ -742,7 +801,7 @@ def allpose(
         },
     }
     atomic.write_json(out_path, record)
-    log.info("all-pose: %d frames sampled of %d registered", len(sampled), len(views))
+    log.info("all-pose (%s): %d frames sampled of %d registered", mode, len(sampled), len(views))
     return record
 
 

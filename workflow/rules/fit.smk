@@ -37,10 +37,11 @@ rule stage1:
 
 
 rule allpose:
-    """Frames every 15 degrees of azimuth around the head."""
+    """The frames stage 2 fits: every 15 degrees of azimuth (a video) or every photo."""
     input:
         stage1=f"{VIDEO_DIR}/fit/stage1.json",
         sfm=f"{VIDEO_DIR}/sfm/summary.json",
+        meta=f"{VIDEO_DIR}/frames.json",
     output:
         f"{VIDEO_DIR}/fit/allpose.json",
     log:
@@ -58,7 +59,7 @@ rule allpose:
         "all-pose sampling: {wildcards.subject}/{wildcards.video}"
     shell:
         "headfit allpose --stage1 {input.stage1:q} --sfm {params.sfm_dir:q} --out {output:q}"
-        " {params.options} > {log:q} 2>&1"
+        " --frames-meta {input.meta:q} {params.options} > {log:q} 2>&1"
 
 
 rule stage2:

@@ -571,11 +571,24 @@ properties:
         type: number
         minimum: 0
         default: 15.0
+      allpose_sample:
+        type: string
+        enum: [auto, bins, all]
+        default: auto
+        description: >-
+          the frames stage 2 fits. bins (the paper) is one frame per azimuth_step_deg
+          within max_elevation_deg; all is every registered frame at any elevation, thinned
+          to max_sampled_frames; auto is all for a photo set and bins for a video
+      max_sampled_frames:
+        type: integer
+        minimum: 2
+        default: 60
+        description: the most frames allpose_sample all keeps, spread over the view directions
       azimuth_step_deg:
         type: number
         exclusiveMinimum: 0
         default: 15.0
-        description: all-pose sampling step around the head
+        description: all-pose sampling step around the head (allpose_sample bins)
       max_elevation_deg:
         type: number
         minimum: 0
