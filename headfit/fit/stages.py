@@ -31,8 +31,8 @@ from headfit.core.errors import HeadfitError, InputError
 from headfit.core.geometry import Similarity, umeyama
 from headfit.core.log import get_logger
 from headfit.core.meshio import read_mesh, write_ply
+from headfit.fit.scalp import RIM, filled, normal_features
 from headfit.fit.scalp import features as scalp_features
-from headfit.fit.scalp import filled, normal_features
 from headfit.fit.solve import (
     Observations,
     keypoints,
@@ -817,12 +817,14 @@ def stage2_observations(
     model: MorphableModel,
     cfg: FitConfig,
     views: list[View],
-    masks: list[np.ndarray],
+    mask_paths: list[Path],
     S_front: np.ndarray,
     T_front: Similarity,
 ) -> Callable[[np.ndarray, Similarity], Observations]:
     """Builder of stage 2's observations: S_front's projected landmarks (fixed) and the
-    scalp features, recomputed from the current (alpha, T)."""
+    scalp features, recomputed from the current (alpha, T). The masks (G's silhouettes
+    in `views`, `mask_paths`) are read one at a time and only what the features read
+    is kept: a photo set's 60 full-size masks would otherwise be held twice."""
     valid = np.nonzero(model.landmark_valid)[0]
     vids, bary = _landmark_vertices(model, valid)
     X_front = model.landmarks(S_front)[valid]
@@ -845,22 +847,28 @@ def stage2_observations(
     # head (G has no hole there and is not a fragment). Decided once, on stage 1's
     # fit: a model shrinking into a fragment would otherwise come to pass the test.
     eligible = []
-    for v, mask in zip(views, masks, strict=True):
+    masks = []  # per view: G's silhouette, or (normal matching) its filled outline
+    for v, path in zip(views, mask_paths, strict=True):
+        mask = read_mask(path)
         px = v.project(T_front.apply(S_front[scalp]))
         px = px[np.isfinite(px).all(axis=1)]
         width = float(np.ptp(px[:, 0])) if len(px) else 0.0
         eligible.append(
             len(px) >= 3 and silhouette_covers(mask, px, int(0.1 * width)) >= cfg.scalp_min_coverage
         )
+        if cfg.scalp_match == "normal":
+            # matched along normals, a hole seen through G is not the outline; the
+            # rims of G's holes stay marked (RIM, inside) where the match reads them
+            solid = filled(mask)
+            solid[mask == RIM] = RIM
+            mask = solid
+        masks.append(mask)
     if not any(eligible):
         log.warning("stage 2: G's silhouette holds the upper head in none of the sampled frames")
     elif not all(eligible):
         log.info(
             "stage 2: scalp features from %d of %d sampled frames", sum(eligible), len(eligible)
         )
-
-    # the outlines, filled once: matched along normals, a hole seen through G is not one
-    solids = [filled(m) if cfg.scalp_match == "normal" else m for m in masks]
 
     def build(alpha: np.ndarray, T: Similarity) -> Observations:
         verts = model.shape(alpha)
@@ -883,7 +891,7 @@ def stage2_observations(
             args = (px, scalp, up, mask, cfg.scalp_points, cfg.scalp_max_offset * width)
             skip = cfg.scalp_rims == "skip"
             if cfg.scalp_match == "normal":
-                sf = normal_features(*args, skip_rims=skip, solid=solids[i])
+                sf = normal_features(*args, skip_rims=skip, solid=mask)
             else:
                 sf = scalp_features(*args, skip_rims=skip)
             if len(sf.vertex) and cfg.scalp_residual == "normal":
@@ -972,7 +980,7 @@ def stage2(
     if not names:
         raise HeadfitError(f"{allpose_json}: no sampled frame is registered")
     sil = Path(silhouettes_dir)
-    masks = [read_mask(sil / (Path(n).stem + ".png")) for n in names]
+    masks = [sil / (Path(n).stem + ".png") for n in names]
     S_front = model.shape(alpha_front)
     build = stage2_observations(model, cfg, [views[n] for n in names], masks, S_front, T_front)
     alpha0 = alpha_front if cfg.stage2_start == "front" else np.zeros(model.n_components)
