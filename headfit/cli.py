@@ -35,6 +35,7 @@ def cmd_frames(args: argparse.Namespace) -> None:
     cfg = FramesConfig(
         n_frames=args.n_frames,
         min_frames=args.min_frames,
+        min_photos=args.min_photos,
         max_side=args.max_side,
         jpeg_quality=args.jpeg_quality,
         allow_truncated=args.allow_truncated,
@@ -460,6 +461,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--out-dir", type=Path, required=True, help="writes frames/ and frames.json")
     p.add_argument("--n-frames", type=int, default=250)
     p.add_argument("--min-frames", type=int, default=30)
+    p.add_argument("--min-photos", type=int, default=12, help="the same for a folder of photos")
     p.add_argument("--max-side", type=int, default=0, help="longest side in px (0: keep)")
     p.add_argument("--jpeg-quality", type=int, default=95)
     p.add_argument("--allow-truncated", action="store_true")

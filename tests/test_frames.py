@@ -168,11 +168,30 @@ BAD_INPUTS = {
     "text file named .mp4": (_file("t.mp4", b"hello, not a video\n" * 50), "not a readable video"),
     "folder without images": (_folder_without_images, "no images"),
     "too few frames": (lambda p: write_video(p / "short.mp4", n=5), "fewer than frames.min_frames"),
+    "too few photos": (lambda p: _photos(p, 11), "only 11 images, fewer than frames.min_photos=12"),
     "truncated video": (_truncated, "video"),
     "truncated video with index first": (_moov_first, "truncated or corrupt"),
     "unsupported type": (_file("a.gif", b"GIF89a"), "unsupported"),
     "unreadable image in folder": (lambda p: _folder_with_bad_image(p), "not a readable image"),
 }
+
+
+def _photos(p: Path, n: int) -> Path:
+    d = p / "photos"
+    d.mkdir()
+    for i in range(n):
+        cv2.imwrite(str(d / f"{i:03d}.jpg"), coded_frame(i))
+    return d
+
+
+def test_a_photo_set_needs_fewer_photos_than_a_video_frames(tmp_path: Path):
+    # 12 photos around a head are a capture; 12 frames of a video are not
+    meta = frames.run(_photos(tmp_path, 12), tmp_path / "o", frames.FramesConfig(n_frames=30))
+    assert json.loads(meta.read_text())["n_frames"] == 12
+    with pytest.raises(InputError, match="fewer than frames.min_frames=30"):
+        frames.run(write_video(tmp_path / "v.mp4", n=12), tmp_path / "o2", frames.FramesConfig())
+    with pytest.raises(ConfigError, match="min_photos"):
+        frames.FramesConfig(min_photos=0)
 
 
 def _folder_with_bad_image(p: Path) -> Path:
@@ -271,7 +290,7 @@ def test_exif_focal_reaches_the_sfm_initial_camera(tmp_path: Path):
         photos / "c0.jpg", make="Acme", model="X1", focal_mm=20, plane_res=5800, pixel_x=5184
     )
     _exif_photo(photos / "d0.jpg")  # no EXIF at all
-    frames.run(photos, tmp_path / "out", frames.FramesConfig(n_frames=10, min_frames=1))
+    frames.run(photos, tmp_path / "out", frames.FramesConfig(n_frames=10, min_photos=1))
     meta = json.loads((tmp_path / "out" / "frames.json").read_text())
     cams = {f["source_file"]: f["camera"] for f in meta["frames"]}
     assert cams["a0.jpg"]["focal_35mm"] == 27.0

@@ -41,6 +41,10 @@ class FramesConfig:
 
     n_frames: int = 250  # frames to sample uniformly over the video
     min_frames: int = 30  # fewer decodable frames than this is an error
+    # the same for a folder of photos: each is a view of its own, and a set of 20
+    # around a head is a capture (one every 30 degrees is the least that closes
+    # the orbit)
+    min_photos: int = 12
     max_side: int = 0  # resize so the longest side is at most this (0: keep size)
     jpeg_quality: int = 95
     # A video whose decoder stops well before its container's frame count is corrupt
@@ -50,8 +54,11 @@ class FramesConfig:
     def __post_init__(self) -> None:
         if self.n_frames < 1:
             raise ConfigError(f"frames.n_frames must be at least 1, got {self.n_frames}")
-        if self.min_frames < 1:
-            raise ConfigError(f"frames.min_frames must be at least 1, got {self.min_frames}")
+        if min(self.min_frames, self.min_photos) < 1:
+            raise ConfigError(
+                "frames.min_frames and frames.min_photos must be at least 1, got "
+                f"{self.min_frames} and {self.min_photos}"
+            )
         if self.max_side < 0:
             raise ConfigError(f"frames.max_side must be 0 (keep) or positive, got {self.max_side}")
         if not 1 <= self.jpeg_quality <= 100:
@@ -160,9 +167,9 @@ def _sample_folder(folder: Path, cfg: FramesConfig, out_dir: Path) -> dict[str, 
     images = list_images(folder)
     if not images:
         raise InputError(folder, f"folder contains no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
-    if len(images) < cfg.min_frames:
+    if len(images) < cfg.min_photos:
         raise InputError(
-            folder, f"only {len(images)} images, fewer than frames.min_frames={cfg.min_frames}"
+            folder, f"only {len(images)} images, fewer than frames.min_photos={cfg.min_photos}"
         )
     chosen = uniform_indices(len(images), cfg.n_frames)
     records = []

@@ -19,6 +19,7 @@ rule frames:
         out_dir=f"{RESULTS}/{{subject}}/{{video}}",
         n_frames=config["frames"]["n_frames"],
         min_frames=config["frames"]["min_frames"],
+        min_photos=config["frames"]["min_photos"],
         max_side=config["frames"]["max_side"],
         jpeg_quality=config["frames"]["jpeg_quality"],
         truncated="--allow-truncated" if config["frames"]["allow_truncated"] else "",
@@ -27,5 +28,6 @@ rule frames:
     shell:
         "headfit frames --input {input:q} --out-dir {params.out_dir:q}"
         " --n-frames {params.n_frames} --min-frames {params.min_frames}"
+        " --min-photos {params.min_photos}"
         " --max-side {params.max_side} --jpeg-quality {params.jpeg_quality}"
         " {params.truncated} --threads {threads} > {log:q} 2>&1"

@@ -26,6 +26,11 @@ properties:
         minimum: 1
         default: 30
         description: fewer decodable frames than this fails the video
+      min_photos:
+        type: integer
+        minimum: 1
+        default: 12
+        description: fewer photos than this fails a folder of photos
       max_side:
         type: integer
         minimum: 0
