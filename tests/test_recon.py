@@ -240,6 +240,31 @@ def test_sfm_resumes_from_the_database(video, tmp_path):
     db.close()
     assert before.keys() == after.keys()
     assert all(np.array_equal(before[k], after[k]) for k in before)
+    # other feature settings: yesterday's features are not mapped, the database starts over
+    third = sfm.run(
+        out / "frames", out / "sfm", replace(SFM, max_num_features=300), stop_after="features"
+    )
+    assert third == {"stopped_after": "features", "features_extracted": 15}
+    assert read_json(out / "sfm" / "database.json")["max_num_features"] == 300
+
+
+def test_a_dark_photo_keeps_its_features_when_stretched(tmp_path):
+    """SIFT's threshold is absolute: a frame at half its exposure loses features,
+    which the stretch to its own white point gives back (descriptors are normalised)."""
+    from headfit.recon.sift import sift_features, stretched
+
+    rng = np.random.default_rng(5)
+    tex = cv2.GaussianBlur(rng.uniform(0, 255, (480, 640)).astype(np.float32), (0, 0), 1.5)
+    tex = cv2.normalize(tex, None, 90, 170, cv2.NORM_MINMAX)  # low contrast, as marble or skin
+    cv2.imwrite(str(tmp_path / "shot.png"), tex.astype(np.uint8))
+    cv2.imwrite(str(tmp_path / "dark.png"), (0.45 * tex).astype(np.uint8))
+    n_shot = len(sift_features(tmp_path / "shot.png", 640, 4000)[0])
+    n_dark = len(sift_features(tmp_path / "dark.png", 640, 4000)[0])
+    n_back = len(sift_features(tmp_path / "dark.png", 640, 4000, stretch=True)[0])
+    assert n_dark < 0.7 * n_shot and n_back > 0.9 * n_shot, (n_shot, n_dark, n_back)
+    dark = cv2.imread(str(tmp_path / "dark.png"), cv2.IMREAD_GRAYSCALE)
+    assert np.percentile(stretched(dark), 99.5) >= 254
+    assert np.array_equal(stretched(np.full((4, 4), 255, np.uint8)), np.full((4, 4), 255))
 
 
 def test_dense_mesh_and_silhouettes_match_the_true_head(video):

@@ -64,6 +64,11 @@ class SfmConfig:
     photo_first_octave: int = -1
     photo_min_pose_inliers: int = 15
     photo_min_pose_inlier_ratio: float = 0.1
+    # Each photo of a set is metered on its own: OpenCV's SIFT sees each brightened
+    # so that its 99.5th percentile is white (a video's exposure drifts slowly and
+    # is left alone, as COLMAP's extractor, which this does not change, leaves it)
+    stretch_exposure: bool = False
+    photo_stretch_exposure: bool = True
     min_registered_fraction: float = 0.5
     seed: int = 0
     # Match and map on one thread. Ceres sums over threads in a run-dependent order,
@@ -110,6 +115,7 @@ class SfmConfig:
             first_octave=self.photo_first_octave,
             min_pose_inliers=self.photo_min_pose_inliers,
             min_pose_inlier_ratio=self.photo_min_pose_inlier_ratio,
+            stretch_exposure=self.photo_stretch_exposure,
         )
 
 
@@ -247,8 +253,37 @@ def extract(db_path: Path, frames_dir: Path, names: list[str], meta: dict, cfg: 
             cfg.max_num_features,
             cfg.first_octave,
             cfg.threads,
+            stretch=cfg.stretch_exposure,
         )
     return len(todo)
+
+
+def database_settings(cfg: SfmConfig) -> dict[str, Any]:
+    """What the database's features and cameras were made with (`database.json`)."""
+    return {
+        "backend": feature_backend(cfg),
+        "max_image_size": cfg.max_image_size,
+        "max_num_features": cfg.max_num_features,
+        "first_octave": cfg.first_octave,
+        "stretch_exposure": cfg.stretch_exposure,
+        "focal_factor": cfg.focal_factor,
+    }
+
+
+def open_database(db_path: Path, cfg: SfmConfig) -> None:
+    """Keep `db_path` (features and matches of an earlier or killed run) only if it was
+    made with today's settings: a rerun after a change of the features' options
+    would otherwise map yesterday's features. Records the settings of a new one."""
+    record = db_path.with_suffix(".json")
+    want = database_settings(cfg)
+    if db_path.exists():
+        have = read_json(record) if record.exists() else None
+        if have == want:
+            return
+        log.info("features: %s was made with other settings; starting it over", db_path)
+        for f in (db_path, *db_path.parent.glob(db_path.name + "-*")):  # SQLite's -wal, -shm
+            remove(f)
+    write_json(record, want)
 
 
 def feature_backend(cfg: SfmConfig) -> str:
@@ -503,6 +538,7 @@ def run(
             math.ceil(len(names) / cfg.max_keyframes),
         )
     t0 = time.perf_counter()
+    open_database(db_path, cfg)
     n_new = extract(db_path, frames_dir, keys, meta, cfg)
     timings["features_s"] = round(time.perf_counter() - t0, 2)
     n_kp = _keypoint_counts(db_path)

@@ -20,16 +20,36 @@ import numpy as np
 
 from headfit.core.errors import InputError
 
+MAX_STRETCH = 4.0  # beyond this a frame is too dark to hold features worth finding
+
+
+def stretched(grey: np.ndarray) -> np.ndarray:
+    """The frame brightened so that its 99.5th percentile is white (at most
+    MAX_STRETCH times). SIFT's contrast threshold is absolute: a photo exposed at
+    0.56 times gave a third of its features (docs/limits.md); its descriptors are
+    normalised, so only the detection needs the gain undone."""
+    hi = float(np.percentile(grey, 99.5))
+    gain = min(MAX_STRETCH, 255.0 / max(hi, 1.0))
+    if gain <= 1.0:
+        return grey
+    return np.clip(grey.astype(np.float32) * gain, 0, 255).astype(np.uint8)
+
 
 def sift_features(
-    path: Path, max_image_size: int, max_num_features: int, first_octave: int = 0
+    path: Path,
+    max_image_size: int,
+    max_num_features: int,
+    first_octave: int = 0,
+    stretch: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Keypoints (N, 4) float32 (x, y, scale, orientation; frame pixels, centres at
     +0.5) and descriptors (N, 128) uint8 of one frame, spread over it
-    (`spread_out`)."""
+    (`spread_out`); `stretch`: on the frame's grey levels `stretched`."""
     grey = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     if grey is None:
         raise InputError(path, "cannot be read as an image")
+    if stretch:
+        grey = stretched(grey)
     h, w = grey.shape
     s = min(1.0, max_image_size / max(h, w)) if max_image_size > 0 else 1.0
     small = grey
@@ -109,12 +129,15 @@ def _features_in_order(
     max_num: int,
     first_octave: int,
     threads: int,
+    stretch: bool = False,
 ) -> Iterator[tuple[str, np.ndarray, np.ndarray]]:
     """Features of `names` in their order, computed `threads` at a time (OpenCV frees
     the GIL while it works, so threads run in parallel)."""
     with ThreadPoolExecutor(max(1, threads)) as pool:
         futures = [
-            pool.submit(sift_features, frames_dir / n, max_image_size, max_num, first_octave)
+            pool.submit(
+                sift_features, frames_dir / n, max_image_size, max_num, first_octave, stretch
+            )
             for n in names
         ]
         for name, fut in zip(names, futures, strict=True):
@@ -130,6 +153,7 @@ def write_features(
     max_num_features: int,
     first_octave: int,
     threads: int,
+    stretch: bool = False,
 ) -> None:
     """Write the features of the database's images named in `names`, in order; a
     killed run leaves whole images behind, which a rerun skips."""
@@ -145,7 +169,7 @@ def write_features(
         cv2.setNumThreads(1)  # the parallelism is across frames
         try:
             for name, kp, desc in _features_in_order(
-                frames_dir, names, max_image_size, max_num_features, first_octave, threads
+                frames_dir, names, max_image_size, max_num_features, first_octave, threads, stretch
             ):
                 image_id = ids[name]
                 # keypoints first, then descriptors: a run killed in between left

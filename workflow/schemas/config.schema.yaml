@@ -270,6 +270,16 @@ properties:
         minimum: 0
         maximum: 1
         description: min_pose_inlier_ratio for photo sets
+      stretch_exposure:
+        type: boolean
+        default: false
+        description: >-
+          OpenCV's SIFT sees each frame brightened so that its 99.5th percentile is
+          white (its threshold is absolute, so a dark frame loses features)
+      photo_stretch_exposure:
+        type: boolean
+        default: true
+        description: stretch_exposure for photo sets, each photo metered on its own
       min_registered_fraction:
         type: number
         default: 0.5
