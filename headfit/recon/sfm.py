@@ -64,9 +64,11 @@ class SfmConfig:
     photo_first_octave: int = -1
     photo_min_pose_inliers: int = 15
     photo_min_pose_inlier_ratio: float = 0.1
-    # Each photo of a set is metered on its own: OpenCV's SIFT sees each brightened
-    # so that its 99.5th percentile is white (a video's exposure drifts slowly and
-    # is left alone, as COLMAP's extractor, which this does not change, leaves it)
+    # Each photo of a set is metered on its own, and SIFT's threshold is absolute:
+    # OpenCV's SIFT sees each photo brightened so that its 99.5th percentile is white
+    # (Livia drifting in exposure: 26 -> 31 of 38 registered). Videos are left alone
+    # until the benchmark cohort, whose frames it would all change, is rerun with it;
+    # COLMAP's extractor (`features: colmap`) never stretches (docs/limits.md).
     stretch_exposure: bool = False
     photo_stretch_exposure: bool = True
     min_registered_fraction: float = 0.5
