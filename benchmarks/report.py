@@ -32,6 +32,7 @@ ORDER = (
     "pipeline_500",
     "bald",
     "real",
+    "compare",
 )
 WHAT = {
     "frames": "frame sampling: 250 of the 1800 frames of a 60 s 1080p30 H.264 video",
@@ -46,6 +47,7 @@ WHAT = {
     "pipeline_500": "the same workflow on the same head at 500 frames (cost against length)",
     "bald": "the whole workflow on low-texture bald-skin subjects (G's top, the scalp's error)",
     "real": "both Livia photo passes through the workflow (real-capture defaults)",
+    "compare": "today's code against a baseline commit's, on the same inputs",
 }
 SCRIPT = {"pipeline_500": "pipeline"}  # records written by another stage's script
 SKIP = {"stage", "machine", "commit", "date", "meets_target", "table"}
