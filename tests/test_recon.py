@@ -885,3 +885,59 @@ def test_depth_maps_resume_only_under_the_same_options_and_cameras(tmp_path):
     dense._forget_stale_maps(depth_dir, dense.DenseConfig(min_ncc=0.6))
     assert not path.is_file()
     assert json.loads((depth_dir / "options.json").read_text())["min_ncc"] == 0.6
+
+
+def test_sfm_refuses_an_unknown_guided_matching_mode():
+    with pytest.raises(HeadfitError, match="photo_guided_matching must be one of never, always"):
+        sfm.SfmConfig(photo_guided_matching="sometimes")
+    photos = sfm.SfmConfig(photo_guided_matching="always").for_source("images")
+    assert photos.guided_matching == "always"
+    assert sfm.SfmConfig().for_source("images").guided_matching == "missed"
+    assert sfm.SfmConfig().for_source("video").guided_matching == "never"
+
+
+def test_a_model_that_leaves_frames_out_is_matched_again_guided(video, tmp_path, monkeypatch):
+    """`guided_matching: missed`: when the plain matches' model leaves a frame out,
+    every pair is matched again, guided, and the guided model is the result; a
+    resumed run finds the marker and matches guided from the start."""
+    out = tmp_path / "video"
+    meta = read_json(video["out"] / "frames.json")
+    meta["frames"] = meta["frames"][:15]
+    (out / "frames").mkdir(parents=True)
+    for f in meta["frames"]:
+        shutil.copy(video["out"] / "frames" / f["file"], out / "frames" / f["file"])
+    (out / "frames.json").write_text(json.dumps(meta))
+    real_match, real_reconstruct = sfm.match, sfm.reconstruct
+    guided_calls: list[bool] = []
+    maps: list[int] = []
+    lost = []
+
+    def match(*args, **kwargs):
+        guided_calls.append(bool(args[5] if len(args) > 5 else kwargs.get("guided", False)))
+        return real_match(*args, **kwargs)
+
+    def reconstruct(*args, **kwargs):
+        best, tried = real_reconstruct(*args, **kwargs)
+        if not lost:  # the plain matches' model loses a frame, as a sparse set's would
+            best[0].deregister_frame(next(iter(best[0].reg_frame_ids())))
+            lost.append(True)
+        maps.append(best[0].num_reg_images())
+        return best, tried
+
+    monkeypatch.setattr(sfm, "match", match)
+    monkeypatch.setattr(sfm, "reconstruct", reconstruct)
+    cfg = replace(SFM, guided_matching="missed")
+    first = sfm.run(out / "frames", out / "sfm", cfg)
+    assert guided_calls == [False, True] and maps == [14, 15]
+    assert first["guided_matching"] is True and first["registered"] == 15
+    assert "guided_matching_s" in first["timings"]
+    assert [t.get("guided", False) for t in first["mapping_attempts"]][-1] is True
+    assert sfm.guided_marker(out / "sfm" / "database.db").exists()
+    # resumed: guided matches from the start, one mapping, the same model
+    guided_calls.clear()
+    maps.clear()
+    again = sfm.run(out / "frames", out / "sfm", cfg)
+    assert guided_calls == [True] and len(maps) == 1
+    assert again["registered"] == 15 and again["points3d"] == first["points3d"]
+    # a video's default never matches guided
+    assert sfm.SfmConfig().guided_matching == "never"

@@ -30,6 +30,9 @@ from headfit.core.log import get_logger
 log = get_logger()
 
 
+GUIDED = ("never", "always", "missed")
+
+
 @dataclass(frozen=True)
 class SfmConfig:
     """Options of the sfm stage (config section `sfm`)."""
@@ -64,6 +67,15 @@ class SfmConfig:
     photo_first_octave: int = -1
     photo_min_pose_inliers: int = 15
     photo_min_pose_inlier_ratio: float = 0.1
+    # Guided matching looks again for each pair's matches along the two-view
+    # geometry its plain matches gave: never, always, or `missed` (all pairs matched
+    # again, guided, when the plain matches' model leaves frames out). Photos metres
+    # apart share few features that pass the ratio test alone: every other photo of
+    # Livia's pass 1 (20, 18 degrees apart) 15 -> 19 of 20 registered, at five times
+    # the matching time (14 -> 71 s), which `missed` spends only on a set that needs
+    # it. A video's neighbours are a few degrees apart and have matches to spare.
+    guided_matching: str = "never"
+    photo_guided_matching: str = "missed"
     # Each photo of a set is metered on its own, and SIFT's threshold is absolute:
     # OpenCV's SIFT sees each photo brightened so that its 99.5th percentile is white
     # (Livia drifting in exposure: 26 -> 31 of 38 registered). Videos are left alone
@@ -94,6 +106,11 @@ class SfmConfig:
             raise HeadfitError(
                 f"sfm: matching must be auto, sequential or exhaustive, not {self.matching!r}"
             )
+        for key in ("guided_matching", "photo_guided_matching"):
+            if getattr(self, key) not in GUIDED:
+                raise HeadfitError(
+                    f"sfm: {key} must be one of {', '.join(GUIDED)}, not {getattr(self, key)!r}"
+                )
         if self.mapper not in ("global", "incremental"):
             raise HeadfitError(
                 f"sfm: mapper must be 'global' or 'incremental', not {self.mapper!r}"
@@ -118,6 +135,7 @@ class SfmConfig:
             min_pose_inliers=self.photo_min_pose_inliers,
             min_pose_inlier_ratio=self.photo_min_pose_inlier_ratio,
             stretch_exposure=self.photo_stretch_exposure,
+            guided_matching=self.photo_guided_matching,
         )
 
 
@@ -261,7 +279,8 @@ def extract(db_path: Path, frames_dir: Path, names: list[str], meta: dict, cfg: 
 
 
 def database_settings(cfg: SfmConfig) -> dict[str, Any]:
-    """What the database's features and cameras were made with (`database.json`)."""
+    """What the database's features, cameras and matches were made with
+    (`database.json`)."""
     return {
         "backend": feature_backend(cfg),
         "max_image_size": cfg.max_image_size,
@@ -269,6 +288,7 @@ def database_settings(cfg: SfmConfig) -> dict[str, Any]:
         "first_octave": cfg.first_octave,
         "stretch_exposure": cfg.stretch_exposure,
         "focal_factor": cfg.focal_factor,
+        "guided_matching": cfg.guided_matching,
     }
 
 
@@ -383,13 +403,14 @@ def matching_mode(cfg: SfmConfig, meta: dict[str, Any]) -> str:
     return "exhaustive" if photos and len(meta["frames"]) <= 200 else "sequential"
 
 
-def _matcher(db_path: Path, cfg: SfmConfig):
+def _matcher(db_path: Path, cfg: SfmConfig, guided: bool = False):
     """A function running one pycolmap matcher with the shared options, timed."""
     import pycolmap
 
     mopt = pycolmap.FeatureMatchingOptions()
     mopt.num_threads = 1 if cfg.deterministic else cfg.threads
     mopt.use_gpu = bool(pycolmap.has_cuda)
+    mopt.guided_matching = guided
     verify = pycolmap.TwoViewGeometryOptions()
     verify.ransac.random_seed = cfg.seed
 
@@ -407,12 +428,14 @@ def _matcher(db_path: Path, cfg: SfmConfig):
     return run_matcher
 
 
-def match(db_path: Path, names: list[str], cfg: SfmConfig, work: Path, mode: str) -> None:
-    """Sequential and loop-closing (or exhaustive) matching; COLMAP skips pairs already
-    in the database."""
+def match(
+    db_path: Path, names: list[str], cfg: SfmConfig, work: Path, mode: str, guided: bool = False
+) -> None:
+    """Sequential and loop-closing (or exhaustive) matching, guided or not; COLMAP skips
+    pairs already in the database."""
     import pycolmap
 
-    run_matcher = _matcher(db_path, cfg)
+    run_matcher = _matcher(db_path, cfg, guided)
     if mode == "exhaustive":
         run_matcher(
             pycolmap.match_exhaustive,
@@ -433,6 +456,25 @@ def match(db_path: Path, names: list[str], cfg: SfmConfig, work: Path, mode: str
         imp = pycolmap.ImportedPairingOptions()
         imp.match_list_path = str(pair_file)
         run_matcher(pycolmap.match_image_pairs, imp, f"{len(pairs)} loop pairs")
+
+
+def guided_marker(db_path: Path) -> Path:
+    """Present once a run has begun matching `db_path` again, guided: a resumed run
+    then matches guided from the start (and the marker goes with the database when
+    that starts over, as SQLite's -wal and -shm do)."""
+    return db_path.with_name(db_path.name + "-guided")
+
+
+def clear_matches(db_path: Path) -> None:
+    """Drop every pair's matches and two-view geometry (the features stay)."""
+    import pycolmap
+
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        db.clear_two_view_geometries()
+        db.clear_matches()
+    finally:
+        db.close()
 
 
 def _map(db_path: Path, frames_dir: Path, out: Path, cfg: SfmConfig, mapper: str) -> dict:
@@ -556,14 +598,35 @@ def run(
         remove(stale)
     with tempfile.TemporaryDirectory(prefix=".sfm.", suffix=".tmp", dir=out_dir) as tmp:
         work = Path(tmp)
+        guided = cfg.guided_matching == "always" or guided_marker(db_path).exists()
         t0 = time.perf_counter()
-        match(db_path, keys, cfg, work, mode)
+        match(db_path, keys, cfg, work, mode, guided)
         timings["matching_s"] = round(time.perf_counter() - t0, 2)
         if stop_after == "matches":
             return {"stopped_after": "matches", "features_extracted": n_new}
         t0 = time.perf_counter()
         best, tried = reconstruct(db_path, frames_dir, len(keys), cfg, work)
         timings["mapping_s"] = round(time.perf_counter() - t0, 2)
+        first = best[0].num_reg_images() if best is not None else 0
+        if cfg.guided_matching == "missed" and not guided and first < len(keys):
+            # The guided model is kept whatever it registers: a resumed run, which
+            # finds the marker, maps the same guided matches.
+            log.info(
+                "%s: %d of %d frames registered; matching every pair again, guided",
+                name,
+                first,
+                len(keys),
+            )
+            guided = True
+            guided_marker(db_path).touch()
+            clear_matches(db_path)
+            t0 = time.perf_counter()
+            match(db_path, keys, cfg, work, mode, guided)
+            timings["guided_matching_s"] = round(time.perf_counter() - t0, 2)
+            t0 = time.perf_counter()
+            best, more = reconstruct(db_path, frames_dir, len(keys), cfg, work / "guided")
+            timings["guided_mapping_s"] = round(time.perf_counter() - t0, 2)
+            tried = [*tried, *({**t, "guided": True} for t in more)]
         if best is None:
             raise HeadfitError(f"{name}: SfM registered no frames (no reconstruction)")
         rec, mapper, sizes = best
@@ -625,6 +688,7 @@ def run(
         "model_sizes": sizes,
         "mapper": mapper,
         "matching": mode,
+        "guided_matching": guided,
         "keyframes": len(keys),
         "registered_by_tracking": tracking["tracked"] if tracking else 0,
         "features": feature_backend(cfg),

@@ -280,6 +280,19 @@ properties:
         type: boolean
         default: true
         description: stretch_exposure for photo sets, each photo metered on its own
+      guided_matching:
+        type: string
+        enum: [never, always, missed]
+        default: never
+        description: >-
+          match each pair again along the two-view geometry of its plain matches
+          (more matches between views far apart, five times the matching time);
+          missed does so only when the plain matches leave frames out of the model
+      photo_guided_matching:
+        type: string
+        enum: [never, always, missed]
+        default: missed
+        description: guided_matching for photo sets, whose photos lie far apart
       min_registered_fraction:
         type: number
         default: 0.5
