@@ -941,3 +941,42 @@ def test_a_model_that_leaves_frames_out_is_matched_again_guided(video, tmp_path,
     assert again["registered"] == 15 and again["points3d"] == first["points3d"]
     # a video's default never matches guided
     assert sfm.SfmConfig().guided_matching == "never"
+
+
+def _ring(step_deg: float, n: int) -> list[dense.View]:
+    """Cameras on a circle of radius 500 around the origin, `step_deg` apart, looking in."""
+    views = []
+    for i in range(n):
+        a = np.radians(i * step_deg)
+        eye = 500.0 * np.array([np.sin(a), 0.0, np.cos(a)])
+        z = -eye / np.linalg.norm(eye)
+        x = np.cross([0.0, 1.0, 0.0], z)
+        x /= np.linalg.norm(x)
+        R = np.stack([x, np.cross(z, x), z])
+        K = np.array([[500.0, 0, 320], [0, 500.0, 180], [0, 0, 1]])
+        views.append(dense.View(f"{i:04d}.jpg", K, R, -R @ eye, 640, 360, np.zeros(0, np.int64)))
+    return views
+
+
+def test_a_frame_with_few_near_neighbours_takes_sources_further_away():
+    """Photos 30 degrees apart have no neighbour within max_angle_deg (25): such a
+    frame takes its n_src (4) out to wide_max_angle_deg (40); at the end of an arc
+    (one neighbour within 25) too; with two within 25 (18 degrees apart) it keeps
+    them; a video's neighbours, a few degrees apart, are chosen as before."""
+    roi = dense.Roi(np.zeros(3), 100.0, 500.0)
+    cfg = dense.DenseConfig()
+    narrow = replace(cfg, wide_max_angle_deg=cfg.max_angle_deg)
+    sparse = _ring(30.0, 6)  # an arc of 150 degrees
+    assert dense.pick_sources(sparse, 2, roi, narrow) == []
+    assert sorted(dense.pick_sources(sparse, 2, roi, cfg)) == [1, 3]
+    arc = _ring(18.0, 6)
+    assert dense.pick_sources(arc, 0, roi, narrow) == [1]
+    assert sorted(dense.pick_sources(arc, 0, roi, cfg)) == [1, 2]
+    assert sorted(dense.pick_sources(arc, 3, roi, cfg)) == [2, 4]
+    orbit = _ring(1.5, 240)
+    for ref in (0, 100):
+        assert dense.pick_sources(orbit, ref, roi, cfg) == dense.pick_sources(
+            orbit, ref, roi, narrow
+        )
+    with pytest.raises(HeadfitError, match="wide_max_angle_deg must be >= max_angle_deg"):
+        dense.DenseConfig(wide_max_angle_deg=20.0)

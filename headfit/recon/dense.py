@@ -56,6 +56,12 @@ class DenseConfig:
     n_src: int = 4  # neighbour frames per reference
     min_angle_deg: float = 4.0  # neighbour baseline, as seen from the ROI centre
     max_angle_deg: float = 25.0
+    # A frame with fewer than two neighbours within max_angle_deg (photos far apart)
+    # takes its n_src out to this angle: the sweep's mean of the better half of one
+    # source has no second view to outvote an occlusion or a false match. Every
+    # other photo of Livia's pass 1, 18 degrees apart: 16 of 19 maps had one source
+    # or none, G came out in fragments and QC failed the set (docs/limits.md).
+    wide_max_angle_deg: float = 40.0
     preferred_angle_deg: float = 10.0
     max_planes: int = 96
     plane_step_px: float = 1.0  # disparity step between planes for the widest neighbour
@@ -115,6 +121,8 @@ class DenseConfig:
             raise HeadfitError("dense: poisson_depth in 5..12, trim_voxels > 0")
         if self.poisson_leaf_voxels < 0:
             raise HeadfitError("dense: poisson_leaf_voxels must be >= 0")
+        if self.wide_max_angle_deg < self.max_angle_deg:
+            raise HeadfitError("dense: wide_max_angle_deg must be >= max_angle_deg")
         self.hull  # noqa: B018 (checks the hull's options)
 
     @property
@@ -222,13 +230,20 @@ def pick_references(n_views: int, n_refs: int) -> list[int]:
 
 
 def pick_sources(views: list[View], ref: int, roi: Roi, cfg: DenseConfig) -> list[int]:
-    """Neighbours whose viewing angle to the ROI centre differs by min..max degrees,
-    nearest the preferred angle first, spread over both sides of the reference."""
+    """Neighbours whose viewing angle to the ROI centre differs by min..max degrees
+    (out to `wide_max_angle_deg` where fewer than two lie within the max), nearest
+    the preferred angle first, spread over both sides of the reference."""
     d = np.array([v.centre - roi.centre for v in views])
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     ang = np.degrees(np.arccos(np.clip(d @ d[ref], -1, 1)))
-    ok = np.flatnonzero((ang >= cfg.min_angle_deg) & (ang <= cfg.max_angle_deg))
-    ok = ok[ok != ref]
+
+    def within(max_deg: float) -> np.ndarray:
+        ok = np.flatnonzero((ang >= cfg.min_angle_deg) & (ang <= max_deg))
+        return ok[ok != ref]
+
+    ok = within(cfg.max_angle_deg)
+    if len(ok) < min(2, cfg.n_src):
+        ok = within(cfg.wide_max_angle_deg)
     # Side of the reference each candidate lies on (sign along the baseline direction).
     order = ok[np.argsort(np.abs(ang[ok] - cfg.preferred_angle_deg), kind="stable")]
     if len(order) == 0:
@@ -691,6 +706,7 @@ DEPTH_OPTIONS = (
     "n_src",
     "min_angle_deg",
     "max_angle_deg",
+    "wide_max_angle_deg",
     "preferred_angle_deg",
     "max_planes",
     "plane_step_px",

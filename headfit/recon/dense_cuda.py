@@ -88,7 +88,7 @@ def patch_match_depth_maps(frames_dir: Path, sfm_dir: Path, out_dir: Path, cfg):
     if len(sources) < 3:
         raise HeadfitError(
             f"{frames_dir}: {len(sources)} of {len(refs)} reference frames have another "
-            f"within {cfg.max_angle_deg} degrees; the CUDA backend takes its sources among "
+            f"within {cfg.wide_max_angle_deg} degrees; the CUDA backend takes its sources among "
             "the references: raise dense.n_refs"
         )
     depth_dir = ws / "stereo" / "depth_maps"

@@ -345,6 +345,13 @@ properties:
         default: 25.0
         description: largest neighbour baseline angle
         minimum: 0
+      wide_max_angle_deg:
+        type: number
+        default: 40.0
+        description: >-
+          largest neighbour baseline angle for a frame with fewer than two
+          neighbours within max_angle_deg (photos far apart)
+        minimum: 0
       preferred_angle_deg:
         type: number
         default: 10.0
