@@ -25,6 +25,10 @@ import pytest
 from conftest import run_cli
 from media import write_video
 
+from headfit.core.cameras import load_model
+from headfit.core.geometry import umeyama
+from headfit.recon.truth import reconstruction_poses
+
 BUDDHA = Path(__file__).resolve().parents[2] / "shared" / "data" / "buddha" / "images"
 
 
@@ -95,9 +99,11 @@ def test_a_video_with_no_face(tmp_path: Path):
 
 @pytest.mark.skipif(not BUDDHA.is_dir(), reason="the Buddha photos are not here")
 def test_frames_that_split_into_several_sfm_models(tmp_path: Path):
-    """Two sides of the statue with nothing in between: one side registers at most
-    (the other forms a separate model, or none: COLMAP needs 10 frames for a model),
-    and the error says how many frames did."""
+    """Two sides of the statue with little in between: with plain matches one side
+    registers at most (the other forms a separate model, or none: COLMAP needs 10
+    frames for a model), and the error says how many frames did. Guided matching
+    (a photo set's default when frames are left out) finds the matches between the
+    sides: 13 of the 18 register, where the reference cameras put them."""
     photos = tmp_path / "photos"
     photos.mkdir()
     for i in [*range(1, 11), *range(36, 44)]:
@@ -118,12 +124,31 @@ def test_frames_that_split_into_several_sfm_models(tmp_path: Path):
             "2",
             "--min-registered-fraction",
             "0.7",
+            "--photo-guided-matching",
+            "never",
         ],
         str(frames),
         "of 18 frames",
         "below min_registered_fraction 70%",
         absent=(sfm / "summary.json", sfm / "model"),
     )
+    guided = tmp_path / "v" / "sfm_guided"
+    r = run_cli("sfm", "--frames", str(frames), "--out-dir", str(guided), "--threads", "2")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((guided / "summary.json").read_text())
+    assert summary["guided_matching"] and summary["registered"] >= 13
+    meta = json.loads((tmp_path / "v" / "frames.json").read_text())
+    poses = reconstruction_poses(load_model(guided))
+    est, ref = [], []
+    for f in meta["frames"]:
+        if f["file"] in poses:
+            P = np.loadtxt(BUDDHA.parent / "cameras" / (Path(f["source_file"]).stem + "_P.txt"))
+            ref.append(-np.linalg.solve(P[:, :3], P[:, 3]))
+            est.append(-poses[f["file"]][:3, :3].T @ poses[f["file"]][:3, 3])
+    est, ref = np.array(est), np.array(ref)
+    err = np.linalg.norm(umeyama(est, ref).apply(est) - ref, axis=1)
+    size = np.max(np.linalg.norm(ref[:, None] - ref[None], axis=2))
+    assert err.max() < 0.01 * size  # both sides, where they are: not a false join
 
 
 # --- files a stage reads -------------------------------------------------------

@@ -216,17 +216,22 @@ def test_opencv_sift_follows_colmaps_pixel_convention(tmp_path):
     assert kp2[:, 0].max() > 400
 
 
+def _first_frames(video, out: Path, n: int) -> None:
+    """The fixture video's first `n` frames, framed, into `out`."""
+    meta = read_json(video["out"] / "frames.json")
+    meta["frames"] = meta["frames"][:n]
+    (out / "frames").mkdir(parents=True)
+    for f in meta["frames"]:
+        shutil.copy(video["out"] / "frames" / f["file"], out / "frames" / f["file"])
+    (out / "frames.json").write_text(json.dumps(meta))
+
+
 def test_sfm_resumes_from_the_database(video, tmp_path):
     """A run stopped after features (as a kill would) is resumed without re-extracting
     (the full resumed run is the `video` fixture's own path through the same code)."""
     out = tmp_path / "video"
     # the first 15 frames: resuming does not depend on how many there are
-    meta = read_json(video["out"] / "frames.json")
-    meta["frames"] = meta["frames"][:15]
-    (out / "frames").mkdir(parents=True)
-    for f in meta["frames"]:
-        shutil.copy(video["out"] / "frames" / f["file"], out / "frames" / f["file"])
-    (out / "frames.json").write_text(json.dumps(meta))
+    _first_frames(video, out, 15)
     first = sfm.run(out / "frames", out / "sfm", SFM, stop_after="features")
     assert first == {"stopped_after": "features", "features_extracted": 15}
     assert not (out / "sfm" / "summary.json").exists()
@@ -901,12 +906,7 @@ def test_a_model_that_leaves_frames_out_is_matched_again_guided(video, tmp_path,
     every pair is matched again, guided, and the guided model is the result; a
     resumed run finds the marker and matches guided from the start."""
     out = tmp_path / "video"
-    meta = read_json(video["out"] / "frames.json")
-    meta["frames"] = meta["frames"][:15]
-    (out / "frames").mkdir(parents=True)
-    for f in meta["frames"]:
-        shutil.copy(video["out"] / "frames" / f["file"], out / "frames" / f["file"])
-    (out / "frames.json").write_text(json.dumps(meta))
+    _first_frames(video, out, 15)
     real_match, real_reconstruct = sfm.match, sfm.reconstruct
     guided_calls: list[bool] = []
     maps: list[int] = []
