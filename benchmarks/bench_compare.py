@@ -167,13 +167,15 @@ def main() -> None:
     p.add_argument("--rev", default=BASELINE, help="the baseline revision (git)")
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     args = p.parse_args()
-    rev = subprocess.run(
-        ["git", "rev-parse", "--short", args.rev],
+    found = subprocess.run(
+        ["git", "rev-parse", "--short", "--verify", f"{args.rev}^{{commit}}"],
         cwd=ROOT,
         capture_output=True,
         text=True,
-        check=True,
-    ).stdout.strip()
+    )
+    if found.returncode != 0:
+        raise SystemExit(f"compare: {args.rev!r} is not a commit of {ROOT}")
+    rev = found.stdout.strip()
     subjects, rows = {}, []
     for seed in args.seeds:
         work, video = reconstruct(args.cache, seed)

@@ -618,8 +618,10 @@ def run(
                 len(keys),
             )
             guided = True
-            guided_marker(db_path).touch()
+            # Cleared before the marker is set: a run killed in between matches
+            # plainly again and comes back here, never maps plain matches as guided.
             clear_matches(db_path)
+            guided_marker(db_path).touch()
             t0 = time.perf_counter()
             match(db_path, keys, cfg, work, mode, guided)
             timings["guided_matching_s"] = round(time.perf_counter() - t0, 2)
