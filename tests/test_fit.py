@@ -18,6 +18,7 @@ from headfit.core.render import look_at
 from headfit.fit import scalp
 from headfit.fit import stages as fit
 from headfit.fit.solve import Observations, keypoints, reprojection_px, solve_pose, solve_shape
+from headfit.fit.surface import SurfaceTerm
 from headfit.models.model import load_model
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -132,6 +133,75 @@ def test_an_anchor_holds_its_vertices_against_the_data(model):
     assert face_off(free) > 1.0  # the data move the face
     assert face_off(fit_with((face, model.mean[face], 1e9))) < 0.05
     np.testing.assert_allclose(fit_with((face, model.mean[face], 0.0)), free)
+
+
+def _cranium_error(model, alpha, truth, ids) -> float:
+    """Mean distance (mm) of the vertices `ids` from the truth's."""
+    return float(np.linalg.norm(model.shape(alpha)[ids] - truth[ids], axis=1).mean())
+
+
+def test_the_surface_term_pulls_the_cranium_onto_g(model):
+    # The face's landmarks seen from an arc say little of the back of the head; G, the
+    # true head's surface, says where it is.
+    views, T = _views(n=6), _true_T()
+    truth = model.shape(model.sample_alpha(seed=5, sd=1.5))
+    obs = _observe(model, views, T, truth, model.faces[model.landmark_faces[17:], 0])
+    g_sfm = T.apply(truth)
+    term = SurfaceTerm(model, g_sfm, weight=3000.0)
+    k = model.n_components
+
+    def fit_with(surface):
+        alpha = np.zeros(k)
+        for _ in range(10):
+            extra = surface.anchors(alpha, T) if surface else None
+            alpha, _ = solve_shape(model, T, alpha, obs, 100.0, k, extra=extra)
+        return alpha
+
+    cranium = term._body
+    assert len(cranium) > 200
+    without, with_g = fit_with(None), fit_with(term)
+    assert _cranium_error(model, without, truth, cranium) > 3.0
+    assert _cranium_error(model, with_g, truth, cranium) < 0.5 * _cranium_error(
+        model, without, truth, cranium
+    )
+    # weight 0 is the paper's stage 2: no term at all
+    assert SurfaceTerm(model, g_sfm, weight=0.0).anchors(np.zeros(k), T) == []
+
+
+def test_the_surface_term_leaves_out_what_is_not_the_cranium(model):
+    T = _true_T()
+    head = model.mean
+    chin_y = model.landmarks(head)[8][1]
+    # G: the head, a rod below the chin and a fragment 60 mm behind the head
+    rod = np.stack(
+        [np.zeros(200), np.linspace(chin_y - 150, chin_y - 5, 200), np.zeros(200)], axis=1
+    )
+    far = head[head[:, 2] < head[:, 2].min() + 20] - [0.0, 0.0, 60.0]
+    g = np.concatenate([head, rod, far])
+    term = SurfaceTerm(model, T.apply(g), weight=100.0, ear_margin_mm=15.0)
+    pairs = term.anchors(np.zeros(model.n_components), T)
+    assert len(pairs) == 2 and all(w == 50.0 for _, _, w in pairs)
+    ids = np.concatenate([p[0] for p in pairs])
+    targets = np.concatenate([p[1] for p in pairs])
+    r = model.regions
+    assert not (r["face"] | r["ears"] | r["neck"])[ids].any()
+    ear = head[r["ears"]]
+    assert np.linalg.norm(head[ids][:, None] - ear[None], axis=2).min() >= 15.0
+    reach = 0.14 * np.ptp(head[:, 0])
+    assert np.linalg.norm(head[ids] - targets, axis=1).max() < reach
+    # neither the rod nor the fragment is a target: every target is a point of the head
+    d = np.linalg.norm(targets[:, None] - head[None], axis=2).min(axis=1)
+    assert d.max() < 1e-6
+    # the head region moves the face too, still not the neck
+    ids_head = np.concatenate(
+        [
+            p[0]
+            for p in SurfaceTerm(model, T.apply(g), 100.0, region="head").anchors(
+                np.zeros(model.n_components), T
+            )
+        ]
+    )
+    assert r["face"][ids_head].any() and not r["neck"][ids_head].any()
 
 
 def _disc_and_arc(inset: float = 10.0):
@@ -528,6 +598,10 @@ def test_fit_config_rejects_bad_values():
         fit.FitConfig(scalp_points=4)
     with pytest.raises(HeadfitError, match="frame_rms_iod_steps"):
         fit.FitConfig(frame_rms_iod_steps=(0.06, 0.2))  # looser than max_frame_rms_iod
+    with pytest.raises(HeadfitError, match="surface_region"):
+        fit.FitConfig(surface_region="face")
+    with pytest.raises(HeadfitError, match="stage2_surface_weight"):
+        fit.FitConfig(stage2_surface_weight=-1.0)
 
 
 def test_schema_defaults_equal_the_fit_defaults():

@@ -171,13 +171,15 @@ def solve_shape(
     k: int,
     inlier: np.ndarray | None = None,
     anchor: tuple[np.ndarray, np.ndarray, float] | None = None,
+    extra: list[tuple[np.ndarray, np.ndarray, float]] | None = None,
 ) -> tuple[np.ndarray, float]:
     """alpha (k,) minimising eq. 4 by its linearisation (eq. 5), and the data RMS (mm).
 
     Each observed keypoint is back-projected along its ray to the depth of the
     current model point, then mapped into model space with T's inverse. `anchor`
     (vertex indices (A,), their targets (A, 3) in model mm, a total weight in
-    keypoints) adds a term that holds those vertices where they are asked to be.
+    keypoints) adds a term that holds those vertices where they are asked to be;
+    `extra` adds more such terms (the surface term, `headfit.fit.surface`).
     """
     keep = (obs.w > 0) if inlier is None else inlier & (obs.w > 0)
     o = obs.subset(keep)
@@ -192,9 +194,11 @@ def solve_shape(
     Y_model = T.inverse().apply(Y_sfm)
     A = np.einsum("o,oik,oil->kl", o.w, B, B) + lam * np.diag(1.0 / model.eigenvalues[:k])
     b = np.einsum("o,oik,oi->k", o.w, B, Y_model - mean)
-    if anchor is not None and anchor[2] > 0:
-        idx, target, weight = anchor
-        Ua = model.U[:, :k].reshape(model.n_vertices, 3, k)[idx].reshape(-1, k)
+    U3 = model.U[:, :k].reshape(model.n_vertices, 3, k)
+    for idx, target, weight in ([anchor] if anchor is not None else []) + (extra or []):
+        if weight <= 0 or len(idx) == 0:
+            continue
+        Ua = U3[idx].reshape(-1, k)
         wa = weight / len(idx)
         A += wa * Ua.T @ Ua
         b += wa * Ua.T @ (np.asarray(target, float) - model.mean[idx]).ravel()

@@ -41,6 +41,7 @@ from headfit.fit.solve import (
     solve_shape,
 )
 from headfit.fit.subject import SubjectConfig, cast_on_g, verify
+from headfit.fit.surface import SURFACE_REGIONS, SurfaceTerm
 from headfit.models.model import JAWLINE, NON_JAWLINE, MorphableModel, load_model
 
 log = get_logger()
@@ -65,6 +66,18 @@ class FitConfig:
     # 3.5 / 6.8 mm; stage 2's last iterate); on the benchmark the scalp got worse
     # (docs/limits.md).
     stage2_face_weight: float = 0.0
+    # Stage 2's surface term (`headfit.fit.surface`): G's points as 3D targets of the
+    # cranium (face, ears and neck left out, and vertices within
+    # `surface_ear_margin_mm` of an ear), with this total weight counted in landmarks
+    # (0: G's silhouettes only, the paper); pairs further apart than
+    # `surface_max_dist` x the head width are left out. On Livia the silhouette IoU
+    # rose from 0.886 / 0.894 to 0.910 / 0.905 (the bun, which no outline feature
+    # reached); on the fit benchmark the scalp error fell from 0.924 to 0.870 mm
+    # (mean of five, docs/limits.md).
+    stage2_surface_weight: float = 3000.0
+    surface_max_dist: float = 0.14
+    surface_region: str = "cranium"  # cranium | head (all but the neck)
+    surface_ear_margin_mm: float = 15.0
     lam: float = 100.0  # the prior's weight (lambda), residuals in model mm
     n_components: int = 0  # 0: all of the model's components
     jawline: str = "frontal"  # none | frontal (|yaw| <= jaw_max_yaw_deg) | contour
@@ -151,8 +164,12 @@ class FitConfig:
             raise HeadfitError("fit: scalp_points must be odd and at least 3")
         if min(self.iterations, self.stage2_iterations) < 1 or self.lam < 0:
             raise HeadfitError("fit: iterations and stage2_iterations >= 1, lam >= 0")
-        if self.stage2_face_weight < 0:
-            raise HeadfitError("fit: stage2_face_weight must be >= 0")
+        if self.stage2_face_weight < 0 or self.stage2_surface_weight < 0:
+            raise HeadfitError("fit: stage2_face_weight and stage2_surface_weight must be >= 0")
+        if self.surface_max_dist <= 0 or self.surface_ear_margin_mm < 0:
+            raise HeadfitError("fit: surface_max_dist must be > 0, surface_ear_margin_mm >= 0")
+        if self.surface_region not in SURFACE_REGIONS:
+            raise HeadfitError(f"fit: surface_region must be one of {SURFACE_REGIONS}")
         if self.azimuth_step_deg <= 0 or self.scalp_outlier_factor <= 0:
             raise HeadfitError("fit: azimuth_step_deg and scalp_outlier_factor must be > 0")
         if self.min_fit_frames < 2:
@@ -335,6 +352,7 @@ def align_and_fit(
     fit_shape: bool = True,
     anchor: tuple[np.ndarray, np.ndarray, float] | None = None,
     keep_best: bool = False,
+    surface: SurfaceTerm | None = None,
 ) -> dict[str, Any]:
     """Alternate Umeyama (T_sim), LM (T_opt) and the linear shape fit, `cfg.iterations`
     times, then align the final shape once more. Returns alpha, the transforms of the
@@ -383,7 +401,8 @@ def align_and_fit(
         if i == n_iter or not fit_shape:
             history.append(row)
             break
-        alpha, rms_mm = solve_shape(model, T, alpha, obs, cfg.lam, k, inlier, anchor)
+        extra = surface.anchors(alpha, T) if surface is not None else None
+        alpha, rms_mm = solve_shape(model, T, alpha, obs, cfg.lam, k, inlier, anchor, extra)
         row["shape_rms_mm"] = rms_mm
         history.append(row)
         log.debug("iteration %d: %s", i, row)
@@ -987,7 +1006,20 @@ def stage2(
     cfg2 = dataclasses.replace(cfg, iterations=cfg.stage2_iterations)
     face = np.nonzero(model.regions["face"])[0]
     anchor = (face, S_front[face], cfg.stage2_face_weight)
-    res = align_and_fit(model, cfg2, g_lm, build, alpha0, anchor=anchor, keep_best=True)
+    surface = None
+    if cfg.stage2_surface_weight > 0:
+        g_sfm, _ = read_mesh(g_path)
+        surface = SurfaceTerm(
+            model,
+            g_sfm,
+            cfg.stage2_surface_weight,
+            cfg.surface_max_dist,
+            region=cfg.surface_region,
+            ear_margin_mm=cfg.surface_ear_margin_mm,
+        )
+    res = align_and_fit(
+        model, cfg2, g_lm, build, alpha0, anchor=anchor, keep_best=True, surface=surface
+    )
     T = res["T"]
     _write_final(out_dir, model, res["alpha"], T)
     angles = camera_angles(T, views)

@@ -587,6 +587,26 @@ properties:
         minimum: 0
         default: 0.0
         description: "stage 2 holds S_front's face (model space) with this weight, counted in landmarks (0: only S_front's projected landmarks hold it)"
+      stage2_surface_weight:
+        type: number
+        minimum: 0
+        default: 3000.0
+        description: "stage 2 pulls the model's cranium onto G's surface (two-sided nearest points) with this total weight, counted in landmarks (0: G's silhouettes only, the paper)"
+      surface_max_dist:
+        type: number
+        exclusiveMinimum: 0
+        default: 0.14
+        description: pairs of the surface term further apart than this share of the head's width are left out
+      surface_region:
+        type: string
+        enum: [cranium, head]
+        default: cranium
+        description: "the vertices the surface term moves (cranium: not the face, ears or neck; head: all but the neck)"
+      surface_ear_margin_mm:
+        type: number
+        minimum: 0
+        default: 15.0
+        description: vertices this near an ear (mean shape, mm) are left out of the surface term
       lam:
         type: number
         minimum: 0

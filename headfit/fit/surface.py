@@ -1,0 +1,83 @@
+"""Stage 2's surface term: G itself, not only its silhouettes, as 3D targets.
+
+The paper's stage 2 reads G only through its silhouettes (scalp features at the
+outline's extremes). Where G is a closed, accurate surface it also says where the
+head is between those outlines: the back of the head seen from behind, a bun, the
+underside of the chin. This term adds, at each shape solve, two-sided nearest-point
+pairs between the model and G, in model space (mm):
+
+- model to G: each vertex (neck left out) and its nearest G point;
+- G to model: each G point (thinned) and its nearest model vertex, so that a bulge
+  of G that no vertex reaches yet (the bun) still pulls the model out to it.
+
+Pairs further apart than `max_dist` (a share of the model's head width) are left
+out: G's rod, shoulders, background fragments and holes' rims say nothing of the
+head. G points below the model's chin are left out for the same reason.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from headfit.core.geometry import Similarity
+from headfit.models.model import MorphableModel
+
+SURFACE_REGIONS = ("cranium", "head")
+Anchor = tuple[np.ndarray, np.ndarray, float]  # vertex ids (A,), targets (A, 3) model mm, weight
+
+
+@dataclass
+class SurfaceTerm:
+    """Two-sided nearest-point pairs between the model and G (see module doc)."""
+
+    model: MorphableModel
+    g_sfm: np.ndarray  # (N, 3) G's points, SfM frame, SfM units
+    weight: float  # total weight, counted in landmark observations
+    max_dist: float = 0.14  # x the head width of the current shape
+    n_points: int = 20000  # G thinned to at most this many points
+    region: str = "cranium"  # cranium (not face, ears, neck) | head (not neck)
+    # Vertices this near an ear (mean shape) are left out too: G cannot tell the
+    # ear's root from the skull, and pulled onto it the cranium narrowed there.
+    ear_margin_mm: float = 15.0
+
+    def __post_init__(self) -> None:
+        g = np.asarray(self.g_sfm, dtype=np.float64)
+        if len(g) > self.n_points:
+            # a fixed stride keeps the thinning deterministic and spread over G
+            g = g[np.linspace(0, len(g) - 1, self.n_points).astype(int)]
+        self.g_sfm = g
+        self._tree = cKDTree(g)
+        r = self.model.regions
+        out = r["neck"] | (r["face"] | r["ears"] if self.region == "cranium" else False)
+        if self.ear_margin_mm > 0:
+            ear = cKDTree(self.model.mean[r["ears"]])
+            out = out | (ear.query(self.model.mean)[0] < self.ear_margin_mm)
+        self._in = ~out
+        self._body = np.nonzero(self._in)[0]
+
+    def anchors(self, alpha: np.ndarray, T: Similarity) -> list[Anchor]:
+        if self.weight <= 0:
+            return []
+        verts = self.model.shape(alpha)  # model space, mm
+        width = float(np.ptp(verts[:, 0]))
+        reach = self.max_dist * width
+        g = (self.g_sfm - T.t) @ T.R / T.s  # G in model space, mm
+        chin_y = float(self.model.landmarks(verts)[8][1])
+        body = self._body
+        d, j = self._tree.query(T.apply(verts[body]))
+        d = d / T.s
+        near = d < reach
+        out: list[Anchor] = []
+        if near.any():
+            out.append((body[near], g[j[near]], 0.5 * self.weight))
+        keep = g[:, 1] > chin_y
+        # nearest over every vertex: a G point nearest the face, an ear or the neck
+        # is theirs, and says nothing of the region's shape
+        d2, i2 = cKDTree(verts).query(g[keep])
+        near2 = (d2 < reach) & self._in[i2]
+        if near2.any():
+            out.append((i2[near2], g[keep][near2], 0.5 * self.weight))
+        return out
