@@ -9,7 +9,7 @@ import sys
 from conftest import ROOT
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
-from bench_compare import compare, worse_pct  # noqa: E402
+from bench_compare import compare, means, worse_pct  # noqa: E402
 
 
 def test_worse_pct_follows_the_figures_sense():
@@ -34,3 +34,18 @@ def test_compare_reports_each_shared_figure_and_the_worst():
     }
     assert out["worst_pct"] == 2.84
     assert compare({}, {})["worst_pct"] is None
+
+
+def test_only_judged_figures_set_the_worst():
+    # a dimension is reported (it says why a ratio moved) but [bald] does not hold it
+    old = {"breadth_error_mm": 0.07, "ratio_error_pct_height_width": 2.11}
+    new = {"breadth_error_mm": 3.27, "ratio_error_pct_height_width": 0.33}
+    out = compare(old, new)
+    assert out["figures"]["breadth_error_mm"]["worse_pct"] == 4571.43
+    assert out["worst_pct"] == -84.36
+
+
+def test_means_over_subjects_keep_shared_figures():
+    m = means([{"a": 1.0, "b": 2.0}, {"a": 2.0}, {"a": 4.5, "b": 1.0}])
+    assert m == {"a": 2.5}
+    assert means([]) == {}
