@@ -45,6 +45,21 @@ VARIANTS: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("rigid_t_opt", ("--pose-scale=false",), "T_opt without scale (rigid)"),
     ("stage2_from_mean", ("--stage2-start=mean",), "stage 2 started from the mean shape"),
     (
+        "surface_none",
+        ("--stage2-surface-weight=0",),
+        "no surface term: G read through its silhouettes only (the paper)",
+    ),
+    (
+        "surface_head",
+        ("--surface-region=head",),
+        "the surface term moves the face too (default: the cranium only)",
+    ),
+    (
+        "surface_no_ear_margin",
+        ("--surface-ear-margin-mm=0",),
+        "the surface term up to the ears (default: 15 mm from them left out)",
+    ),
+    (
         "consensus_12pct_only",
         ("--frame-rms-iod-steps=0.12",),
         "stage 1's frame consensus at 12% of the IOD only (default: 6%, then 8%, then 12%)",
