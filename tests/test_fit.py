@@ -157,7 +157,7 @@ def test_the_surface_term_pulls_the_cranium_onto_g(model):
             alpha, _ = solve_shape(model, T, alpha, obs, 100.0, k, extra=extra)
         return alpha
 
-    cranium = term._body
+    cranium = term.vertex_ids
     assert len(cranium) > 200
     without, with_g = fit_with(None), fit_with(term)
     assert _cranium_error(model, without, truth, cranium) > 3.0

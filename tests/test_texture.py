@@ -295,6 +295,17 @@ def test_g_without_faces_or_transform_is_an_error(tmp_path):
         g_in_model(g, poses)
 
 
+def test_a_mesh_with_non_finite_vertices_is_an_error_naming_it(tmp_path):
+    from headfit.core.meshio import read_mesh, write_ply
+
+    g = tmp_path / "G.ply"
+    v = np.eye(3)
+    v[1, 2] = np.nan
+    write_ply(g, v, np.array([[0, 1, 2]]))
+    with pytest.raises(InputError, match=r"G\.ply: 1 of 3 vertices are not finite numbers"):
+        read_mesh(g)
+
+
 def test_views_weigh_less_near_the_outline():
     D = np.full((100, 200), np.inf, np.float32)
     yy, xx = np.mgrid[:100, :200]

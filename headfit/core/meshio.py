@@ -97,4 +97,10 @@ def read_mesh(path: Path | str) -> tuple[np.ndarray, np.ndarray]:
         raise InputError(path, f"not a readable mesh ({exc})") from exc
     if len(mesh.vertices) == 0:
         raise InputError(path, "mesh has no vertices")
-    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
+    verts = np.asarray(mesh.vertices, dtype=np.float64)
+    if not np.isfinite(verts).all():
+        # a corrupt file: nearest-point searches and renders over it would fail far
+        # from here, or silently skip the bad points
+        bad = int((~np.isfinite(verts).all(axis=1)).sum())
+        raise InputError(path, f"{bad} of {len(verts)} vertices are not finite numbers")
+    return verts, np.asarray(mesh.faces, dtype=np.int64)

@@ -4,11 +4,14 @@ The paper's stage 2 reads G only through its silhouettes (scalp features at the
 outline's extremes). Where G is a closed, accurate surface it also says where the
 head is between those outlines: the back of the head seen from behind, a bun, the
 underside of the chin. This term adds, at each shape solve, two-sided nearest-point
-pairs between the model and G, in model space (mm):
+pairs between the model and G, in model space (mm), over the vertices it moves
+(`vertex_ids`: the cranium, without the face, the ears, the neck and the vertices
+near an ear; or, with `region="head"`, all but the neck and the ears' margin):
 
-- model to G: each vertex (neck left out) and its nearest G point;
-- G to model: each G point (thinned) and its nearest model vertex, so that a bulge
-  of G that no vertex reaches yet (the bun) still pulls the model out to it.
+- model to G: each of those vertices and its nearest G point;
+- G to model: each G point (thinned) and its nearest vertex of the whole head,
+  kept where that vertex is one of those, so that a bulge of G that no vertex
+  reaches yet (the bun) still pulls the model out to it.
 
 Pairs further apart than `max_dist` (a share of the model's head width) are left
 out: G's rod, shoulders, background fragments and holes' rims say nothing of the
@@ -58,7 +61,14 @@ class SurfaceTerm:
         self._in = ~out
         self._body = np.nonzero(self._in)[0]
 
+    @property
+    def vertex_ids(self) -> np.ndarray:
+        """(V,) the vertices the term moves."""
+        return self._body
+
     def anchors(self, alpha: np.ndarray, T: Similarity) -> list[Anchor]:
+        """The pairs for the shape solve at (alpha, T): model-to-G, then G-to-model,
+        each with half the weight (none where no pair is within reach)."""
         if self.weight <= 0:
             return []
         verts = self.model.shape(alpha)  # model space, mm
