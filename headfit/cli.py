@@ -37,6 +37,7 @@ def cmd_frames(args: argparse.Namespace) -> None:
         min_frames=args.min_frames,
         min_photos=args.min_photos,
         max_side=args.max_side,
+        max_photo_side=args.max_photo_side,
         jpeg_quality=args.jpeg_quality,
         allow_truncated=args.allow_truncated,
     )
@@ -51,7 +52,7 @@ def cmd_samples(args: argparse.Namespace) -> None:
 
         if len(args.sheet) != 2:
             raise HeadfitError("usage: headfit samples init DIR [--out SHEET]")
-        found = init(args.sheet[1], args.out)
+        found = init(args.sheet[1], args.out, args.min_photos)
         df = load_samples(args.out)  # the sheet it wrote passes the checks
         print(
             f"{args.out}: {len(df)} samples, {df['subject'].nunique()} subjects; "
@@ -384,6 +385,7 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
         video=args.video,
         lidar=args.lidar or None,
         masks=args.masks or None,
+        masks_orientation=args.masks_orientation,
     )
 
 
@@ -463,6 +465,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--min-frames", type=int, default=30)
     p.add_argument("--min-photos", type=int, default=12, help="the same for a folder of photos")
     p.add_argument("--max-side", type=int, default=0, help="longest side in px (0: keep)")
+    p.add_argument(
+        "--max-photo-side", type=int, default=4096, help="photos read at most this long (0: any)"
+    )
     p.add_argument("--jpeg-quality", type=int, default=95)
     p.add_argument("--allow-truncated", action="store_true")
     p.add_argument("--threads", type=int, default=1)
@@ -484,6 +489,12 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--base", type=Path, default=None, help="folder relative paths start from")
     p.add_argument(
         "--out", type=Path, default=Path("samples.tsv"), help="with init: the sheet to write"
+    )
+    p.add_argument(
+        "--min-photos",
+        type=int,
+        default=12,
+        help="with init: a photo folder needs this many readable photos (frames.min_photos)",
     )
     p.set_defaults(func=cmd_samples)
 
@@ -715,6 +726,12 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--ground-truth", default="", help="synthetic truth folder")
     p.add_argument("--lidar", default="", help="a RealSense recording (.bag/.db3): Table 4")
     p.add_argument("--masks", default="", help="a folder of reference head masks: silhouette IoU")
+    p.add_argument(
+        "--masks-orientation",
+        choices=("auto", "stored", "upright"),
+        default="auto",
+        help="the masks drawn on the photos as stored or upright (auto: from their size)",
+    )
     p.add_argument("--model", default="open")
     p.add_argument("--video", default="")
     p.set_defaults(func=cmd_evaluate)

@@ -89,3 +89,106 @@ def write_exif_image(path: Path, rgb_upright: np.ndarray, orientation: int) -> N
     exif = Image.Exif()
     exif[0x0112] = orientation
     stored.save(path, exif=exif.tobytes(), quality=95)
+
+
+def write_heic(path: Path, rgb_upright: np.ndarray, orientation: int = 1, **exif_ifd) -> None:
+    """An iPhone-style HEIC photo (pillow-heif's x265 encoder): the upright picture
+    stored as `write_exif_image` stores it, with the EXIF orientation and any Exif
+    sub-IFD tags given (e.g. 0xA405, the 35 mm focal length)."""
+    import pillow_heif
+
+    pillow_heif.register_heif_opener()
+    im = Image.fromarray(rgb_upright)
+    stored = {
+        1: im,
+        3: im.transpose(Image.Transpose.ROTATE_180),
+        6: im.transpose(Image.Transpose.ROTATE_90),
+        8: im.transpose(Image.Transpose.ROTATE_270),
+    }[orientation]
+    exif = Image.Exif()
+    exif[0x0112] = orientation
+    exif[0x010F], exif[0x0110] = "Apple", "iPhone 12"
+    for tag, value in exif_ifd.items():
+        exif.get_ifd(0x8769)[int(tag, 16) if isinstance(tag, str) else tag] = value
+    stored.save(path, format="HEIF", exif=exif.tobytes(), quality=95)
+
+
+def write_vfr_mkv(path: Path, n_start: int = 40, seconds: float = 4.0) -> Path:
+    """A variable-frame-rate Matroska video: 30 fps for its first `n_start` frames, then
+    every other frame dropped (15 fps), timestamps kept: 80 frames in 4 s, which
+    duration x nominal fps counts as 119."""
+    subprocess.run(
+        [
+            ffmpeg_exe(),
+            "-y",
+            "-loglevel",
+            "error",
+            "-f",
+            "lavfi",
+            "-i",
+            f"testsrc2=size=320x240:rate=30:duration={seconds}",
+            "-vf",
+            f"select='lt(n\\,{n_start})+not(mod(n\\,2))'",
+            "-fps_mode",
+            "vfr",
+            "-c:v",
+            "libx264",
+            "-pix_fmt",
+            "yuv420p",
+            str(path),
+        ],
+        check=True,
+    )
+    return path
+
+
+def write_hdr_clip(path: Path, transfer: str, signals: tuple[float, ...], n: int = 36) -> Path:
+    """A 10-bit HEVC clip tagged HLG ("hlg") or PQ ("pq"), BT.2020, limited range, made
+    of grey vertical bands at the given non-linear signal levels (0-1) and a small
+    moving block (so frames differ), encoded losslessly."""
+    w, h = 128, 64
+    trc = {"hlg": "arib-std-b67", "pq": "smpte2084"}[transfer]
+    frames = []
+    for i in range(n):
+        y = np.zeros((h, w), np.uint16)
+        band = w // len(signals)
+        for k, e in enumerate(signals):
+            y[:, k * band : (k + 1) * band] = round(64 + 876 * e)
+        x = (i * 3) % (w - 8)
+        y[h - 8 :, x : x + 8] = 64 + 876
+        uv = np.full((h // 2, w // 2), 512, np.uint16)
+        frames.append(np.concatenate([y.ravel(), uv.ravel(), uv.ravel()]).astype("<u2").tobytes())
+    subprocess.run(
+        [
+            ffmpeg_exe(),
+            "-y",
+            "-loglevel",
+            "error",
+            "-f",
+            "rawvideo",
+            "-pix_fmt",
+            "yuv420p10le",
+            "-s",
+            f"{w}x{h}",
+            "-r",
+            "30",
+            "-i",
+            "-",
+            "-c:v",
+            "libx265",
+            "-pix_fmt",
+            "yuv420p10le",
+            "-x265-params",
+            f"log-level=error:lossless=1:colorprim=bt2020:transfer={trc}:colormatrix=bt2020nc",
+            "-color_primaries",
+            "bt2020",
+            "-color_trc",
+            trc,
+            "-colorspace",
+            "bt2020nc",
+            str(path),
+        ],
+        input=b"".join(frames),
+        check=True,
+    )
+    return path

@@ -168,11 +168,17 @@ BAD_INPUTS = {
     "text file named .mp4": (_file("t.mp4", b"hello, not a video\n" * 50), "not a readable video"),
     "folder without images": (_folder_without_images, "no images"),
     "too few frames": (lambda p: write_video(p / "short.mp4", n=5), "fewer than frames.min_frames"),
-    "too few photos": (lambda p: _photos(p, 11), "only 11 images, fewer than frames.min_photos=12"),
+    "too few photos": (
+        lambda p: _photos(p, 11),
+        "only 11 readable images, fewer than frames.min_photos=12",
+    ),
     "truncated video": (_truncated, "video"),
     "truncated video with index first": (_moov_first, "truncated or corrupt"),
     "unsupported type": (_file("a.gif", b"GIF89a"), "unsupported"),
-    "unreadable image in folder": (lambda p: _folder_with_bad_image(p), "not a readable image"),
+    "unreadable photo leaves too few": (
+        lambda p: _folder_with_bad_image(p),
+        "only 11 readable images (1 more unreadable, named above), fewer than",
+    ),
 }
 
 
@@ -194,10 +200,10 @@ def test_a_photo_set_needs_fewer_photos_than_a_video_frames(tmp_path: Path):
         frames.FramesConfig(min_photos=0)
 
 
-def _folder_with_bad_image(p: Path) -> Path:
+def _folder_with_bad_image(p: Path, n: int = 12) -> Path:
     d = p / "imgs"
     d.mkdir()
-    for i in range(31):
+    for i in range(n):
         cv2.imwrite(str(d / f"{i:03d}.jpg"), coded_frame(i))
     (d / "000.jpg").write_bytes(b"\xff\xd8 broken")
     return d

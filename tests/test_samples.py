@@ -143,7 +143,7 @@ def test_samples_init_reads_the_folder_layout(tmp_path: Path):
     (root / "p02" / "broken.mp4").write_bytes(b"\x00" * 100)
     _photos(root / "p01" / "masks", ["a_mask.png"])
     out = tmp_path / "sheet.tsv"
-    r = run_cli("samples", "init", str(root), "--out", str(out))
+    r = run_cli("samples", "init", str(root), "--out", str(out), "--min-photos", "1")
     assert r.returncode == 0, r.stderr
     lines = out.read_text().splitlines()
     assert lines[0] == "subject\tvideo\tpath\tmasks"
@@ -168,7 +168,7 @@ def test_samples_init_names_the_subject_after_a_folder_of_captures(tmp_path: Pat
     _photos(root / "pass2", ["IMG_3.JPG"])
     (root / "pass2" / "IMG_4.JPG").write_bytes(b"not a jpeg")
     out = tmp_path / "s.tsv"
-    r = run_cli("samples", "init", str(root), "--out", str(out))
+    r = run_cli("samples", "init", str(root), "--out", str(out), "--min-photos", "1")
     assert r.returncode == 0, r.stderr
     rows = [ln.split("\t")[:2] for ln in out.read_text().splitlines()[1:]]
     assert rows == [["livia", "pass1"], ["livia", "pass2"]]

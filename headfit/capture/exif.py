@@ -28,7 +28,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from PIL import Image, UnidentifiedImageError
+from headfit.capture.photos import open_photo
+from headfit.core.errors import InputError
 
 EXIF_IFD = 0x8769
 MAKE, MODEL = 0x010F, 0x0110
@@ -107,10 +108,10 @@ def _text(value: Any) -> str | None:
 def read_exif_camera(path: Path | str) -> ExifCamera:
     """The camera of one photo (empty when it has no EXIF or is not readable)."""
     try:
-        with Image.open(path) as im:
+        with open_photo(path) as im:
             exif = im.getexif()
             sub = exif.get_ifd(EXIF_IFD)
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError):
+    except (InputError, OSError, SyntaxError, ValueError):
         return ExifCamera()
     make, model = _text(exif.get(MAKE)), _text(exif.get(MODEL))
     focal = _num(sub.get(FOCAL_LENGTH))

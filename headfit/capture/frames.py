@@ -19,8 +19,8 @@ from typing import Any
 
 import cv2
 import numpy as np
-from PIL import Image, ImageOps, UnidentifiedImageError
 
+from headfit.capture import photos
 from headfit.capture.exif import read_exif_camera
 from headfit.core import atomic
 from headfit.core.errors import ConfigError, InputError
@@ -28,9 +28,7 @@ from headfit.core.log import get_logger
 
 SCHEMA_VERSION = 1
 VIDEO_SUFFIXES = {".mp4", ".mov", ".avi", ".m4v", ".mkv"}
-IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp"}
-# EXIF tag 0x0112; phone photos taken in portrait carry 6 (rotate 90 degrees clockwise).
-EXIF_ORIENTATION = 0x0112
+IMAGE_SUFFIXES = photos.PHOTO_SUFFIXES
 
 log = get_logger()
 
@@ -46,6 +44,9 @@ class FramesConfig:
     # the orbit)
     min_photos: int = 12
     max_side: int = 0  # resize so the longest side is at most this (0: keep size)
+    # a photo's long side above this is read reduced to it even when max_side is 0:
+    # a 200 MP phone photo (16320 px) would cost every later stage minutes and GBs
+    max_photo_side: int = 4096
     jpeg_quality: int = 95
     # A video whose decoder stops well before its container's frame count is corrupt
     # or truncated: an error unless allowed, then the decodable part is used.
@@ -61,6 +62,10 @@ class FramesConfig:
             )
         if self.max_side < 0:
             raise ConfigError(f"frames.max_side must be 0 (keep) or positive, got {self.max_side}")
+        if self.max_photo_side < 0:
+            raise ConfigError(
+                f"frames.max_photo_side must be 0 (keep) or positive, got {self.max_photo_side}"
+            )
         if not 1 <= self.jpeg_quality <= 100:
             raise ConfigError(f"frames.jpeg_quality must be in 1..100, got {self.jpeg_quality}")
 
@@ -100,13 +105,27 @@ def list_images(folder: Path) -> list[Path]:
     return sorted(files, key=_natural_key)
 
 
-def _resize(image: np.ndarray, max_side: int) -> np.ndarray:
-    h, w = image.shape[:2]
-    if max_side <= 0 or max(h, w) <= max_side:
-        return image
-    s = max_side / max(h, w)
-    size = (max(1, round(w * s)), max(1, round(h * s)))
-    return cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+def readable_images(folder: Path) -> tuple[list[Path], list[tuple[Path, str]]]:
+    """The photos of `folder` that decode, and the others with why not: the rule that
+    `headfit samples init` applies too, so a sheet it writes never names a folder the
+    frames stage then refuses over one bad photo."""
+    good, bad = [], []
+    for p in list_images(folder):
+        why = photos.problem(p)
+        if why:
+            bad.append((p, why))
+        else:
+            good.append(p)
+    return good, bad
+
+
+def photo_side(cfg: FramesConfig) -> int:
+    """The long side photos are read at (0: their own)."""
+    sides = [s for s in (cfg.max_side, cfg.max_photo_side) if s > 0]
+    return min(sides) if sides else 0
+
+
+_resize = photos.resize_to
 
 
 def _write_jpeg(path: Path, image_bgr: np.ndarray, quality: int) -> None:
@@ -151,34 +170,44 @@ def check_content(source: Path, thumbs: list[np.ndarray]) -> None:
             )
 
 
-def read_upright_image(path: Path) -> tuple[np.ndarray, int]:
-    """Decode an image file with its EXIF orientation applied; BGR uint8 and the tag."""
-    try:
-        with Image.open(path) as im:
-            orientation = int(im.getexif().get(EXIF_ORIENTATION, 1))
-            upright = ImageOps.exif_transpose(im).convert("RGB")
-            rgb = np.asarray(upright)
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
-        raise InputError(path, f"not a readable image ({exc})") from exc
-    return np.ascontiguousarray(rgb[:, :, ::-1]), orientation
+def _other_files(folder: Path) -> list[Path]:
+    return sorted(
+        p
+        for p in folder.iterdir()
+        if p.is_file() and not p.name.startswith(".") and p.suffix.lower() not in IMAGE_SUFFIXES
+    )
 
 
 def _sample_folder(folder: Path, cfg: FramesConfig, out_dir: Path) -> dict[str, Any]:
-    images = list_images(folder)
-    if not images:
-        raise InputError(folder, f"folder contains no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
-    if len(images) < cfg.min_photos:
+    listed = list_images(folder)
+    if not listed:
+        others = _other_files(folder)
+        hint = f"; it holds {', '.join(p.name for p in others[:3])}" if others else ""
         raise InputError(
-            folder, f"only {len(images)} images, fewer than frames.min_photos={cfg.min_photos}"
+            folder,
+            f"folder contains no images ({', '.join(sorted(IMAGE_SUFFIXES))}){hint}",
+        )
+    for p in _other_files(folder):
+        log.warning("%s: not read (not a photo format: %s)", p, ", ".join(sorted(IMAGE_SUFFIXES)))
+    images, bad = readable_images(folder)
+    for p, why in bad:
+        log.warning("skipped %s: %s", p, why)
+    if len(images) < cfg.min_photos:
+        also = f" ({len(bad)} more unreadable, named above)" if bad else ""
+        raise InputError(
+            folder,
+            f"only {len(images)} readable images{also}, fewer than "
+            f"frames.min_photos={cfg.min_photos}",
         )
     chosen = uniform_indices(len(images), cfg.n_frames)
     records = []
     source_size = None
+    side = photo_side(cfg)
     for k, idx in enumerate(chosen):
-        image, orientation = read_upright_image(images[idx])
-        upright_size = [int(image.shape[1]), int(image.shape[0])]
+        photo = photos.read_photo(images[idx], side)
+        image, orientation = photo.bgr, photo.orientation
+        upright_size = list(photo.upright_size)
         source_size = source_size or upright_size
-        image = _resize(image, cfg.max_side)
         name = f"{k:04d}.jpg"
         _write_jpeg(out_dir / name, image, cfg.jpeg_quality)
         records.append(
@@ -203,6 +232,7 @@ def _sample_folder(folder: Path, cfg: FramesConfig, out_dir: Path) -> dict[str, 
         "rotation_deg": None,
         "truncated": False,
         "source_size": source_size,
+        "skipped": [{"file": p.name, "problem": why} for p, why in bad],
         "frames": records,
     }
 
@@ -217,25 +247,71 @@ def _probe_video(path: Path) -> cv2.VideoCapture:
     return cap
 
 
-def _count_decodable(path: Path) -> int:
-    cap = _probe_video(path)
-    n = 0
-    while cap.grab():
-        n += 1
-    cap.release()
-    return n
+@dataclass(frozen=True)
+class StreamInfo:
+    """What the container says of a video's first video stream, read by demuxing its
+    packets (one per frame; nothing is decoded)."""
+
+    declared: int  # the container's frame index (mp4, mov), else the packets counted
+    packets: int
+    pts_s: np.ndarray | None  # (packets,) presentation times (s) from the first frame
+    transfer: str | None  # "hlg" | "pq" for HDR video, None for SDR
+    pix_fmt: str
+
+
+def probe_stream(path: Path) -> StreamInfo:
+    """Frame count and presentation times from the stream itself, not duration x fps
+    (phones record variable frame rate: a VFR mkv of 80 frames declares 118 that way)."""
+    import av
+
+    from headfit.capture.hdr import transfer_of
+
+    try:
+        with av.open(str(path)) as container:
+            if not container.streams.video:
+                raise InputError(path, "not a readable video (no video stream)")
+            stream = container.streams.video[0]
+            ticks = []
+            for packet in container.demux(stream):
+                if packet.size == 0:  # the demuxer's end-of-stream marker
+                    continue
+                ticks.append(packet.pts if packet.pts is not None else packet.dts)
+            tb = float(stream.time_base) if stream.time_base else 0.0
+            ctx = stream.codec_context
+            pix_fmt = ctx.pix_fmt or ""
+            declared = int(stream.frames or 0)
+            trc = ctx.color_trc
+        if trc in (None, 2):  # unspecified by the container (Matroska): the stream's own
+            with av.open(str(path)) as container:
+                stream = container.streams.video[0]
+                first = next(container.decode(stream), None)
+                trc = first.color_trc if first is not None else trc
+        transfer = transfer_of(trc)
+    except InputError:
+        raise
+    except (av.FFmpegError, OSError, ValueError) as exc:
+        raise InputError(path, f"not a readable video ({exc})") from exc
+    pts = None
+    if ticks and tb > 0 and all(t is not None for t in ticks):
+        t = np.sort(np.asarray(ticks, np.float64))
+        pts = (t - t[0]) * tb
+    return StreamInfo(declared or len(ticks), len(ticks), pts, transfer, pix_fmt)
 
 
 def _sample_video(path: Path, cfg: FramesConfig, out_dir: Path) -> dict[str, Any]:
     cap = _probe_video(path)
     fps = float(cap.get(cv2.CAP_PROP_FPS)) or None
-    declared = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
     rotation = float(cap.get(cv2.CAP_PROP_ORIENTATION_META))
     cap.release()
+    info = probe_stream(path)
+    if info.transfer:
+        log.info(
+            "%s: HDR video (%s, %s), tone-mapped to SDR", path, info.transfer.upper(), info.pix_fmt
+        )
 
-    # The container's count is usually right; if decoding ends early we recount
-    # by decoding (once more) and resample over what is really there.
-    total = declared if declared > 0 else _count_decodable(path)
+    # The container's count is usually right; if decoding ends early we resample
+    # over what is really there.
+    total = info.declared
     truncated = False
     for attempt in range(2):
         if total <= 0:
@@ -246,7 +322,8 @@ def _sample_video(path: Path, cfg: FramesConfig, out_dir: Path) -> dict[str, Any
                 f"only {total} decodable frames, fewer than frames.min_frames={cfg.min_frames}",
             )
         chosen = uniform_indices(total, cfg.n_frames)
-        records, decoded, source_size = _decode_chosen(path, chosen, cfg, out_dir, fps)
+        decode = _decode_chosen_hdr if info.transfer else _decode_chosen
+        records, decoded, source_size = decode(path, chosen, cfg, out_dir, info, rotation)
         if len(records) == len(chosen):
             break
         # The stream ended before the declared count: truncated or corrupt.
@@ -268,18 +345,51 @@ def _sample_video(path: Path, cfg: FramesConfig, out_dir: Path) -> dict[str, Any
         "source_type": "video",
         "fps": fps,
         "total_frames": int(total),
-        "declared_frames": int(declared),
+        "declared_frames": int(info.declared),
         "rotation_deg": rotation,
         "truncated": truncated,
         "source_size": source_size,
+        # HDR (HLG or PQ) frames were tone-mapped to SDR (headfit.capture.hdr)
+        "hdr": {"transfer": info.transfer, "pix_fmt": info.pix_fmt, "tone_mapped": True}
+        if info.transfer
+        else None,
         "frames": records,
     }
 
 
+def _timestamp(info: StreamInfo, idx: int, fps: float | None) -> float | None:
+    """The frame's presentation time (s from the first frame)."""
+    if info.pts_s is not None and idx < len(info.pts_s):
+        return round(float(info.pts_s[idx]), 6)
+    return idx / fps if fps else None
+
+
+def _frame_record(
+    image: np.ndarray, k: int, idx: int, cfg: FramesConfig, out_dir: Path, t: float | None
+) -> dict[str, Any]:
+    image = _resize(image, cfg.max_side)
+    name = f"{k:04d}.jpg"
+    _write_jpeg(out_dir / name, image, cfg.jpeg_quality)
+    return {
+        "_thumb": _thumb(image),
+        "file": name,
+        "source_index": idx,
+        "timestamp_s": t,
+        "width": int(image.shape[1]),
+        "height": int(image.shape[0]),
+    }
+
+
 def _decode_chosen(
-    path: Path, chosen: np.ndarray, cfg: FramesConfig, out_dir: Path, fps: float | None
+    path: Path,
+    chosen: np.ndarray,
+    cfg: FramesConfig,
+    out_dir: Path,
+    info: StreamInfo,
+    rotation: float,
 ) -> tuple[list[dict[str, Any]], int, list[int] | None]:
     cap = _probe_video(path)
+    fps = float(cap.get(cv2.CAP_PROP_FPS)) or None
     wanted = {int(i): k for k, i in enumerate(chosen)}
     last = int(chosen[-1])
     records: list[dict[str, Any]] = []
@@ -295,25 +405,56 @@ def _decode_chosen(
         if not ok or image is None or image.size == 0:
             raise InputError(path, f"frame {idx} could not be decoded")
         source_size = source_size or [int(image.shape[1]), int(image.shape[0])]
-        t_ms = cap.get(cv2.CAP_PROP_POS_MSEC)
-        image = _resize(image, cfg.max_side)
-        k = wanted[idx]
-        name = f"{k:04d}.jpg"
-        _write_jpeg(out_dir / name, image, cfg.jpeg_quality)
-        timestamp = idx / fps if fps else (t_ms / 1000.0 if t_ms > 0 else None)
-        records.append(
-            {
-                "_thumb": _thumb(image),
-                "file": name,
-                "source_index": idx,
-                "timestamp_s": timestamp,
-                "width": int(image.shape[1]),
-                "height": int(image.shape[0]),
-            }
-        )
+        t = _timestamp(info, idx, fps)
+        records.append(_frame_record(image, wanted[idx], idx, cfg, out_dir, t))
     decoded = idx + 1
     cap.release()
     return records, decoded, source_size
+
+
+def _rotate(image: np.ndarray, rotation: float) -> np.ndarray:
+    """Turn a decoded frame upright as OpenCV does for its CAP_PROP_ORIENTATION_META."""
+    r = int(round(rotation)) % 360
+    codes = {90: cv2.ROTATE_90_CLOCKWISE, 180: cv2.ROTATE_180, 270: cv2.ROTATE_90_COUNTERCLOCKWISE}
+    return cv2.rotate(image, codes[r]) if r in codes else image
+
+
+def _decode_chosen_hdr(
+    path: Path,
+    chosen: np.ndarray,
+    cfg: FramesConfig,
+    out_dir: Path,
+    info: StreamInfo,
+    rotation: float,
+) -> tuple[list[dict[str, Any]], int, list[int] | None]:
+    """The chosen frames of an HDR video, decoded at full bit depth (PyAV) and
+    tone-mapped to SDR (OpenCV's decoder would hand over the HLG or PQ signal as if
+    it were SDR)."""
+    import av
+
+    from headfit.capture.hdr import frame_to_sdr_bgr
+
+    wanted = {int(i): k for k, i in enumerate(chosen)}
+    last = int(chosen[-1])
+    records: list[dict[str, Any]] = []
+    source_size = None
+    idx = -1
+    try:
+        with av.open(str(path)) as container:
+            stream = container.streams.video[0]
+            stream.thread_type = "NONE"  # the rule's one thread; frame order is the same
+            for frame in container.decode(stream):
+                idx += 1
+                if idx in wanted:
+                    image = _rotate(frame_to_sdr_bgr(frame, info.transfer), rotation)
+                    source_size = source_size or [int(image.shape[1]), int(image.shape[0])]
+                    t = _timestamp(info, idx, None)
+                    records.append(_frame_record(image, wanted[idx], idx, cfg, out_dir, t))
+                if idx >= last:
+                    break
+    except av.FFmpegError as exc:
+        log.warning("%s: decoder stopped at frame %d (%s)", path, idx + 1, exc)
+    return records, idx + 1, source_size
 
 
 def run(source: Path | str, out_dir: Path | str, cfg: FramesConfig | None = None) -> Path:

@@ -1,10 +1,23 @@
 """Reference masks of the head (a photographer's or a clinician's segmentation), and the
 fitted head's silhouette measured against them.
 
-A sample's `masks` folder holds one PNG per photo: `NAME_mask.png` or `NAME.png` for
-the photo `NAME.JPG` (non-zero inside the head). A mask is in the photo's stored
-orientation (the pixel grid as the camera wrote it, before the EXIF rotation), unless
-its size is already the upright photo's; any resolution of the same aspect ratio.
+A sample's `masks` folder holds one image per photo: `NAME_mask.png` or `NAME.png`
+for the photo `NAME.JPG` (PNG, TIFF or BMP; names match whatever their case). The
+head is, in this order of precedence:
+
+1. the alpha channel of a cut-out (RGBA, LA, or a palette with transparency): alpha
+   of at least 128 (half opaque) is the head;
+2. for a palette image, every index but 0 (the PASCAL VOC convention: 0 is the
+   background);
+3. otherwise every non-zero pixel (a 0/1 or 0/255 label map, greyscale, 16-bit or
+   colour).
+
+Orientation: a mask is in the photo's stored orientation (the pixel grid as the
+camera wrote it, before the EXIF rotation) or already upright; its size against both
+sizes of the photo tells which. Where the two have the same shape (EXIF orientations
+2-4, or a square photo) the size cannot tell: the sample's `masks_orientation`
+(`stored` or `upright`) decides, and without it the mask is refused with a message
+that says so, never turned by a guess. Any resolution of the same aspect ratio.
 
 The measure is the intersection over union of two silhouettes in one frame, both cut
 below the fitted head's chin: the line through the projected menton (landmark 8),
@@ -35,35 +48,75 @@ _EXIF_TRANSPOSE = {
     8: Image.Transpose.ROTATE_90,
 }
 RASTER_MAX_SIDE = 960  # silhouettes are compared at this long side (px)
+MASK_SUFFIXES = (".png", ".tif", ".tiff", ".bmp")
+ORIENTATIONS = ("auto", "stored", "upright")
 
 
 def find_mask(folder: Path, source_file: str) -> Path | None:
-    stem = Path(source_file).stem
-    for name in (f"{stem}_mask.png", f"{stem}.png", f"{source_file}.png"):
-        if (folder / name).is_file():
-            return folder / name
+    """The mask of the photo `source_file` in `folder` (names compared ignoring case)."""
+    stem = Path(source_file).stem.lower()
+    names = {p.name.lower(): p for p in folder.iterdir() if p.is_file()}
+    for base in (f"{stem}_mask", stem, source_file.lower()):
+        for suffix in MASK_SUFFIXES:
+            if base + suffix in names:
+                return names[base + suffix]
     return None
 
 
-def load_mask(path: Path, frame: dict[str, Any]) -> np.ndarray:
-    """The mask of one frame of `frames.json`, upright and at the frame's size (bool)."""
+def head_pixels(im: Image.Image) -> np.ndarray:
+    """(H, W) bool: the head in a mask image (see the module docstring's precedence)."""
+    if im.mode in ("RGBA", "LA", "PA") or (im.mode == "P" and "transparency" in im.info):
+        alpha = np.asarray(im.convert("RGBA"))[:, :, 3]
+        if alpha.min() < 255:  # a cut-out; an opaque alpha carries nothing
+            return alpha >= 128
+    if im.mode == "P":
+        return np.asarray(im) != 0
+    a = np.asarray(im)
+    return (a != 0).any(axis=2) if a.ndim == 3 else a != 0
+
+
+def _aspect_is(size: tuple[int, int], other: tuple[int, int]) -> bool:
+    return abs(size[0] * other[1] - size[1] * other[0]) <= 0.01 * size[0] * other[1]
+
+
+def load_mask(path: Path, frame: dict[str, Any], orientation: str = "auto") -> np.ndarray:
+    """The mask of one frame of `frames.json`, upright and at the frame's size (bool).
+
+    `orientation`: `stored` or `upright` says how the mask was drawn; `auto` tells it
+    from the mask's size and refuses where the size cannot tell."""
+    from headfit.capture.photos import open_photo
+
+    if orientation not in ORIENTATIONS:
+        raise InputError(path, f"masks_orientation {orientation!r}: one of {ORIENTATIONS}")
     try:
-        with Image.open(path) as im:
+        with open_photo(path) as im:
             im.load()
-            mask = im.convert("L")
-    except OSError as exc:
-        raise InputError(path, f"not a readable mask ({exc})") from exc
+            head = head_pixels(im)
+    except InputError as exc:
+        raise InputError(path, f"not a readable mask ({exc.problem})") from exc
     w, h = int(frame["width"]), int(frame["height"])
-    stored = f"{mask.width}x{mask.height}"
+    mh, mw = head.shape
     upright = tuple(frame.get("source_size") or (w, h))
-    orientation = int(frame.get("exif_orientation") or 1)
-    same_aspect = abs(mask.width * upright[1] - mask.height * upright[0]) <= 0.01 * mask.width * h
-    if orientation in _EXIF_TRANSPOSE and not (orientation in (5, 6, 7, 8) and same_aspect):
-        mask = mask.transpose(_EXIF_TRANSPOSE[orientation])
-    if abs(mask.width * h - mask.height * w) > 0.01 * mask.width * h:
-        raise InputError(path, f"a {stored} mask for a {w}x{h} frame (another photo's?)")
-    m = np.asarray(mask) > 127
-    return cv2.resize(m.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
+    exif = int(frame.get("exif_orientation") or 1)
+    turned = exif in (5, 6, 7, 8)
+    stored = (upright[1], upright[0]) if turned else upright
+    if exif in _EXIF_TRANSPOSE:
+        is_stored = _aspect_is((mw, mh), stored)
+        is_upright = _aspect_is((mw, mh), upright)
+        if orientation == "auto" and is_stored and is_upright:
+            raise InputError(
+                path,
+                f"its photo has EXIF orientation {exif} and the same shape stored as upright: "
+                "the mask's size cannot tell whether it was drawn on the stored or the "
+                "upright photo; set the sample's masks_orientation to 'stored' or 'upright'",
+            )
+        if orientation == "stored" or (orientation == "auto" and is_stored):
+            pil = Image.fromarray(head.astype(np.uint8)).transpose(_EXIF_TRANSPOSE[exif])
+            head = np.asarray(pil) > 0
+    mh, mw = head.shape
+    if not _aspect_is((mw, mh), (w, h)):
+        raise InputError(path, f"a {mw}x{mh} mask for a {w}x{h} frame (another photo's?)")
+    return cv2.resize(head.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
 
 
 def below_chin(shape: tuple[int, int], view: View, chin: np.ndarray, up: np.ndarray) -> np.ndarray:

@@ -12,7 +12,8 @@ Columns (tab-separated, header required):
   `synth` (a `headfit synth` spec such as `seed=1;session=2`: the workflow renders
   the video itself, so `path` and the truth files need not exist yet), `masks` (a
   folder of reference masks of the head, one per photo: the evaluation measures the
-  fitted head's silhouette against them; see `headfit.masks`).
+  fitted head's silhouette against them; see `headfit.capture.masks`),
+  `masks_orientation` (`auto`, `stored` or `upright`: how the masks were drawn).
 
 Relative paths are resolved against the folder the workflow runs in (the project
 root). Empty cells mean "not given".
@@ -36,6 +37,7 @@ OPTIONAL = (
     "reconstruction",
     "synth",
     "masks",
+    "masks_orientation",
 )
 ID_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 RECONSTRUCTION_KINDS = ("colmap", "meshroom")
@@ -104,6 +106,11 @@ def _check_row(row: pd.Series, line: int, sheet: Path, base: Path) -> None:
             continue  # another row of the sheet: checked once all rows are read
         if not (base / value).exists():
             raise ConfigError(f"{where}: {col} {value!r} does not exist")
+    orient = row.get("masks_orientation", "")
+    if orient and orient not in ("auto", "stored", "upright"):
+        raise ConfigError(
+            f"{where}: masks_orientation {orient!r} must be 'auto', 'stored' or 'upright'"
+        )
     recon = row.get("reconstruction", "")
     if recon and recon != "compute":
         kind, sep, target = recon.partition(":")

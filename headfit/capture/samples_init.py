@@ -12,8 +12,12 @@ becomes the `masks` column of every photo folder beside it that has a mask for
 one of its photos (`NAME_mask.png` or `NAME.png`, as `headfit.masks` reads them).
 
 Everything else is skipped and reported with the reason: other files, empty
-folders, unreadable videos or photos, names that cannot be ids. Paths in the sheet
-are absolute, so the sheet works from any folder.
+folders, unreadable videos, names that cannot be ids. An unreadable photo (empty,
+truncated, not an image) is named with the reason, and its folder is written all
+the same when enough readable photos remain (`frames.min_photos`): the frames stage
+skips exactly those photos, with the same words (one rule,
+`headfit.capture.frames.readable_images`). Paths in the sheet are absolute, so the
+sheet works from any folder.
 """
 
 from __future__ import annotations
@@ -70,22 +74,11 @@ def _video_readable(path: Path) -> str | None:
     return None if ok else "not a readable video (no frame decodes)"
 
 
-def _image_readable(path: Path) -> str | None:
-    from PIL import Image
-
-    try:
-        with Image.open(path) as im:
-            im.verify()
-    except Exception as exc:  # PIL raises many kinds for a broken file
-        return f"not a readable image ({type(exc).__name__})"
-    return None
-
-
 def _safe_id(name: str) -> bool:
     return bool(ID_PATTERN.match(name))
 
 
-def _add_video(found: Found, subject: str, path: Path, masks: list[Path]) -> None:
+def _add_video(found: Found, subject: str, path: Path, masks: list[Path], min_photos: int) -> None:
     videos, _ = _suffixes()
     video = path.stem if path.is_file() else path.name
     if not _safe_id(video):
@@ -98,12 +91,17 @@ def _add_video(found: Found, subject: str, path: Path, masks: list[Path]) -> Non
             return
         found.rows.append({"subject": subject, "video": video, "path": str(path.resolve())})
         return
-    imgs = _images(path)
-    bad = [(p, why) for p in imgs if (why := _image_readable(p))]
+    from headfit.capture.frames import readable_images
+
+    good, bad = readable_images(path)
     found.skipped.extend(bad)
-    good = [p for p in imgs if p not in {b for b, _ in bad}]
     if not good:
         found.skipped.append((path, "no readable photos in the folder"))
+        return
+    if len(good) < min_photos:
+        found.skipped.append(
+            (path, f"only {len(good)} readable photos, fewer than frames.min_photos={min_photos}")
+        )
         return
     row = {"subject": subject, "video": video, "path": str(path.resolve())}
     from headfit.capture.masks import find_mask
@@ -115,7 +113,7 @@ def _add_video(found: Found, subject: str, path: Path, masks: list[Path]) -> Non
     found.rows.append(row)
 
 
-def _scan_level(found: Found, folder: Path, subject: str) -> list[Path]:
+def _scan_level(found: Found, folder: Path, subject: str, min_photos: int) -> list[Path]:
     """Videos and photo folders directly in `folder`, as videos of `subject`; returns
     the subfolders left over (candidate subject folders)."""
     videos, images = _suffixes()
@@ -127,18 +125,18 @@ def _scan_level(found: Found, folder: Path, subject: str) -> list[Path]:
             continue
         if p.is_file():
             if p.suffix.lower() in videos:
-                _add_video(found, subject, p, masks)
+                _add_video(found, subject, p, masks, min_photos)
             elif p.suffix.lower() not in images:  # photos loose in DIR: see run()
                 found.skipped.append((p, "not a video or a folder of photos"))
         elif p.is_dir():
             if _images(p):
-                _add_video(found, subject, p, masks)
+                _add_video(found, subject, p, masks, min_photos)
             else:
                 rest.append(p)
     return rest
 
 
-def scan(root: Path | str) -> Found:
+def scan(root: Path | str, min_photos: int = 12) -> Found:
     """Every video and photo folder under `root` (see the module docstring)."""
     root = Path(root)
     if not root.is_dir():
@@ -149,14 +147,14 @@ def scan(root: Path | str) -> Found:
             (root, "photos directly in the folder: put each capture in its own folder")
         )
     subject = root.resolve().name
-    for sub in _scan_level(found, root, subject):
+    for sub in _scan_level(found, root, subject, min_photos):
         if not _safe_id(sub.name):
             found.skipped.append(
                 (sub, f"{sub.name!r} cannot be a subject id (letters, digits, _ - .)")
             )
             continue
         n = len(found.rows)
-        for deeper in _scan_level(found, sub, sub.name):
+        for deeper in _scan_level(found, sub, sub.name, min_photos):
             found.skipped.append((deeper, "no photos or videos in it at the expected depth"))
         if len(found.rows) == n:
             found.skipped.append((sub, "no videos or photo folders in it"))
@@ -184,10 +182,11 @@ def write_sheet(found: Found, out: Path | str) -> None:
         tmp.write_text(buf.getvalue())
 
 
-def run(root: Path | str, out: Path | str) -> Found:
+def run(root: Path | str, out: Path | str, min_photos: int = 12) -> Found:
     """Scan `root`, write the sheet to `out` and report what was skipped; an empty
-    result is an error naming the folder."""
-    found = scan(root)
+    result is an error naming the folder. `min_photos` is the frames stage's
+    `frames.min_photos`: a folder with fewer readable photos is not written."""
+    found = scan(root, min_photos)
     seen: set[tuple[str, str]] = set()
     kept = []
     for r in found.rows:

@@ -164,6 +164,7 @@ def evaluate(
     video: str = "",
     lidar: Path | str | None = None,
     masks: Path | str | None = None,
+    masks_orientation: str = "auto",
 ) -> dict[str, Any]:
     """Write `eval/metrics.json` for one video (see the module docstring); with a LiDAR
     recording also `eval/G_lidar.ply` (metres, the recording's first camera)."""
@@ -234,7 +235,7 @@ def evaluate(
         surface = lidar_surface(lidar)
         lidar_lm = lidar_landmarks(surface)
         write_ply(Path(out_path).parent / "G_lidar.ply", surface.vertices, surface.faces)
-    mask_frames = _reference_masks(Path(masks), meta, views) if masks else []
+    mask_frames = _reference_masks(Path(masks), meta, views, masks_orientation) if masks else []
     chin_up = None
     if mask_frames:  # every silhouette is cut below S_final's chin
         chin = T_final.apply(model.landmarks(v_final)[8][None])[0]
@@ -312,7 +313,9 @@ def evaluate(
     return record
 
 
-def _reference_masks(folder: Path, meta: dict, views: dict[str, View]) -> list[tuple]:
+def _reference_masks(
+    folder: Path, meta: dict, views: dict[str, View], orientation: str = "auto"
+) -> list[tuple]:
     """(view, mask) of every registered frame that has a reference mask."""
     from headfit.capture.masks import find_mask, load_mask
 
@@ -324,7 +327,7 @@ def _reference_masks(folder: Path, meta: dict, views: dict[str, View]) -> list[t
             continue
         path = find_mask(folder, f.get("source_file") or f["file"])
         if path is not None:
-            out.append((views[f["file"]], load_mask(path, f)))
+            out.append((views[f["file"]], load_mask(path, f, orientation)))
     if not out:
         raise InputError(folder, "no mask matches a registered frame (NAME_mask.png or NAME.png)")
     return out

@@ -167,6 +167,11 @@ def masks(wildcards):
     return sample(wildcards).get("masks", "") or ""
 
 
+def masks_orientation(wildcards):
+    """How the sample's masks were drawn: auto, stored or upright."""
+    return sample(wildcards).get("masks_orientation", "") or "auto"
+
+
 def lidar(wildcards):
     """The sample's LiDAR recording, or "" without one."""
     return sample(wildcards)["lidar"] or ""

@@ -30,6 +30,7 @@ rule evaluate:
         annotations=annotations,
         lidar=lidar,
         masks=masks,
+        masks_orientation=masks_orientation,
         model=config["fit"]["model"],
     message:
         "evaluate: {wildcards.subject}/{wildcards.video}"
@@ -38,6 +39,7 @@ rule evaluate:
         " --landmarks {input.landmarks:q} --frames-meta {input.meta:q} --out {output:q}"
         " --annotations={params.annotations:q} --ground-truth={params.truth:q}"
         " --lidar={params.lidar:q} --masks={params.masks:q}"
+        " --masks-orientation {params.masks_orientation}"
         " --model {params.model:q} --video {wildcards.subject}/{wildcards.video} > {log:q} 2>&1"
 
 

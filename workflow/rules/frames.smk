@@ -21,6 +21,7 @@ rule frames:
         min_frames=config["frames"]["min_frames"],
         min_photos=config["frames"]["min_photos"],
         max_side=config["frames"]["max_side"],
+        max_photo_side=config["frames"]["max_photo_side"],
         jpeg_quality=config["frames"]["jpeg_quality"],
         truncated="--allow-truncated" if config["frames"]["allow_truncated"] else "",
     message:
@@ -29,5 +30,6 @@ rule frames:
         "headfit frames --input {input:q} --out-dir {params.out_dir:q}"
         " --n-frames {params.n_frames} --min-frames {params.min_frames}"
         " --min-photos {params.min_photos}"
-        " --max-side {params.max_side} --jpeg-quality {params.jpeg_quality}"
+        " --max-side {params.max_side} --max-photo-side {params.max_photo_side}"
+        " --jpeg-quality {params.jpeg_quality}"
         " {params.truncated} --threads {threads} > {log:q} 2>&1"

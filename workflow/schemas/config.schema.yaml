@@ -36,6 +36,11 @@ properties:
         minimum: 0
         default: 0
         description: resize frames so the longest side is at most this (0 keeps the size)
+      max_photo_side:
+        type: integer
+        minimum: 0
+        default: 4096
+        description: photos with a longer side are read reduced to it, whatever max_side says (0 keeps every size)
       jpeg_quality:
         type: integer
         minimum: 1

@@ -28,6 +28,10 @@ properties:
   masks:
     type: string
     description: folder of reference head masks, one per photo (NAME_mask.png or NAME.png)
+  masks_orientation:
+    type: string
+    enum: ["", "auto", "stored", "upright"]
+    description: how the masks were drawn, on the photos as stored (the sensor's grid) or upright; auto (the default) tells it from each mask's size and refuses where the size cannot tell
 required:
   - subject
   - video
