@@ -14,6 +14,11 @@ passes (whole head, % of head width). Targets (the [real] issue): >= 90% registe
 
 The workflow runs from nothing into `<cache>/livia` (its results are reused with
 `--reuse`); the per-rule wall seconds come from Snakemake's benchmark files.
+
+`--format heic` runs the same passes converted to HEIC first (as an iPhone writes
+them: HEVC at quality 90, the photo's own EXIF, orientation included, with the
+photographer's masks as they are) and writes `real_heic.json`: a photo set's format
+must not change its figures.
 """
 
 from __future__ import annotations
@@ -32,13 +37,32 @@ LIVIA = ROOT.parent / "shared" / "data" / "livia"
 PASSES = ("pass1", "pass2")
 
 
-def workflow(work: Path, reuse: bool) -> dict:
+def to_heic(src: Path, dst: Path, quality: int = 90) -> Path:
+    """Every photo of `src` as HEIC in `dst` (same stem), its EXIF kept."""
+    import pillow_heif
+    from PIL import Image
+
+    pillow_heif.register_heif_opener()
+    dst.mkdir(parents=True, exist_ok=True)
+    for photo in sorted(src.iterdir()):
+        out = dst / f"{photo.stem}.HEIC"
+        if out.is_file() or photo.suffix.lower() not in (".jpg", ".jpeg"):
+            continue
+        with Image.open(photo) as im:
+            im.load()
+            tmp = out.with_name(f".{out.name}.tmp")
+            im.save(tmp, format="HEIF", quality=quality, exif=im.info.get("exif", b""))
+            tmp.replace(out)
+    return dst
+
+
+def workflow(work: Path, reuse: bool, photos: Path = LIVIA) -> dict:
     """Run the workflow on both passes in `work`; its wall seconds and peak memory."""
     if not reuse:
         shutil.rmtree(work, ignore_errors=True)
     (work / "config").mkdir(parents=True, exist_ok=True)
     rows = ["subject\tvideo\tpath\tmasks"]
-    rows += [f"livia\t{p}\t{LIVIA / p}\t{LIVIA / 'masks'}" for p in PASSES]
+    rows += [f"livia\t{p}\t{photos / p}\t{LIVIA / 'masks'}" for p in PASSES]
     (work / "config" / "samples.tsv").write_text("\n".join(rows) + "\n")
     (work / "config" / "config.yaml").write_text(
         "samples: config/samples.tsv\nresults: results\nframes:\n  max_side: 1920\n"
@@ -128,6 +152,12 @@ def main() -> None:
         " own-cohort example) instead of running the workflow; seconds are then the sum"
         " of the rules' own",
     )
+    p.add_argument(
+        "--format",
+        choices=("jpeg", "heic"),
+        default="jpeg",
+        help="heic: the passes converted to HEIC first (record real_heic.json)",
+    )
     args = p.parse_args()
     if not LIVIA.is_dir():
         print(f"real: skipped, {LIVIA} is not here (the benchmark needs ../shared/data/livia)")
@@ -136,6 +166,13 @@ def main() -> None:
         results = args.from_run / "results"
         # the figures are the code's that made the run: name that checkout's commit
         timing = {"from_run": str(args.from_run.resolve()), "commit": commit(args.from_run)}
+    elif args.format == "heic":
+        heic = args.cache / "livia_heic_photos"
+        for name in PASSES:
+            to_heic(LIVIA / name, heic / name)
+        work = args.cache / "livia_heic"
+        timing = workflow(work, args.reuse, heic)
+        results = work / "results"
     else:
         work = args.cache / "livia"
         timing = workflow(work, args.reuse)
@@ -178,7 +215,8 @@ def main() -> None:
         and rec["reproducibility_head_pct"] is not None
         and rec["reproducibility_head_pct"] <= 1.3
     )
-    write(args.out, "real", rec)
+    rec["format"] = args.format
+    write(args.out, "real" if args.format == "jpeg" else "real_heic", rec)
 
 
 if __name__ == "__main__":

@@ -165,6 +165,8 @@ def cmd_synth(args: argparse.Namespace) -> None:
         workers=args.workers,
         lidar=args.lidar,
         lesion_mm=args.lesion,
+        top_pass=args.top_pass,
+        top_elevation_deg=args.top_elevation,
     )
     run(cfg, args.out)
 
@@ -555,6 +557,15 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=2, help="rendering processes")
     p.add_argument("--lidar", action="store_true", help="also write truth/lidar.db3")
     p.add_argument("--lesion", type=float, default=0.0, help="radius (mm) of a crown lesion")
+    p.add_argument(
+        "--top-pass",
+        type=float,
+        default=0.0,
+        help="share of the frames spent on a pass over the top of the head (0: none)",
+    )
+    p.add_argument(
+        "--top-elevation", type=float, default=60.0, help="the top pass's elevation (degrees)"
+    )
     p.set_defaults(func=cmd_synth)
 
     p = sub.add_parser("sfm", help="structure from motion (resumable): sfm/model, summary.json")

@@ -1,7 +1,8 @@
 """Both Livia passes (../shared/data/livia: photos around a marble head, portrait and
 landscape mixed, other busts behind it) through the whole workflow, as a user runs
-them, held to [real]'s targets. About ten minutes on 2 cores, so it is marked slow
-(`make test-slow`); without ../shared/data/livia it is skipped with that reason."""
+them, held to the real-capture targets, then the same passes converted to HEIC.
+About twenty minutes on 2 cores, so it is marked slow (`make test-slow`); without
+../shared/data/livia it is skipped with that reason."""
 
 from __future__ import annotations
 
@@ -41,3 +42,18 @@ def test_both_livia_passes_go_through_every_stage_within_reals_targets(tmp_path:
         # the head is not passed on as wrong: QC's verdict is ok or check, not failed
         assert p["qc_verdict"] in ("ok", "check"), (name, p["qc_reasons"])
     assert rec["reproducibility_pct"]["head"] <= 1.3
+    # the same passes as HEIC (as an iPhone writes them): the same registered count
+    # and the same silhouette IoU within 0.005
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "bench_real.py"), "--format", "heic"]
+        + ["--out", str(tmp_path / "bench"), "--cache", str(tmp_path / "cache")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    heic = json.loads((tmp_path / "bench" / "real_heic.json").read_text())
+    for name, p in rec["passes"].items():
+        h = heic["passes"][name]
+        assert h["registered"] == p["registered"], name
+        assert abs(h["mask_iou"]["S_final"] - p["mask_iou"]["S_final"]) <= 0.005, (name, h, p)

@@ -106,6 +106,11 @@ def test_texture_matches_the_true_albedo(visits):
         assert min(rec["texture_raw"]["mae"]) > 1.5 * max(rec["texture"]["mae"])
         # seams are no more visible than ordinary edges between faces
         assert rec["seam_step"] <= rec["edge_step"] + 1.0
+        # the crown, seen edge on by this orbit, is hatched as unseen, never painted
+        # with the room's colour (at most 0.5% of it more than 60 levels off)
+        crown = rec["scalp_map_crown"]
+        assert crown["room_coloured_fraction"] <= 0.005, crown
+        assert crown["shown_fraction"] <= crown["painted_fraction_unmarked"]
 
 
 def test_textured_outputs_load_in_trimesh_and_open3d(visits):

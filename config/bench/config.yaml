@@ -26,3 +26,10 @@ synth:
   azimuth_span: 360
   out_of_span_mm: 3.0
   hair: bald
+
+# The synthetic orbits are at eye level, as the paper's captures: they never see
+# the crown from above (qc.json's crown_seen_share is about 0.03). The figure is
+# reported, not judged, here; real captures keep the default bound (0.5) and the
+# capture guide's pass over the top (docs/capturing.md).
+qc:
+  min_crown_seen: 0.0

@@ -51,3 +51,10 @@ mesh:
 
 fit:
   overlay_max_side: 480  # small strips keep the demo's report light
+
+# The synthetic orbits are at eye level, as the paper's captures: they never see
+# the crown from above (qc.json's crown_seen_share is about 0.03). The figure is
+# reported, not judged, here; real captures keep the default bound (0.5) and the
+# capture guide's pass over the top (docs/capturing.md).
+qc:
+  min_crown_seen: 0.0

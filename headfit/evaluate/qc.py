@@ -14,6 +14,10 @@ few measured here from the stage outputs:
   from S_final's centre along the ray through the vertex over the vertex's own
   distance. A head fitted at the wrong size sits inside or outside G everywhere,
   which this names directly; a partial G still measures the part it has.
+- `crown_seen_share`: the share of the crown (the top of the head within 30 degrees
+  of its vertex) that at least two registered frames see within 45 degrees of its
+  normal (`headfit.evaluate.crown`): an orbit at eye level films it edge on, and
+  the scalp map then has nothing to show there.
 - `sharpness`: the median over frames of the Laplacian's standard deviation on the
   frame shrunk to 640 px (grey levels); `badly_exposed_share`: frames whose mean
   grey level is below 30 or above 225, or with a fifth of their pixels clipped.
@@ -67,6 +71,7 @@ class QcConfig:
     max_chamfer_g_mm: float = 8.0  # check above: S_final's scalp to G
     fail_chamfer_g_mm: float = 20.0  # failed above
     min_scalp_features: int = 20  # check below
+    min_crown_seen: float = 0.5  # check below: the crown's share seen from above
     min_sharpness: float = 4.0  # check below
     max_badly_exposed_share: float = 0.25  # check above
 
@@ -90,7 +95,12 @@ class QcConfig:
         ):
             if getattr(self, a) > getattr(self, b):
                 raise ConfigError(f"qc.{a} must be at most qc.{b}")
-        for name in ("min_registered_fraction", "max_face_disagreement", "min_g_coverage"):
+        for name in (
+            "min_registered_fraction",
+            "max_face_disagreement",
+            "min_g_coverage",
+            "min_crown_seen",
+        ):
             if getattr(self, name) > 1:
                 raise ConfigError(f"qc.{name}={getattr(self, name)}: a share, at most 1")
 
@@ -281,16 +291,24 @@ def measure(video_dir: Path | str, model_spec: str = "open", cfg: QcConfig | Non
         gs = g_scale(verts[head], centre, gv, gf)
         put("g_scale", None if gs is None else round(gs, 4), "mesh/G.ply, fit/stage2.json")
         if views:
+            from headfit.evaluate.crown import crown_seen_share
+
             centres = np.array([v.centre for v in views.values()])
             put(
                 "azimuth_coverage_deg",
                 round(azimuth_coverage_deg(centres, centre, T.R[:, 1]), 1),
                 "sfm/model, fit/stage2.json",
             )
+            put(
+                "crown_seen_share",
+                round(crown_seen_share(model, verts, views.values()), 4),
+                "sfm/model, fit/stage2.json",
+            )
         else:
             put("azimuth_coverage_deg", None, "sfm/model")
+            put("crown_seen_share", None, "sfm/model")
     else:
-        for name in ("g_coverage", "g_scale", "azimuth_coverage_deg"):
+        for name in ("g_coverage", "g_scale", "azimuth_coverage_deg", "crown_seen_share"):
             put(name, None, "mesh/G.ply, fit/stage2.json, eval/metrics.json")
     if meta is not None and (d / "frames").is_dir():
         q = frame_quality(d / "frames", [f["file"] for f in meta["frames"]])
@@ -350,6 +368,13 @@ RULES: tuple[tuple[str, str, str, str | None, str], ...] = (
         "S_final's scalp far from G",
     ),
     ("scalp_features", "min", "min_scalp_features", None, "few scalp features for stage 2"),
+    (
+        "crown_seen_share",
+        "min",
+        "min_crown_seen",
+        None,
+        "the crown was not filmed from above (share of it seen within 45 degrees by two frames)",
+    ),
     ("sharpness", "min", "min_sharpness", None, "the frames are blurred"),
     (
         "badly_exposed_share",

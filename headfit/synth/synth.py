@@ -79,6 +79,11 @@ class SynthConfig:
     lidar: bool = False  # also write truth/lidar.db3, a RealSense-style recording
     lidar_frames: int = 30
     lesion_mm: float = 0.0  # radius of a painted lesion at the back of the crown (0: none)
+    # the share of the frames spent on a pass over the top of the head after the
+    # orbit (docs/capturing.md): the camera rises to `top_elevation_deg` and circles
+    # the head looking down at it (0: the eye-level orbit alone)
+    top_pass: float = 0.0
+    top_elevation_deg: float = 60.0
 
     def __post_init__(self) -> None:
         if self.n_frames < 2 or self.width < 64 or self.height < 64:
@@ -93,6 +98,12 @@ class SynthConfig:
             raise ConfigError("synth: azimuth_span_deg must be in (0, 360]")
         if not 0 <= self.lesion_mm <= 40:
             raise ConfigError(f"synth: lesion_mm must be in [0, 40], got {self.lesion_mm}")
+        if not 0 <= self.top_pass <= 0.5:
+            raise ConfigError(f"synth: top_pass must be in [0, 0.5], got {self.top_pass}")
+        if not 30 <= self.top_elevation_deg <= 80:
+            raise ConfigError(
+                f"synth: top_elevation_deg must be in [30, 80], got {self.top_elevation_deg}"
+            )
 
 
 # -- textures ---------------------------------------------------------------------------
@@ -579,9 +590,47 @@ def smooth_noise(rng: np.random.Generator, n: int, knots: int) -> np.ndarray:
 
 
 def trajectory(cfg: SynthConfig, centre: np.ndarray, K: np.ndarray) -> list[Camera]:
-    """A handheld-looking orbit around `centre` (world mm)."""
+    """A handheld-looking orbit around `centre` (world mm), then (`top_pass`) a pass
+    over the top of the head."""
+    n_top = int(round(cfg.top_pass * cfg.n_frames))
+    cams = _orbit(cfg, centre, K, cfg.n_frames - n_top)
+    if n_top:
+        cams += _top_pass(cfg, centre, K, n_top, cams[-1])
+    return cams
+
+
+def _top_pass(cfg: SynthConfig, centre: np.ndarray, K: np.ndarray, n: int, last: Camera):
+    """The camera rises from where the orbit ended to `top_elevation_deg` over the
+    first 40% of the pass, circling on, and goes once round the head in all, looking
+    down at the top of the head; hand-held jitter as in the orbit."""
+    rng = np.random.default_rng([cfg.seed, cfg.session, 7919])
+    eye0 = -last.R.T @ last.t - centre
+    az0 = np.arctan2(eye0[0], eye0[2])
+    el0 = np.arcsin(eye0[1] / np.linalg.norm(eye0))
+    t = np.linspace(0, 1, n + 1)[1:]
+    rise = np.clip(t / 0.4, 0, 1)
+    rise = rise * rise * (3 - 2 * rise)  # smoothstep
+    el = el0 + (np.radians(cfg.top_elevation_deg) - el0) * rise
+    az = az0 + 2 * np.pi * t + 0.02 * smooth_noise(rng, n, 7)
+    dist = np.linalg.norm(eye0) + 20.0 * smooth_noise(rng, n, 5)
+    # aim between the centre and the crown, wandering by about 8 mm
+    aim = (
+        centre
+        + np.array([0.0, 60.0, 0.0])
+        + 8.0 * np.c_[smooth_noise(rng, n, 9), np.zeros(n), smooth_noise(rng, n, 9)]
+    )
+    cams = []
+    for i in range(n):
+        eye = centre + dist[i] * np.array(
+            [np.sin(az[i]) * np.cos(el[i]), np.sin(el[i]), np.cos(az[i]) * np.cos(el[i])]
+        )
+        R, _ = look_at(eye, aim[i])
+        cams.append(Camera(K, R, -R @ eye, cfg.width, cfg.height))
+    return cams
+
+
+def _orbit(cfg: SynthConfig, centre: np.ndarray, K: np.ndarray, n: int) -> list[Camera]:
     rng = np.random.default_rng([cfg.seed, cfg.session, 104729])
-    n = cfg.n_frames
     t = np.linspace(0, 1, n)
     start = rng.uniform(-20, 20)
     # a partial orbit is centred on the face; a full one starts near it

@@ -87,9 +87,14 @@ def scalp_map(
     size: int,
     max_deg: float,
     view_cos: np.ndarray | None = None,
+    squarely: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """The map of a texture (S_t, S_t, 3) float in [0, 1], its coverage mask and
-    (if given) the texels' mean viewing cosine (S_t, S_t): how squarely seen."""
+    (if given) the texels' mean viewing cosine (S_t, S_t) and the texels seen
+    squarely (S_t, S_t: by two frames within 45 degrees of the normal; the rest is
+    drawn as unseen: a view from the side paints the crown with the room behind it)."""
+    from headfit.evaluate.crown import in_crown
+
     grid = map_grid(model, size, max_deg)
     m = lookup(grid, uv_corner, texture.shape[0])
     img = cv2.remap(texture.astype(np.float32), m[..., 0], m[..., 1], cv2.INTER_LINEAR)
@@ -101,6 +106,16 @@ def scalp_map(
     )
     region = grid["region"]
     frac = float(seen[region].mean()) if region.any() else 0.0
+    if squarely is None:
+        square = seen.copy()
+    else:
+        square = (
+            cv2.remap(squarely.astype(np.uint8), m[..., 0], m[..., 1], cv2.INTER_NEAREST).astype(
+                bool
+            )
+            & seen
+        )
+    crown = on_head & in_crown(model, points(grid, model.mean, model.faces))
     if view_cos is None:
         cos = seen.astype(np.float32)
     else:
@@ -112,18 +127,32 @@ def scalp_map(
         "region": region,
         "on_head": on_head,
         "view_cos": cos,
+        "seen_squarely": square,
+        "crown": crown,
         "max_deg": float(max_deg),
         "coverage_fraction": round(frac, 4),
+        "crown_seen_fraction": round(float(square[crown].mean()), 4) if crown.any() else 0.0,
     }
 
 
+def unseen_pattern(shape: tuple[int, int], period: int = 8) -> np.ndarray:
+    """(H, W, 3) float: light grey diagonal hatching, which no skin or hair looks like."""
+    yy, xx = np.mgrid[0 : shape[0], 0 : shape[1]]
+    band = ((xx + yy) // (period // 2)) % 2 == 0
+    out = np.where(band, 0.82, 0.62).astype(np.float32)
+    return np.repeat(out[..., None], 3, axis=2)
+
+
 def write(folder: Path, smap: dict[str, Any]) -> None:
-    """scalp_map.png (outside the scalp_top region dimmed), scalp_coverage.png and
-    scalp_map.npz (float image, masks, projection)."""
+    """scalp_map.png (outside the scalp_top region dimmed; the head not seen squarely
+    hatched as unseen), scalp_coverage.png and scalp_map.npz (float image, masks,
+    projection)."""
     from headfit.core.images import to_u8, write_png
 
     img = smap["image"].copy()
     img[~smap["region"]] *= 0.5
+    unseen = smap["on_head"] & ~smap.get("seen_squarely", smap["seen"])
+    img[unseen] = unseen_pattern(img.shape[:2])[unseen]
     write_png(folder / "scalp_map.png", to_u8(img))
     write_png(folder / "scalp_coverage.png", (smap["seen"] & smap["region"]).astype(np.uint8) * 255)
     np.savez_compressed(
@@ -133,6 +162,8 @@ def write(folder: Path, smap: dict[str, Any]) -> None:
         region=smap["region"],
         on_head=smap["on_head"],
         view_cos=smap["view_cos"].astype(np.float16),
+        seen_squarely=smap.get("seen_squarely", smap["seen"]),
+        crown=smap.get("crown", np.zeros_like(smap["seen"])),
         max_deg=np.float32(smap["max_deg"]),
     )
 

@@ -66,6 +66,7 @@ from headfit.core.errors import ConfigError, InputError
 from headfit.core.images import to_u8, write_png
 from headfit.core.log import get_logger
 from headfit.core.meshio import read_mesh, write_ply
+from headfit.evaluate.crown import MIN_VIEWS, SEEN_WITHIN_DEG
 from headfit.models.model import MorphableModel, load_model
 from headfit.models.uv import TexelGrid, pad_index, surface_points, texel_grid, uv_layout
 
@@ -616,15 +617,17 @@ def _observe_sub(ids: list[int]) -> list[tuple]:
     return out
 
 
-def _accumulate(ids: list[int]) -> tuple[np.ndarray, np.ndarray]:
-    """Weighted colour sums (3, N) and weights (N,) over frames `ids`, and the
-    number of views of each point (N,)."""
+def _accumulate(ids: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Weighted colour sums (3, N) and weights (N,) over frames `ids`, the number of
+    views of each point (N,) and of views within SEEN_WITHIN_DEG of its normal (N,)."""
     job = _BLEND_JOB
     assert job is not None
     n = len(job.surf.points)
     acc = np.zeros((4, n))  # colour, then cos (the weighted mean viewing cosine)
     W = np.zeros(n)
     views = np.zeros(n, np.int32)
+    square = np.zeros(n, np.int32)  # views within SEEN_WITHIN_DEG of the normal
+    min_cos = np.cos(np.radians(SEEN_WITHIN_DEG))
     for i, _, vis, px, cos, dist, ew, img in _frames_seen(job, ids, reduced=False):
         rgb = sample(img, px) / job.gains[i]
         w = view_weight(cos, dist, job.d_ref, ew) * job.sharp_w[i]
@@ -635,7 +638,8 @@ def _accumulate(ids: list[int]) -> tuple[np.ndarray, np.ndarray]:
             acc[c, vis] += w * rgb[:, c]
         acc[3, vis] += w * cos
         views[vis] += 1
-    return acc, W, views
+        square[vis[(cos >= min_cos) & (w > 0)]] += 1
+    return acc, W, views, square
 
 
 def write_obj(
@@ -771,6 +775,7 @@ def run(
     acc = sum(p[0] for p in parts).T
     W = sum(p[1] for p in parts)
     views = sum(p[2] for p in parts)
+    square = sum(p[3] for p in parts)
     seen = W > 0
     raw = np.zeros((len(W), 3))
     raw[seen] = acc[seen, :3] / W[seen, None]
@@ -785,6 +790,11 @@ def run(
     cov = np.zeros(S * S, bool)
     cov[tex_idx[seen]] = True
     cov = cov.reshape(S, S)
+    # seen squarely: by MIN_VIEWS frames within SEEN_WITHIN_DEG of the normal (the
+    # crown's QC figure's rule); the scalp map marks the rest as unseen
+    sq_cov = np.zeros(S * S, bool)
+    sq_cov[tex_idx[seen & (square >= MIN_VIEWS)]] = True
+    sq_cov = sq_cov.reshape(S, S)
 
     fill = pad_index(cov)
 
@@ -803,7 +813,14 @@ def run(
         in_region = mask[faces[tex_faces]].all(axis=1)
         regions[name] = round(float(seen[in_region].mean()), 4) if in_region.any() else None
     smap = scalpmap.scalp_map(
-        model, uv_corner, albedo_img, cov, cfg.scalp_map_size, cfg.scalp_map_max_deg, cos_img
+        model,
+        uv_corner,
+        albedo_img,
+        cov,
+        cfg.scalp_map_size,
+        cfg.scalp_map_max_deg,
+        cos_img,
+        squarely=sq_cov,
     )
     vcol = vertex_colours(grid, uv_corner, faces, albedo_img, len(verts))
     summary = {
@@ -817,6 +834,7 @@ def run(
         "coverage": round(float(seen.mean()), 4),
         "coverage_by_region": regions,
         "scalp_map_coverage": smap["coverage_fraction"],
+        "crown_seen_fraction": smap["crown_seen_fraction"],
         "views_per_texel_median": float(np.median(views[seen])) if seen.any() else 0.0,
         "on_g_fraction": round(on_g, 4),
         "on_g_offset_mm_median": round(float(np.median(surf.slack[surf.slack > 0])), 3)

@@ -161,6 +161,51 @@ def _mae_at(est: np.ndarray, truth: np.ndarray, flat: np.ndarray, S: int, sigma:
     return np.abs(out[0] - out[1]).mean(0)
 
 
+ROOM_LEVELS = 60.0  # a colour this far from the truth (8-bit levels) is another surface's
+
+
+def crown_colour_errors(
+    texture_dir: Path,
+    verts: np.ndarray,
+    faces: np.ndarray,
+    sim: Similarity,
+    truth: Path | str,
+    gain: np.ndarray,
+    model: MorphableModel | None = None,
+) -> dict[str, Any]:
+    """The scalp map's crown against the true albedo: how much of it is shown as
+    seen, and the share of the crown whose shown colour is more than ROOM_LEVELS
+    from the truth in some channel (after the texture's gain): painted by another
+    surface, the room behind the head. Unseen pixels are hatched, not coloured."""
+    from headfit.texture import scalpmap
+
+    d = np.load(texture_dir / "scalp_map.npz")
+    crown = d["crown"].astype(bool)
+    if not crown.any():
+        return {"crown_pixels": 0}
+    shown = crown & d["seen_squarely"].astype(bool)
+    # what a map that paints every texel any frame saw would show there
+    painted = crown & d["seen"].astype(bool)
+    summary = atomic.read_json(texture_dir / "summary.json")
+    model = model or load_model(summary["config"]["model"])
+    grid = scalpmap.map_grid(model, crown.shape[0], float(d["max_deg"]))
+    pts = scalpmap.points(grid, verts, faces)[painted]
+    est = d["image"][painted].astype(np.float64) * 255.0 * gain
+    err_all = np.abs(est - true_albedo(truth, sim.apply(pts)) * 255.0).max(axis=1)
+    err = err_all[shown[painted]]
+    n = float(crown.sum())
+    return {
+        "crown_pixels": int(crown.sum()),
+        "shown_fraction": round(float(shown.sum() / n), 4),
+        "room_coloured_fraction": round(float((err > ROOM_LEVELS).sum()) / n, 5),
+        "max_channel_error_p99": round(float(np.percentile(err, 99)), 2) if len(err) else None,
+        # the same with every texel any frame saw painted (no unseen marking)
+        "painted_fraction_unmarked": round(float(painted.sum() / n), 4),
+        "room_coloured_fraction_unmarked": round(float((err_all > ROOM_LEVELS).sum()) / n, 5),
+        "room_levels": ROOM_LEVELS,
+    }
+
+
 def evaluate(
     texture_dir: Path | str,
     mesh: Path | str,
@@ -219,6 +264,9 @@ def evaluate(
             if sel.any():
                 rec["mae_by_region"][region] = np.round(err[sel].mean(0), 3).tolist()
         out[name] = rec
+    if (texture_dir / "scalp_map.npz").is_file():
+        gain = np.asarray(out["texture"]["gain"])
+        out["scalp_map_crown"] = crown_colour_errors(texture_dir, verts, faces, sim, truth, gain)
     tex = cv2.imread(str(texture_dir / "texture.png"), cv2.IMREAD_COLOR)
     seam, interior = seam_steps(uv_corner, faces, tex.astype(np.float32))
     out["seam_step"] = round(seam, 3)

@@ -25,6 +25,7 @@ rule synth:
         span=config["synth"]["azimuth_span"],
         out_of_span=config["synth"]["out_of_span_mm"],
         hair=config["synth"]["hair"],
+        top_pass=config["synth"]["top_pass"],
         lidar=synth_lidar_flag,
     message:
         "synth: {wildcards.subject}/{wildcards.video}"
@@ -33,6 +34,6 @@ rule synth:
         " --out {params.out_dir:q} --frames {params.n_frames} --width {params.width}"
         " --height {params.height} --fps {params.fps} --azimuth-span {params.span}"
         " --out-of-span {params.out_of_span} --hair {params.hair} --scalp {params.spec[scalp]}"
-        " {params.lidar}"
+        " --top-pass {params.top_pass} {params.lidar}"
         " --workers {threads}"
         " > {log:q} 2>&1"

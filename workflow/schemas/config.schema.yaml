@@ -177,6 +177,12 @@ properties:
           the scalp's texture where a row's synth spec does not name one (scalp=...):
           textured (the face's fine skin texture all over) or bald_skin (low contrast
           and a sheen above the ears, as real bald skin; docs/benchmarks.md)
+      top_pass:
+        type: number
+        minimum: 0
+        maximum: 0.5
+        default: 0.0
+        description: share of the frames spent on a pass over the top of the head after the eye-level orbit (0 films no crown from above; docs/capturing.md)
   sfm:
     type: object
     default: {}
@@ -970,6 +976,12 @@ properties:
         minimum: 0
         default: 20
         description: "check below"
+      min_crown_seen:
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.5
+        description: check below this share of the crown (the top of the head within 30 degrees of its vertex) seen within 45 degrees of its normal by two registered frames (docs/capturing.md)
       min_sharpness:
         type: number
         minimum: 0
