@@ -4,7 +4,9 @@ Every figure on that page comes from a record written by one of the
 `benchmarks/bench_*.py` scripts (`make bench` runs them, then this): the page says
 which script measured it, when, at which commit and on how many CPUs, so a figure
 of superseded code shows as such instead of standing in prose. A stage without a
-record is listed as not measured.
+record keeps its section from the page as it stands (which names the commit that
+measured it), so a machine that ran some benchmarks only rewrites theirs;
+`--drop-missing` lists such stages as not measured instead.
 """
 
 from __future__ import annotations
@@ -28,10 +30,12 @@ ORDER = (
     "fit",
     "ablation",
     "texture",
+    "crown",
     "pipeline",
     "pipeline_500",
     "bald",
     "real",
+    "real_heic",
     "compare",
 )
 WHAT = {
@@ -47,9 +51,14 @@ WHAT = {
     "pipeline_500": "the same workflow on the same head at 500 frames (cost against length)",
     "bald": "the whole workflow on low-texture bald-skin subjects (G's top, the scalp's error)",
     "real": "both Livia photo passes through the workflow (real-capture defaults)",
+    "real_heic": "both Livia photo passes converted to HEIC, through the same workflow",
+    "crown": "an eye-level orbit against the same orbit and a pass over the top of the head",
     "compare": "today's code against a baseline commit's, on the same inputs",
 }
-SCRIPT = {"pipeline_500": "pipeline"}  # records written by another stage's script
+SCRIPT = {
+    "pipeline_500": "pipeline",
+    "real_heic": "real",
+}  # records written by another stage's script
 SKIP = {"stage", "machine", "commit", "date", "meets_target", "table"}
 
 
@@ -134,7 +143,37 @@ def section(stage: str, record: dict[str, Any] | None) -> list[str]:
     return [*lines, ""]
 
 
-def render(bench: Path, cohort_tables: Path | None = None) -> str:
+COHORT = "(cohort tables)"
+COHORT_HEADING = "## The benchmark cohort"
+
+
+def existing_sections(page: Path) -> dict[str, list[str]]:
+    """The stage sections of a benchmarks page as it stands: stage -> its lines."""
+    if not page.is_file():
+        return {}
+    out: dict[str, list[str]] = {}
+    current = None
+    for line in page.read_text().splitlines():
+        if line.startswith("## "):
+            name = line[3:].split(":", 1)[0].strip()
+            if line.startswith(COHORT_HEADING):
+                current = COHORT
+            else:
+                current = name if ":" in line else None
+            if current:
+                out[current] = []
+        if current:
+            out[current].append(line)
+    for lines in out.values():
+        while lines and not lines[-1].strip():
+            lines.pop()
+        lines.append("")
+    return out
+
+
+def render(
+    bench: Path, cohort_tables: Path | None = None, keep: dict[str, list[str]] | None = None
+) -> str:
     records = {}
     for path in sorted(bench.glob("*.json")):
         try:
@@ -142,7 +181,8 @@ def render(bench: Path, cohort_tables: Path | None = None) -> str:
         except json.JSONDecodeError as exc:
             raise SystemExit(f"{path}: not a benchmark record ({exc})") from exc
         records[rec.get("stage", path.stem)] = rec
-    stages = [*ORDER, *sorted(set(records) - set(ORDER))]
+    keep = keep or {}
+    stages = [*ORDER, *sorted((set(records) | set(keep)) - set(ORDER) - {COHORT})]
     out = [
         "# Benchmarks",
         "",
@@ -157,13 +197,16 @@ def render(bench: Path, cohort_tables: Path | None = None) -> str:
         "",
     ]
     for stage in stages:
-        out += section(stage, records.get(stage))
+        if stage not in records and stage in keep:
+            out += keep[stage]
+        else:
+            out += section(stage, records.get(stage))
     if cohort_tables is not None and cohort_tables.is_file():
         shown = (
             cohort_tables.relative_to(ROOT) if cohort_tables.is_relative_to(ROOT) else cohort_tables
         )
         out += [
-            "## The benchmark cohort (`make bench-cohort`)",
+            f"{COHORT_HEADING} (`make bench-cohort`)",
             "",
             f"From `{shown}`:",
             "",
@@ -171,6 +214,8 @@ def render(bench: Path, cohort_tables: Path | None = None) -> str:
             re.sub(r"^(#+) ", r"##\1 ", cohort_tables.read_text().rstrip(), flags=re.M),
             "",
         ]
+    elif COHORT in keep:
+        out += keep[COHORT]
     return "\n".join(out).rstrip() + "\n"
 
 
@@ -183,8 +228,14 @@ def main() -> None:
         default=ROOT / "results" / "bench_cohort" / "tables" / "tables.md",
     )
     p.add_argument("--out", type=Path, default=ROOT / "docs" / "benchmarks.md")
+    p.add_argument(
+        "--drop-missing",
+        action="store_true",
+        help="list stages without a record as not measured (default: keep their section)",
+    )
     args = p.parse_args()
-    text = render(args.bench, args.cohort_tables)
+    keep = {} if args.drop_missing else existing_sections(args.out)
+    text = render(args.bench, args.cohort_tables, keep)
     tmp = args.out.with_name(f".{args.out.name}.tmp")
     tmp.write_text(text)
     tmp.replace(args.out)
