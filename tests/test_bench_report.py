@@ -99,3 +99,30 @@ def test_a_corrupt_record_is_named_and_the_page_is_left_alone(tmp_path: Path):
     assert proc.returncode != 0
     assert f"{bench / 'frames.json'}: not a benchmark record" in proc.stderr
     assert out.read_text() == "the page before\n"
+
+
+def test_a_stage_without_a_record_here_keeps_its_section(tmp_path: Path):
+    bench = tmp_path / "bench"
+    bench.mkdir()
+    out = tmp_path / "benchmarks.md"
+    old_recon = (
+        "## recon: x\n\n`benchmarks/bench_recon.py`, at commit 1111111: **meets its target**.\n"
+    )
+    old_cohort = "## The benchmark cohort (`make bench-cohort`)\n\n### Verdicts\n\n| a/b | ok |\n"
+    out.write_text("# Benchmarks\n\n" + old_recon + "\n" + old_cohort)
+    (bench / "frames.json").write_text(json.dumps({"stage": "frames", "seconds": 9.5}))
+
+    def report(*extra: str) -> str:
+        cmd = [sys.executable, str(ROOT / "benchmarks" / "report.py"), "--bench", str(bench)]
+        cmd += ["--cohort-tables", str(tmp_path / "none.md"), "--out", str(out), *extra]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+        return out.read_text()
+
+    page = report()
+    assert "| `seconds` | 9.5 |" in page  # the record here is written
+    assert "at commit 1111111: **meets its target**" in page  # the one measured elsewhere kept
+    assert "| a/b | ok |" in page and page.index("## recon") < page.index("## The benchmark")
+    assert "Not measured: no `results/bench/synth.json`" in page  # never measured: said so
+    page = report("--drop-missing")
+    assert "1111111" not in page and "Not measured: no `results/bench/recon.json`" in page
