@@ -114,9 +114,9 @@ def write_heic(path: Path, rgb_upright: np.ndarray, orientation: int = 1, **exif
 
 
 def write_vfr_mkv(path: Path, n_start: int = 40, seconds: float = 4.0) -> Path:
-    """A variable-frame-rate Matroska video: 30 fps for its first `n_start` frames, then
-    every other frame dropped (15 fps), timestamps kept: 80 frames in 4 s, which
-    duration x nominal fps counts as 119."""
+    """A variable-frame-rate video (Matroska, mp4 or mov by `path`'s suffix): 30 fps
+    for its first `n_start` frames, then every other frame dropped (15 fps),
+    timestamps kept: 80 frames in 4 s, which duration x nominal fps counts as 119."""
     subprocess.run(
         [
             ffmpeg_exe(),

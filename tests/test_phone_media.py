@@ -97,6 +97,11 @@ def test_16_bit_greyscale_is_scaled_not_clipped(tmp_path: Path, suffix: str):
     bgr = photos.read_photo(path).bgr
     assert bgr.dtype == np.uint8 and (bgr[..., 0] == bgr[..., 2]).all()
     assert np.abs(bgr[0, :, 0].astype(int) - np.arange(256)).max() <= 1
+    rgb16 = np.zeros((4, 4, 3), np.uint16)
+    rgb16[...] = (64000, 30000, 2570)  # BGR as OpenCV writes it
+    cv2.imwrite(str(tmp_path / f"rgb16{suffix}"), rgb16)
+    got = photos.read_photo(tmp_path / f"rgb16{suffix}").bgr[0, 0].astype(int)
+    assert np.abs(got - [249, 117, 10]).max() <= 1  # 16-bit colour: the high byte
     grey8 = tmp_path / "g8.png"
     Image.fromarray(np.full((4, 4), 77, np.uint8)).save(grey8)
     assert (photos.read_photo(grey8).bgr == 77).all()
@@ -129,9 +134,11 @@ def test_unreadable_photos_follow_one_rule_in_samples_init_and_frames(tmp_path: 
     assert "only 13 readable photos, fewer than frames.min_photos=14" in r.stderr
 
 
-def test_a_variable_frame_rate_video_is_counted_from_its_stream(tmp_path: Path):
-    video = write_vfr_mkv(tmp_path / "vfr.mkv")
-    assert cv2.VideoCapture(str(video)).get(cv2.CAP_PROP_FRAME_COUNT) > 110  # duration x fps
+@pytest.mark.parametrize("suffix", [".mkv", ".mp4", ".mov"])
+def test_a_variable_frame_rate_video_is_counted_from_its_stream(tmp_path: Path, suffix: str):
+    video = write_vfr_mkv(tmp_path / f"vfr{suffix}")
+    if suffix == ".mkv":  # no frame index: OpenCV counts duration x fps
+        assert cv2.VideoCapture(str(video)).get(cv2.CAP_PROP_FRAME_COUNT) > 110
     meta = json.loads(
         frames.run(video, tmp_path / "o", frames.FramesConfig(n_frames=80)).read_text()
     )
