@@ -148,6 +148,15 @@ def test_a_variable_frame_rate_video_is_counted_from_its_stream(tmp_path: Path, 
     # 30 fps for the first 40 frames, then 15 fps: the presentation times say so
     assert np.allclose(dt[:39], 1 / 30, atol=2e-3) and np.allclose(dt[40:], 2 / 30, atol=2e-3)
     assert t[0] == 0.0
+    # 20 frames of it are taken uniformly in time, one per 0.2 s, not in frame
+    # count: 7 from the first 1.33 s at 30 fps (by index: 10 of its 40 frames)
+    meta = json.loads(
+        frames.run(video, tmp_path / "o20", frames.FramesConfig(n_frames=20)).read_text()
+    )
+    t = np.array([f["timestamp_s"] for f in meta["frames"]])
+    assert meta["n_frames"] == 20 and (t < 40 / 30).sum() == 7
+    assert np.abs(np.diff(t) - 0.2).max() <= 1 / 30 + 1e-3  # 4 s / 20, within a frame
+    assert len({f["source_index"] for f in meta["frames"]}) == 20
 
 
 def test_an_hlg_video_is_detected_and_tone_mapped(tmp_path: Path):
@@ -252,3 +261,12 @@ def test_frames_schema_defaults_equal_the_dataclass_and_the_cli():
         assert getattr(args, key) == value, key
     with pytest.raises(ConfigError, match="max_photo_side"):
         frames.FramesConfig(max_photo_side=-1)
+
+
+def test_constant_rate_sampling_is_the_index_sampling():
+    for total, n in ((1800, 250), (250, 250), (97, 40), (300, 7)):
+        pts = np.arange(total) / 30.0
+        assert np.array_equal(
+            frames.sample_indices(pts, total, n), frames.uniform_indices(total, n)
+        )
+    assert np.array_equal(frames.sample_indices(None, 50, 10), frames.uniform_indices(50, 10))

@@ -91,6 +91,23 @@ def uniform_indices(total: int, n: int) -> np.ndarray:
     return np.floor((np.arange(n) + 0.5) * total / n).astype(np.int64)
 
 
+def sample_indices(pts_s: np.ndarray | None, total: int, n: int) -> np.ndarray:
+    """The frames to take: uniform in time. At a constant frame rate that is
+    `uniform_indices` (the same frames exactly); at a variable one (a phone lowers
+    its rate in dim light) each of n centred time bins takes the last frame shown by
+    its centre, so a stretch recorded at twice the rate does not get twice the
+    frames. Without presentation times for every frame: `uniform_indices`."""
+    if pts_s is None or len(pts_s) != total or n >= total or total < 3:
+        return uniform_indices(total, n)
+    steps = np.diff(pts_s)
+    step = float(np.median(steps))
+    if step <= 0 or np.abs(steps - step).max() <= 0.01 * step:  # constant rate
+        return uniform_indices(total, n)
+    t = (np.arange(n) + 0.5) * (float(pts_s[-1]) + step) / n
+    idx = np.searchsorted(pts_s, t + 1e-6 * step, side="right") - 1
+    return np.unique(np.clip(idx, 0, total - 1)).astype(np.int64)
+
+
 def _natural_key(path: Path) -> list[Any]:
     return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", path.name)]
 
@@ -321,7 +338,7 @@ def _sample_video(path: Path, cfg: FramesConfig, out_dir: Path) -> dict[str, Any
                 path,
                 f"only {total} decodable frames, fewer than frames.min_frames={cfg.min_frames}",
             )
-        chosen = uniform_indices(total, cfg.n_frames)
+        chosen = sample_indices(info.pts_s, total, cfg.n_frames)
         decode = _decode_chosen_hdr if info.transfer else _decode_chosen
         records, decoded, source_size = decode(path, chosen, cfg, out_dir, info, rotation)
         if len(records) == len(chosen):
