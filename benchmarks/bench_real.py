@@ -167,7 +167,7 @@ def main() -> None:
         # the figures are the code's that made the run: name that checkout's commit
         timing = {"from_run": str(args.from_run.resolve()), "commit": commit(args.from_run)}
     elif args.format == "heic":
-        heic = args.cache / "livia_heic_photos"
+        heic = (args.cache / "livia_heic_photos").resolve()  # the sheet is read from work/
         for name in PASSES:
             to_heic(LIVIA / name, heic / name)
         work = args.cache / "livia_heic"
