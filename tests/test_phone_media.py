@@ -87,6 +87,16 @@ def test_a_huge_photo_is_read_reduced_and_a_bound_names_the_file(tmp_path, monke
         photos.read_photo(path)
 
 
+def test_an_avif_photo_is_read_upright(tmp_path: Path):
+    im = Image.fromarray(_upright(3)).transpose(Image.Transpose.ROTATE_90)
+    exif = Image.Exif()
+    exif[0x0112] = 6
+    im.save(tmp_path / "p.avif", exif=exif.tobytes(), quality=95)
+    photo = photos.read_photo(tmp_path / "p.avif")
+    assert photo.bgr.shape == (320, 240, 3) and photo.orientation == 6
+    assert decode_index(photo.bgr) == 3 and photo.bgr[:16, :16].mean() > 200
+
+
 @pytest.mark.parametrize("suffix", [".png", ".tif"])
 def test_16_bit_greyscale_is_scaled_not_clipped(tmp_path: Path, suffix: str):
     ramp = np.linspace(0, 65535, 256).astype(np.uint16)[None, :].repeat(8, axis=0)

@@ -1,7 +1,7 @@
 """Photos as phones and cameras write them: one reader for every stage that opens one.
 
-- Formats: JPEG, PNG, TIFF, BMP, and HEIC/HEIF (iPhones' default since 2017) through
-  pillow-heif, which registers itself with Pillow here.
+- Formats: JPEG, PNG, TIFF, BMP, AVIF (Pillow's own reader), and HEIC/HEIF (iPhones'
+  default since 2017) through pillow-heif, which registers itself with Pillow here.
 - Orientation: the EXIF orientation tag, applied (the upright photo). The HEIF
   decoder applies the file's rotation itself and resets the tag to 1; the tag the
   camera wrote is kept in `original_orientation`, so `orientation` always says how the
@@ -36,7 +36,7 @@ from headfit.core.errors import InputError
 
 pillow_heif.register_heif_opener()
 
-PHOTO_SUFFIXES = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".heic", ".heif"}
+PHOTO_SUFFIXES = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".heic", ".heif", ".avif"}
 EXIF_ORIENTATION = 0x0112
 MAX_PHOTO_PIXELS = 1_000_000_000
 # Pillow's decoders raise these for a broken or truncated file
