@@ -15,10 +15,13 @@ passes (whole head, % of head width). Targets (the [real] issue): >= 90% registe
 The workflow runs from nothing into `<cache>/livia` (its results are reused with
 `--reuse`); the per-rule wall seconds come from Snakemake's benchmark files.
 
-`--format heic` runs the same passes converted to HEIC first (as an iPhone writes
-them: HEVC at quality 90, the photo's own EXIF, orientation included, with the
-photographer's masks as they are) and writes `real_heic.json`: a photo set's format
-must not change its figures.
+`--format heic` runs the same passes converted to HEIC first (HEVC at `--quality`,
+90 by default as a phone writes them, -1 lossless; the photo's own EXIF,
+orientation included; the photographer's masks as they are) and writes
+`real_heic.json` (`real_heic_lossless.json` for -1): a photo set's format must not
+change its figures. `--format jpeg` re-encodes the JPEGs at `--quality` instead
+(`real_jpeg_q{Q}.json`): the pipeline's own answer to a re-encoding's pixel noise,
+the control for the lossy HEIC.
 """
 
 from __future__ import annotations
@@ -37,21 +40,30 @@ LIVIA = ROOT.parent / "shared" / "data" / "livia"
 PASSES = ("pass1", "pass2")
 
 
-def to_heic(src: Path, dst: Path, quality: int = 90) -> Path:
-    """Every photo of `src` as HEIC in `dst` (same stem), its EXIF kept."""
+def convert(src: Path, dst: Path, codec: str, quality: int) -> Path:
+    """Every photo of `src` as HEIC or JPEG in `dst` (same stem), its EXIF kept;
+    HEIC quality -1 is lossless (4:4:4, RGB kept as it is)."""
     import pillow_heif
     from PIL import Image
 
     pillow_heif.register_heif_opener()
     dst.mkdir(parents=True, exist_ok=True)
     for photo in sorted(src.iterdir()):
-        out = dst / f"{photo.stem}.HEIC"
+        out = dst / (f"{photo.stem}.HEIC" if codec == "heic" else f"{photo.stem}.JPG")
         if out.is_file() or photo.suffix.lower() not in (".jpg", ".jpeg"):
             continue
         with Image.open(photo) as im:
             im.load()
+            exif = im.info.get("exif", b"")
             tmp = out.with_name(f".{out.name}.tmp")
-            im.save(tmp, format="HEIF", quality=quality, exif=im.info.get("exif", b""))
+            if codec == "jpeg":
+                im.save(tmp, format="JPEG", quality=quality, exif=exif)
+            elif quality < 0:
+                im.save(
+                    tmp, format="HEIF", quality=-1, chroma=444, matrix_coefficients=0, exif=exif
+                )
+            else:
+                im.save(tmp, format="HEIF", quality=quality, exif=exif)
             tmp.replace(out)
     return dst
 
@@ -154,10 +166,11 @@ def main() -> None:
     )
     p.add_argument(
         "--format",
-        choices=("jpeg", "heic"),
-        default="jpeg",
-        help="heic: the passes converted to HEIC first (record real_heic.json)",
+        choices=("as-shot", "heic", "jpeg"),
+        default="as-shot",
+        help="heic / jpeg: the passes converted first, at --quality (record real_heic.json)",
     )
+    p.add_argument("--quality", type=int, default=90, help="of the conversion (heic: -1 lossless)")
     args = p.parse_args()
     if not LIVIA.is_dir():
         print(f"real: skipped, {LIVIA} is not here (the benchmark needs ../shared/data/livia)")
@@ -166,12 +179,14 @@ def main() -> None:
         results = args.from_run / "results"
         # the figures are the code's that made the run: name that checkout's commit
         timing = {"from_run": str(args.from_run.resolve()), "commit": commit(args.from_run)}
-    elif args.format == "heic":
-        heic = (args.cache / "livia_heic_photos").resolve()  # the sheet is read from work/
+    elif args.format != "as-shot":
+        q = "lossless" if args.quality < 0 else f"q{args.quality}"
+        tag = f"livia_{args.format}_{q}"
+        photos = (args.cache / f"{tag}_photos").resolve()  # the sheet is read from work/
         for name in PASSES:
-            to_heic(LIVIA / name, heic / name)
-        work = args.cache / "livia_heic"
-        timing = workflow(work, args.reuse, heic)
+            convert(LIVIA / name, photos / name, args.format, args.quality)
+        work = args.cache / tag
+        timing = workflow(work, args.reuse, photos)
         results = work / "results"
     else:
         work = args.cache / "livia"
@@ -216,7 +231,14 @@ def main() -> None:
         and rec["reproducibility_head_pct"] <= 1.3
     )
     rec["format"] = args.format
-    write(args.out, "real" if args.format == "jpeg" else "real_heic", rec)
+    stage = "real"
+    if args.format == "heic":
+        stage = "real_heic_lossless" if args.quality < 0 else "real_heic"
+        rec["quality"] = args.quality
+    elif args.format == "jpeg":
+        stage = f"real_jpeg_q{args.quality}"
+        rec["quality"] = args.quality
+    write(args.out, stage, rec)
 
 
 if __name__ == "__main__":

@@ -36,6 +36,8 @@ ORDER = (
     "bald",
     "real",
     "real_heic",
+    "real_heic_lossless",
+    "real_jpeg_q95",
     "compare",
 )
 WHAT = {
@@ -51,7 +53,9 @@ WHAT = {
     "pipeline_500": "the same workflow on the same head at 500 frames (cost against length)",
     "bald": "the whole workflow on low-texture bald-skin subjects (G's top, the scalp's error)",
     "real": "both Livia photo passes through the workflow (real-capture defaults)",
-    "real_heic": "both Livia photo passes converted to HEIC, through the same workflow",
+    "real_heic": "both Livia photo passes converted to HEIC (quality 90), the same workflow",
+    "real_heic_lossless": "both Livia photo passes stored as lossless HEIC (the same pixels)",
+    "real_jpeg_q95": "both Livia photo passes re-encoded as JPEG (quality 95): a noise control",
     "crown": "an eye-level orbit against the same orbit and a pass over the top of the head",
     "compare": "today's code against a baseline commit's, on the same inputs",
 }
