@@ -25,7 +25,7 @@ $(STAMP): requirements.txt constraints.txt pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -r requirements.txt -c constraints.txt
-	$(BIN)/python -m pip install --quiet --no-deps -e .
+	$(BIN)/python -m pip install --quiet -e . -c constraints.txt
 	$(BIN)/python -c "import open3d, pycolmap, pymeshlab, dlib, cv2, pyrealsense2" \
 	  || { echo "headfit: the installed packages do not import (see above)"; exit 1; }
 	@touch $@
