@@ -99,7 +99,7 @@ def figures(work: Path, video: Path, fit_name: str = "fit") -> dict[str, float]:
     from headfit.core.cameras import load_model
     from headfit.core.meshio import read_mesh
     from headfit.evaluate.metrics import evaluate
-    from headfit.fit.stages import sim_from_record
+    from headfit.fit.records import sim_from_record
     from headfit.models.measures import head_measures
     from headfit.models.model import load_model as load_head_model
     from headfit.recon.truth import (

@@ -275,13 +275,13 @@ def cmd_import(args: argparse.Namespace) -> None:
 
 
 def _fit_config(args: argparse.Namespace):
-    from headfit.fit.stages import FitConfig
+    from headfit.fit.config import FitConfig
 
     return _options(FitConfig, args)
 
 
 def cmd_stage1(args: argparse.Namespace) -> None:
-    from headfit.fit.stages import stage1
+    from headfit.fit.stage1 import stage1
 
     _set_threads(args.threads)
     stage1(
@@ -296,13 +296,13 @@ def cmd_stage1(args: argparse.Namespace) -> None:
 
 
 def cmd_allpose(args: argparse.Namespace) -> None:
-    from headfit.fit.stages import allpose
+    from headfit.fit.sampling import allpose
 
     allpose(args.stage1, args.sfm, args.out, _fit_config(args), frames_meta=args.frames_meta)
 
 
 def cmd_stage2(args: argparse.Namespace) -> None:
-    from headfit.fit.stages import reuse, stage2
+    from headfit.fit.stage2 import reuse, stage2
 
     _set_threads(args.threads)
     if args.reference:
@@ -639,7 +639,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         q.add_argument("--sfm", type=Path, required=True, help="the sfm/ folder")
         q.add_argument("--video", default="", help="name used in messages (subject/video)")
         q.add_argument("--threads", type=int, default=1)
-        options(q, "headfit.fit.stages:FitConfig")
+        options(q, "headfit.fit.config:FitConfig")
         return q
 
     p = fit_parser("stage1", "fit on the frontal landmarks: fit/stage1.json, S_front.ply")

@@ -16,8 +16,13 @@ from headfit.core.errors import HeadfitError
 from headfit.core.geometry import Similarity, rotation_angle_deg
 from headfit.core.render import look_at
 from headfit.fit import scalp
-from headfit.fit import stages as fit
+from headfit.fit.config import FitConfig
+from headfit.fit.observations import observations_of
+from headfit.fit.records import sim_from_record
+from headfit.fit.sampling import allpose, camera_angles, sample_frames, sample_mode, spread_frames
 from headfit.fit.solve import Observations, keypoints, reprojection_px, solve_pose, solve_shape
+from headfit.fit.stage1 import align_and_fit, stage1
+from headfit.fit.stage2 import reuse
 from headfit.fit.surface import SurfaceTerm
 from headfit.models.model import load_model
 
@@ -56,7 +61,7 @@ def _observe(model, views, T, vertices, vids, rng=None, noise_px=0.0) -> Observa
             xy = xy + rng.normal(scale=noise_px / v.focal, size=xy.shape)
         vv = np.repeat(vids[:, None], 3, axis=1)
         bary = np.tile([1.0, 0.0, 0.0], (len(vids), 1))
-        parts.append(fit._obs(v, i, vv, bary, xy, 1.0, 0))
+        parts.append(observations_of(v, i, vv, bary, xy, 1.0, 0))
     return Observations.concat(parts)
 
 
@@ -301,36 +306,36 @@ def test_scalp_features_along_the_model_outline_normals():
 def test_sampling_picks_one_frame_per_step_within_the_elevation_limit():
     angles = {f"{i:04d}.jpg": (az, 10.0) for i, az in enumerate(np.arange(-180, 180, 5.0))}
     angles["high.jpg"] = (0.0, 60.0)
-    s = fit.sample_frames(angles, 15.0, 30.0)
+    s = sample_frames(angles, 15.0, 30.0)
     assert len(s) == 24
     assert all(abs(x["azimuth_deg"] - x["target_deg"] + 180) % 360 - 180 <= 7.5 for x in s)
     assert "high.jpg" not in {x["file"] for x in s}
-    assert fit.sample_frames({"a.jpg": (0.0, 45.0)}, 15.0, 30.0) == []
+    assert sample_frames({"a.jpg": (0.0, 45.0)}, 15.0, 30.0) == []
 
 
 def test_a_photo_set_fits_every_photo_and_a_video_one_frame_per_step():
-    assert fit.sample_mode(fit.FitConfig(), "images") == "all"
-    assert fit.sample_mode(fit.FitConfig(), "video") == "bins"
-    assert fit.sample_mode(fit.FitConfig(), None) == "bins"
-    assert fit.sample_mode(fit.FitConfig(allpose_sample="all"), "video") == "all"
-    assert fit.sample_mode(fit.FitConfig(allpose_sample="bins"), "images") == "bins"
+    assert sample_mode(FitConfig(), "images") == "all"
+    assert sample_mode(FitConfig(), "video") == "bins"
+    assert sample_mode(FitConfig(), None) == "bins"
+    assert sample_mode(FitConfig(allpose_sample="all"), "video") == "all"
+    assert sample_mode(FitConfig(allpose_sample="bins"), "images") == "bins"
     with pytest.raises(HeadfitError, match="allpose_sample"):
-        fit.FitConfig(allpose_sample="every")
+        FitConfig(allpose_sample="every")
 
 
 def test_spread_frames_keeps_every_view_or_spreads_the_ones_it_keeps():
     # a photo set: 90 photos at head height every 4 degrees, 8 from above
     angles = {f"{i:04d}.jpg": (az, 5.0) for i, az in enumerate(np.arange(-180, 180, 4.0))}
     angles.update({f"top{i}.jpg": (az, 70.0) for i, az in enumerate(range(0, 360, 45))})
-    everything = fit.spread_frames(angles, 200)
+    everything = spread_frames(angles, 200)
     assert [s["file"] for s in everything] == sorted(angles)  # no elevation limit
-    s = fit.spread_frames(angles, 12)
+    s = spread_frames(angles, 12)
     assert len(s) == 12 and "0045.jpg" in {x["file"] for x in s}  # azimuth 0: the face
     ring = np.sort([x["azimuth_deg"] for x in s if x["elevation_deg"] < 30])
     gaps = np.diff(np.concatenate([ring, ring[:1] + 360]))
     assert len(ring) >= 8 and gaps.max() <= 60  # around the head, no side left out
     assert any(x["elevation_deg"] > 30 for x in s)  # and the top, seen from above
-    assert fit.spread_frames(angles, 12) == s  # deterministic
+    assert spread_frames(angles, 12) == s  # deterministic
 
 
 def test_allpose_takes_its_sample_from_the_source_type(tmp_path, model):
@@ -339,19 +344,19 @@ def test_allpose_takes_its_sample_from_the_source_type(tmp_path, model):
     meta = tmp_path / "frames.json"
     args = (tmp_path / "fit/stage1.json", tmp_path / "sfm", tmp_path / "allpose.json")
     meta.write_text(json.dumps({"source_type": "images"}))
-    rec = fit.allpose(*args, fit.FitConfig(max_sampled_frames=3), frames_meta=meta)
+    rec = allpose(*args, FitConfig(max_sampled_frames=3), frames_meta=meta)
     assert rec["sample"] == "all" and len(rec["sampled"]) == 3
     assert json.loads((tmp_path / "allpose.json").read_text())["sampled"] == rec["sampled"]
-    assert len(fit.allpose(*args, fit.FitConfig(), frames_meta=meta)["sampled"]) == 6
+    assert len(allpose(*args, FitConfig(), frames_meta=meta)["sampled"]) == 6
     meta.write_text(json.dumps({"source_type": "video"}))
-    rec = fit.allpose(*args, fit.FitConfig(azimuth_step_deg=90.0), frames_meta=meta)
+    rec = allpose(*args, FitConfig(azimuth_step_deg=90.0), frames_meta=meta)
     assert rec["sample"] == "bins" and 1 <= len(rec["sampled"]) <= 3  # 6 views over 120 deg
 
 
 def test_camera_angles_in_the_head_frame(model):
     T = _true_T()
     views = {v.name: v for v in _views(n=5, span_deg=180)}
-    ang = fit.camera_angles(T, views)
+    ang = camera_angles(T, views)
     # The cameras sit at -90..90 degrees about SfM's y axis; in the head's frame the
     # azimuths are shifted by T's rotation, but their spacing stays 45 degrees.
     az = np.array([ang[n][0] for n in sorted(ang)])
@@ -414,14 +419,14 @@ def _tiny_inputs(
     return T
 
 
-def _stage1(tmp_path: Path, cfg: fit.FitConfig | None = None) -> dict:
+def _stage1(tmp_path: Path, cfg: FitConfig | None = None) -> dict:
     """Stage 1 on `_tiny_inputs`' files (two iterations unless told)."""
-    return fit.stage1(
+    return stage1(
         tmp_path / "G.ply",
         tmp_path / "sfm",
         tmp_path / "landmarks.json",
         tmp_path / "fit",
-        cfg or fit.FitConfig(iterations=2),
+        cfg or FitConfig(iterations=2),
     )
 
 
@@ -434,11 +439,11 @@ def _other_face(model, views, scale: float = 1.3, shift=(0.9, 0.2, -1.5)) -> lis
 
 def test_stage1_recovers_the_pose_of_a_known_head(tmp_path, model):
     T = _tiny_inputs(tmp_path, model, n_fit=3)
-    cfg = fit.FitConfig(iterations=3, lam=1e4)
-    rec = fit.stage1(
+    cfg = FitConfig(iterations=3, lam=1e4)
+    rec = stage1(
         tmp_path / "G.ply", tmp_path / "sfm", tmp_path / "landmarks.json", tmp_path / "fit", cfg
     )
-    got = fit.sim_from_record(rec["T"])
+    got = sim_from_record(rec["T"])
     assert rotation_angle_deg(got.R @ T.R.T) < 0.5
     assert got.s == pytest.approx(T.s, rel=0.02)
     assert rec["residuals"][-1]["landmarks_rms_px"] < 1.0
@@ -451,9 +456,7 @@ def test_stage1_recovers_the_pose_of_a_known_head(tmp_path, model):
 def test_a_single_frontal_frame_is_a_clear_error(tmp_path, model):
     _tiny_inputs(tmp_path, model, n_fit=1, n_faces=1)
     with pytest.raises(HeadfitError, match="1 registered frames hold a near-frontal face"):
-        fit.stage1(
-            tmp_path / "G.ply", tmp_path / "sfm", tmp_path / "landmarks.json", tmp_path / "fit"
-        )
+        stage1(tmp_path / "G.ply", tmp_path / "sfm", tmp_path / "landmarks.json", tmp_path / "fit")
     assert not (tmp_path / "fit" / "stage1.json").exists()
 
 
@@ -487,9 +490,7 @@ def test_another_face_seen_more_often_than_the_subject_stops_the_fit(tmp_path, m
     extra = {i: [other[i]] for i in range(6)}
     _tiny_inputs(tmp_path, model, n_fit=3, extra=extra, subject_in={0, 5})
     with pytest.raises(HeadfitError, match=r"do not agree on one head: .* [1-9] on another face"):
-        fit.stage1(
-            tmp_path / "G.ply", tmp_path / "sfm", tmp_path / "landmarks.json", tmp_path / "fit"
-        )
+        stage1(tmp_path / "G.ply", tmp_path / "sfm", tmp_path / "landmarks.json", tmp_path / "fit")
     assert not (tmp_path / "fit" / "stage1.json").exists()
 
 
@@ -525,8 +526,8 @@ def test_stage1_drops_a_frame_beyond_its_tightest_majority_bound(tmp_path, model
     assert rec["frame_rms_iod_bound"] == 0.06
     assert [d["file"] for d in rec["dropped_frames"]] == ["0002.jpg"]
     assert 0.06 < rec["dropped_frames"][0]["rms_iod"] < 0.12
-    loose = fit.FitConfig(iterations=2, frame_rms_iod_steps=())
-    rec = fit.stage1(
+    loose = FitConfig(iterations=2, frame_rms_iod_steps=())
+    rec = stage1(
         tmp_path / "G.ply", tmp_path / "sfm", tmp_path / "landmarks.json", tmp_path / "fit", loose
     )
     assert rec["frame_rms_iod_bound"] == 0.12 and rec["dropped_frames"] == []
@@ -537,9 +538,9 @@ def test_stage1_stops_when_its_landmarks_stay_far_from_the_head(tmp_path, model)
     """Landmarks 14% of the inter-ocular distance off in every frame (a wrong head):
     stage 1 stops with one line, and leaves no result."""
     _tiny_inputs(tmp_path, model, n_fit=3, noise_px=9.0)
-    cfg = fit.FitConfig(iterations=2, subject_tau=0.5, max_frame_rms_iod=0.5)
+    cfg = FitConfig(iterations=2, subject_tau=0.5, max_frame_rms_iod=0.5)
     with pytest.raises(HeadfitError, match=r"stage 1's landmark RMS .* above fit.max_landmark"):
-        fit.stage1(
+        stage1(
             tmp_path / "G.ply", tmp_path / "sfm", tmp_path / "landmarks.json", tmp_path / "fit", cfg
         )
     assert not (tmp_path / "fit" / "stage1.json").exists()
@@ -562,10 +563,10 @@ def test_a_drifting_alternation_keeps_its_best_iterate(model):
         obs.xy = obs.xy + shift
         return obs
 
-    cfg = fit.FitConfig(iterations=8)
-    last = fit.align_and_fit(model, cfg, g, build, np.zeros(model.n_components))
+    cfg = FitConfig(iterations=8)
+    last = align_and_fit(model, cfg, g, build, np.zeros(model.n_components))
     calls.clear()
-    best = fit.align_and_fit(model, cfg, g, build, np.zeros(model.n_components), keep_best=True)
+    best = align_and_fit(model, cfg, g, build, np.zeros(model.n_components), keep_best=True)
     rms = [r["reprojection_rms_px"] for r in best["history"]]
     assert last["chosen_iteration"] == len(last["history"]) - 1
     assert best["chosen_iteration"] == int(np.argmin(rms)) < 4
@@ -584,24 +585,24 @@ def test_collinear_landmarks_are_a_clear_error(model):
         raise AssertionError("T_sim must fail before any observation is built")
 
     with pytest.raises(HeadfitError, match="collinear"):
-        fit.align_and_fit(model, fit.FitConfig(), g, build, np.zeros(model.n_components))
+        align_and_fit(model, FitConfig(), g, build, np.zeros(model.n_components))
     few = np.full((68, 3), np.nan)
     few[30:33] = np.eye(3)
     with pytest.raises(HeadfitError, match="only 3 landmarks on G"):
-        fit.align_and_fit(model, fit.FitConfig(), few, build, np.zeros(model.n_components))
+        align_and_fit(model, FitConfig(), few, build, np.zeros(model.n_components))
 
 
 def test_fit_config_rejects_bad_values():
     with pytest.raises(HeadfitError, match="jawline"):
-        fit.FitConfig(jawline="maybe")
+        FitConfig(jawline="maybe")
     with pytest.raises(HeadfitError, match="odd"):
-        fit.FitConfig(scalp_points=4)
+        FitConfig(scalp_points=4)
     with pytest.raises(HeadfitError, match="frame_rms_iod_steps"):
-        fit.FitConfig(frame_rms_iod_steps=(0.06, 0.2))  # looser than max_frame_rms_iod
+        FitConfig(frame_rms_iod_steps=(0.06, 0.2))  # looser than max_frame_rms_iod
     with pytest.raises(HeadfitError, match="surface_region"):
-        fit.FitConfig(surface_region="face")
+        FitConfig(surface_region="face")
     with pytest.raises(HeadfitError, match="stage2_surface_weight"):
-        fit.FitConfig(stage2_surface_weight=-1.0)
+        FitConfig(stage2_surface_weight=-1.0)
 
 
 def test_schema_defaults_equal_the_fit_defaults():
@@ -609,7 +610,7 @@ def test_schema_defaults_equal_the_fit_defaults():
 
     schema = yaml.safe_load((ROOT / "workflow/schemas/config.schema.yaml").read_text())
     props = schema["properties"]["fit"]["properties"]
-    want = {f.name: f.default for f in dataclasses.fields(fit.FitConfig)}
+    want = {f.name: f.default for f in dataclasses.fields(FitConfig)}
     want = {k: list(v) if isinstance(v, tuple) else v for k, v in want.items()}  # YAML lists
     assert {k: v["default"] for k, v in props.items()} == want
 
@@ -622,11 +623,11 @@ def test_a_reference_head_is_mapped_onto_a_new_video(tmp_path, model):
     (ref / "stage2.json").write_text(
         json.dumps({"alpha_final": alpha.tolist(), "model": model.name})
     )
-    rec = fit.reuse(
+    rec = reuse(
         ref, tmp_path / "G.ply", tmp_path / "sfm", tmp_path / "landmarks.json", tmp_path / "fit"
     )
     assert rec["alpha_final"] == alpha.tolist()  # the shape is the reference's
-    got = fit.sim_from_record(rec["T"])
+    got = sim_from_record(rec["T"])
     assert rotation_angle_deg(got.R @ T.R.T) < 1.0
     poses = json.loads((tmp_path / "fit" / "poses.json").read_text())["frames"]
     assert len(poses) == 6
@@ -637,7 +638,7 @@ def test_a_reference_head_is_mapped_onto_a_new_video(tmp_path, model):
     bad.mkdir()
     (bad / "stage2.json").write_text(json.dumps({"alpha_final": [0.0, 1.0], "model": model.name}))
     with pytest.raises(HeadfitError, match="alpha has 2 entries"):
-        fit.reuse(
+        reuse(
             bad, tmp_path / "G.ply", tmp_path / "sfm", tmp_path / "landmarks.json", tmp_path / "f2"
         )
 

@@ -77,7 +77,7 @@ def test_the_package_has_no_import_cycle():
     # the graph is read: the fit's stages use the shared foundations
     assert (
         len(graph) > 50
-        and {"headfit.core.atomic", "headfit.core.cameras"} <= graph["headfit.fit.stages"]
+        and {"headfit.core.atomic", "headfit.core.cameras"} <= graph["headfit.fit.stage1"]
     )
     assert find_cycle(graph) is None
 

@@ -207,7 +207,7 @@ def test_fault_g_cut_to_a_fragment(baseline, tmp_path: Path):
 
 def test_fault_a_fit_at_the_wrong_scale(baseline, tmp_path: Path):
     """S_final 25% too large about its centre, then evaluated again as the rule does."""
-    from headfit.fit.stages import sim_from_record
+    from headfit.fit.records import sim_from_record
     from headfit.models.model import load_model
 
     v = _copy(baseline[0], tmp_path / "v")

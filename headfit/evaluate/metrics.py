@@ -38,7 +38,7 @@ from headfit.core.geometry import Similarity
 from headfit.core.log import get_logger
 from headfit.core.meshio import read_mesh
 from headfit.evaluate.distances import HEAD_WIDTH_MM, chamfer_to_vertices, point_to_surface
-from headfit.fit.stages import sim_from_record
+from headfit.fit.records import sim_from_record
 from headfit.models.annotations import image_points, ratios, read_annotations
 from headfit.models.measures import head_measures
 from headfit.models.model import JAWLINE, NON_JAWLINE, MorphableModel, load_model

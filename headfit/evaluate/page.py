@@ -88,7 +88,7 @@ def g_in_model_space(g_path: Path, stage2: dict[str, Any], head, g_max_faces: in
     import trimesh
 
     from headfit.core.meshio import read_mesh
-    from headfit.fit.stages import sim_from_record
+    from headfit.fit.records import sim_from_record
 
     gv, gf = read_mesh(g_path)
     v = sim_from_record(stage2["T"]).inverse().apply(gv)  # SfM -> model space (mm)

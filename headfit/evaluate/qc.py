@@ -199,7 +199,7 @@ def measure(video_dir: Path | str, model_spec: str = "open", cfg: QcConfig | Non
     (None where a stage output lacks it), and name -> the file it came from."""
     from headfit.core.cameras import load_views
     from headfit.core.meshio import read_mesh
-    from headfit.fit.stages import sim_from_record
+    from headfit.fit.records import sim_from_record
     from headfit.models.model import load_model
 
     cfg = cfg or QcConfig()
