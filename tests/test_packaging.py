@@ -37,6 +37,7 @@ DISTRIBUTION = {
 }
 OPTIONAL = {"pyrealsense2": "realsense"}  # imported only by the readers that need them
 RUNNER = {"snakemake"}  # not imported: the workflow runs the package's command
+DATA = {"face-recognition-models"}  # not imported: its model files are read (dlib_face)
 
 
 def imported_modules() -> set[str]:
@@ -82,7 +83,7 @@ def test_the_wheel_declares_what_the_package_imports(tmp_path: Path):
     unknown = imported - set(DISTRIBUTION)
     assert not unknown, f"imports without a distribution in this test's table: {unknown}"
     needed = {DISTRIBUTION[m] for m in imported if m not in OPTIONAL}
-    assert required == needed | RUNNER, required ^ (needed | RUNNER)
+    assert required == needed | RUNNER | DATA, required ^ (needed | RUNNER | DATA)
     for module, extra in OPTIONAL.items():
         assert DISTRIBUTION[module] in extras.get(extra, set()), (module, extras)
     assert {"pytest", "ruff"} <= extras.get("test", set())  # tools are not runtime needs

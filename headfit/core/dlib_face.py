@@ -24,10 +24,14 @@ class Face:
 
 
 def model_file(name: str) -> Path:
-    """A model file shipped by `face-recognition-models`."""
-    import face_recognition_models
+    """A model file shipped by `face-recognition-models`. Found without importing the
+    package, whose `__init__` imports setuptools' deprecated `pkg_resources`."""
+    import importlib.util
 
-    path = Path(face_recognition_models.__file__).parent / "models" / name
+    spec = importlib.util.find_spec("face_recognition_models")
+    if spec is None or not spec.submodule_search_locations:
+        raise InputError(Path(name), "face-recognition-models is not installed")
+    path = Path(list(spec.submodule_search_locations)[0]) / "models" / name
     if not path.is_file():
         raise InputError(path, "dlib model file missing from face-recognition-models")
     return path

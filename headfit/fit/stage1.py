@@ -108,8 +108,14 @@ def align_and_fit(
             history.append(row)
             break
         extra = surface.anchors(alpha, T) if surface is not None else None
+        before = alpha
         alpha, rms_mm = solve_shape(model, T, alpha, obs, cfg.lam, k, inlier, anchor, extra)
         row["shape_rms_mm"] = rms_mm
+        # how far this shape solve moved the head: RMS over vertices (mm; U's columns
+        # are orthonormal, so it is |d alpha| / sqrt(V)), the alternation's step
+        row["shape_step_mm"] = round(
+            float(np.linalg.norm(alpha - before) / math.sqrt(model.n_vertices)), 5
+        )
         history.append(row)
         log.debug("iteration %d: %s", i, row)
     chosen = len(history) - 1

@@ -166,6 +166,19 @@ def silhouette_covers(mask: np.ndarray, px: np.ndarray, margin: int = 5) -> floa
     return float((inside & (grown[v, u] > 0)).mean())
 
 
+def stop_reason(history: list[dict[str, Any]], iterations: int) -> dict[str, Any]:
+    """Why the alternation stopped and how far its last shape solve still moved the
+    head (RMS over vertices, mm): it runs its iterations and keeps the iterate with
+    the lowest reprojection RMS, so a last step well above zero says that iterate
+    depends on where it stopped."""
+    steps = [r["shape_step_mm"] for r in history if "shape_step_mm" in r]
+    return {
+        "reason": f"the iteration limit (fit.stage2_iterations={iterations})",
+        "last_shape_step_mm": steps[-1] if steps else None,
+        "max_shape_step_mm": max(steps) if steps else None,
+    }
+
+
 def stage2(
     stage1_json: Path | str,
     allpose_json: Path | str,
@@ -230,6 +243,7 @@ def stage2(
         "T": sim_record(T),
         "residuals": res["history"],
         "chosen_iteration": res["chosen_iteration"],
+        "stopped": stop_reason(res["history"], cfg.stage2_iterations),
         "frames": names,
         "n_scalp_features": int((obs.kind == 1).sum()),
         "config": dataclasses.asdict(cfg),
