@@ -1,4 +1,4 @@
-"""The bald scalp ([bald]): the whole workflow on low-texture synthetic subjects
+"""The bald scalp: the whole workflow on low-texture synthetic subjects
 (`scalp=bald_skin`: real bald skin's low contrast and a sheen above the ears; 250
 frames at 1080p, the benchmark config), one cold run each.
 

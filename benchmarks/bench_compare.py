@@ -1,5 +1,5 @@
 """Today's code against a baseline revision, on the same inputs (default: the five
-subjects of the fit benchmark, against commit 8f5be11, where [bald] was filed).
+subjects of the fit benchmark, against commit 8f5be11, before the bald-scalp work).
 
 A record of another day is not a baseline: the synthetic inputs are rendered again
 when the cache is rebuilt, and a new rendering of the same seed moves the figures
@@ -30,7 +30,7 @@ from bench_fit import fit_subject, reconstruct  # noqa: E402
 from common import parser, write  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-BASELINE = "8f5be11"  # [bald]'s filing: "no figure worse by more than 5%" of it
+BASELINE = "8f5be11"  # before the bald-scalp work: "no figure worse by more than 5%" of it
 # figure -> True where higher is better
 FIGURES = {
     "g_mean_error_mm": False,
@@ -43,7 +43,7 @@ FIGURES = {
     "camera_centre_error_median_rel": False,
     # Reported, not judged: S_final's own height, breadth and length against the true
     # head's, and the two ends of the height. They say why a ratio moved (its parts'
-    # errors cancel or stop cancelling); [bald] names the figures it holds (JUDGED).
+    # errors cancel or stop cancelling); only the figures in JUDGED are held to it.
     "height_error_mm": False,
     "breadth_error_mm": False,
     "length_error_mm": False,

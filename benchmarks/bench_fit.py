@@ -27,7 +27,7 @@ def reconstruct(
     cache: Path, seed: int, session: int = 1, synth_args: tuple[str, ...] = ()
 ) -> tuple[Path, Path]:
     """The cached inputs of the fit for one capture: (work folder, synth folder).
-    Session 1 without extra synth flags keeps the historical cache names."""
+    The first capture without extra synth flags keeps the original cache names."""
     tag = f"recon_seed{seed}" + (f"_s{session}" if session != 1 or synth_args else "")
     video = cache / tag
     work = cache / f"{tag}_run"

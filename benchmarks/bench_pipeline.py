@@ -1,6 +1,6 @@
 """The whole workflow on one synthetic video (250 frames at 1080p, the benchmark
 config), as `snakemake --cores 2` runs it: per-stage wall time and peak memory from
-the rules' `benchmark:` files, the total against [speed]'s target (3 minutes, 2 GB),
+the rules' `benchmark:` files, the total against its target (3 minutes, 2 GB),
 the same at 500 frames (its cost at most 2.1 times the 250-frame run's),
 and the accuracy figures a faster pipeline must hold (S_final's scalp error to the
 true surface, G's error and completeness, the cameras' error against the truth).

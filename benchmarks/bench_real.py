@@ -1,4 +1,4 @@
-"""Real photographs ([real]): both Livia passes (`../shared/data/livia`, two passes of
+"""Real photographs: both Livia passes (`../shared/data/livia`, two passes of
 photos around a marble head, portrait and landscape mixed, other busts in the
 background) through the whole workflow with the real-capture defaults and
 `frames.max_side: 1920`, as one two-row sample sheet.
@@ -8,7 +8,7 @@ the inter-ocular distance); Table 2 without the jawline on the withheld frames (
 the IOD); S_final's silhouette IoU against the photographer's masks (both cut below
 S_final's chin); Table 3 (scalp Chamfer to G, vertex to vertex, head width 160 mm)
 for S_mean, S_front and S_final; and the reproducibility of S_final between the two
-passes (whole head, % of head width). Targets (the [real] issue): >= 90% registered,
+passes (whole head, % of head width). Targets: >= 90% registered,
 <= 6% and <= 8% IOD, IoU >= 0.90, Table 3 <= 4.8 mm and S_final best, reproducibility
 <= 1.3%.
 
@@ -130,7 +130,7 @@ def pass_figures(video_dir: Path) -> dict:
 
 
 def qc_figures(path: Path) -> dict:
-    """The video's QC verdict and its reasons ([qc]), when the run got that far."""
+    """The video's QC verdict and its reasons, when the run got that far."""
     if not path.is_file():
         return {"qc_verdict": None}
     qc = json.loads(path.read_text())

@@ -1,4 +1,4 @@
-"""Texture and visit comparison ([scalpmap]) after the real SfM and fit, on
+"""Texture and visit comparison after the real SfM and fit, on
 synthetic subjects (250 frames at 1080p). Targets: scalp_top coverage >= 95%;
 mean absolute error against the true albedo <= 8/255 per channel on covered
 texels (after one gain per channel: absolute albedo needs a colour chart);

@@ -37,7 +37,7 @@ def test_compare_reports_each_shared_figure_and_the_worst():
 
 
 def test_only_judged_figures_set_the_worst():
-    # a dimension is reported (it says why a ratio moved) but [bald] does not hold it
+    # a dimension is reported (it says why a ratio moved) but is not judged
     old = {"breadth_error_mm": 0.07, "ratio_error_pct_height_width": 2.11}
     new = {"breadth_error_mm": 3.27, "ratio_error_pct_height_width": 0.33}
     out = compare(old, new)

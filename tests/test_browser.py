@@ -63,7 +63,7 @@ def report(synth_chain: Path) -> Path:
 
 
 # S_final's pixels in the view: how many lie in front of G's translucent surface
-# moves with the fit (0.079 of the view on this capture with session 19's stage 2),
+# moves with the fit (0.079 of the view on this capture),
 # so the bound only says that the textured head is drawn; hiding S_final must take
 # most of them away (test below).
 MIN_SKIN = 0.05

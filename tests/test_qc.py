@@ -272,7 +272,7 @@ def test_frames_dropped_by_a_tighter_bound_are_not_another_face(baseline, tmp_pa
 
 def test_livia_as_fitted_before_the_robust_stage_1_is_not_ok():
     """Livia pass 1's figures as the workflow wrote them before the subject check
-    (stage 1 at 233 px on 1280x1920 frames, S_final 32 mm from G; issue [real])."""
+    (stage 1 at 233 px on 1280x1920 frames, S_final 32 mm from G)."""
     figures = dict(
         GOOD,
         registered_fraction=26 / 38,

@@ -35,7 +35,7 @@ def test_both_livia_passes_go_through_every_stage_within_reals_targets(tmp_path:
         assert p["table2_withheld_no_jawline_iod"]["S_final"] <= 0.08, name
         t3 = p["table3_chamfer_G_mm"]
         assert t3["S_final"] <= 4.8 and p["final_best_table3"], (name, t3)
-        # [real]'s target; the bun at the back of the neck is reached by stage 2's
+        # the real-photo target; the bun at the back of the neck is reached by stage 2's
         # surface term (0.910 / 0.905; 0.886 / 0.894 without it, docs/limits.md)
         assert p["mask_iou"]["S_final"] >= 0.90, (name, p["mask_iou"])
         assert p["g_mask_iou"] >= 0.96, name

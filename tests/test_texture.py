@@ -1,4 +1,4 @@
-"""Texture, scalp map and visit comparison on [synth] captures, whose true albedo
+"""Texture, scalp map and visit comparison on synthetic captures, whose true albedo
 and lesion are known. The fit is replaced by the truth (true mesh, true cameras)
 so these tests measure the texture stage alone; `benchmarks/bench_texture.py`
 runs it after the real SfM and fit."""

@@ -1,4 +1,4 @@
-"""Reconstruction accuracy against a synthetic ground truth (the [synth] truth folder).
+"""Reconstruction accuracy against a synthetic ground truth (the synthesiser's truth folder).
 
 SfM space has an unknown similarity to the truth's world frame (model space, mm):
 `sfm_to_truth` estimates it from the camera centres (Umeyama), and every error is

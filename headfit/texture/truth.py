@@ -1,4 +1,4 @@
-"""A texture against a [synth] subject's true albedo.
+"""A texture against a synthetic subject's true albedo.
 
 Each covered texel is a point on S_final (model mm). `model_to_sfm` (poses.json)
 and the SfM-to-truth similarity (camera centres, `recon_truth`) place it in the

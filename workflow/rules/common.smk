@@ -189,7 +189,7 @@ def synth_lidar_flag(wildcards):
     return "--lidar" if lidar(wildcards) else ""
 
 
-# [scalpmap]: a subject's visits, compared on the scalp map.
+# A subject's visits, compared on the scalp map.
 def subject_videos(subject):
     """The videos of a subject, in sample-sheet order (the first is the reference)."""
     return [v for s, v in zip(samples["subject"], samples["video"]) if s == subject]

@@ -1,4 +1,4 @@
-# [scalpmap]: the video's colour on the fitted head, and visits compared.
+# The video's colour on the fitted head, and visits compared.
 
 
 rule texture:

@@ -759,7 +759,7 @@ properties:
     type: object
     default: {}
     additionalProperties: false
-    description: the video's colour on S_final, and its flat scalp map ([scalpmap])
+    description: the video's colour on S_final, and its flat scalp map
     properties:
       model:
         type: string
