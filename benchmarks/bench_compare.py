@@ -98,7 +98,7 @@ def figures(work: Path, video: Path, fit_name: str = "fit") -> dict[str, float]:
     from headfit.core.atomic import read_json
     from headfit.core.cameras import load_model
     from headfit.core.meshio import read_mesh
-    from headfit.evaluate.metrics import evaluate
+    from headfit.evaluate.evaluation import evaluate
     from headfit.fit.records import sim_from_record
     from headfit.models.measures import head_measures
     from headfit.models.model import load_model as load_head_model

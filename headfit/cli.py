@@ -372,7 +372,7 @@ def cmd_compare(args: argparse.Namespace) -> None:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
-    from headfit.evaluate.metrics import evaluate
+    from headfit.evaluate.evaluation import evaluate
 
     evaluate(
         args.fit_dir,

@@ -11,8 +11,7 @@ import trimesh
 
 from headfit.core.errors import HeadfitError
 from headfit.evaluate import distances as metrics
-from headfit.evaluate import metrics as evaluate
-from headfit.evaluate import tables
+from headfit.evaluate import evaluation, tables
 from headfit.models.annotations import ratios
 from headfit.models.model import load_model
 
@@ -53,7 +52,7 @@ def test_ratios_of_a_box_measured_by_hand():
     r = ratios([portrait, lateral])
     assert r["portrait_height_width"] == pytest.approx(220 / 160)
     assert r["lateral_height_length"] == pytest.approx(220 / 200)
-    assert evaluate.percent_error(1.1, 1.0) == pytest.approx(10.0)
+    assert evaluation.percent_error(1.1, 1.0) == pytest.approx(10.0)
 
 
 def test_image_points_of_the_model_seen_face_on_and_from_the_side():
