@@ -59,10 +59,12 @@ WHAT = {
     "crown": "an eye-level orbit against the same orbit and a pass over the top of the head",
     "compare": "today's code against a baseline commit's, on the same inputs",
 }
-SCRIPT = {
+SCRIPT = {  # records written by another stage's script
     "pipeline_500": "pipeline",
     "real_heic": "real",
-}  # records written by another stage's script
+    "real_heic_lossless": "real",
+    "real_jpeg_q95": "real",
+}
 SKIP = {"stage", "machine", "commit", "date", "meets_target", "table"}
 
 

@@ -99,7 +99,7 @@ def test_lint_is_clean():
 
 
 def test_the_readme_command_runs_without_the_venv_on_path(workdir: Path):
-    """README, "Running your own cohort", step 3: `.venv/bin/snakemake --cores 2`
+    """docs/cohorts.md, step 3: `.venv/bin/snakemake --cores 2`
     from the project folder, in a shell whose PATH lacks the venv (nothing
     activated); the sheet and results are this test's (`--config`)."""
     import subprocess
