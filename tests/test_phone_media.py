@@ -64,8 +64,10 @@ def test_a_huge_photo_is_read_reduced_and_a_bound_names_the_file(tmp_path, monke
     big[:, :800] = (200, 40, 40)
     path = tmp_path / "huge.jpg"
     Image.fromarray(big).save(path, quality=95)
-    # Pillow's own guard (179 MP by default) lowered below this photo's 1.9 MP
+    # Pillow's own guard (179 MP by default) lowered below this photo's 1.9 MP, and
+    # the size above which a JPEG decodes reduced (50 MP) too
     monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 400_000)
+    monkeypatch.setattr(photos, "DRAFT_PIXELS", 1_000_000)
     with pytest.raises(Image.DecompressionBombError):
         Image.open(path)
     photo = photos.read_photo(path, max_side=400)

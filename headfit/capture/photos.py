@@ -6,8 +6,9 @@
   decoder applies the file's rotation itself and resets the tag to 1; the tag the
   camera wrote is kept in `original_orientation`, so `orientation` always says how the
   stored pixel grid (the sensor's, which masks are drawn in) turns upright.
-- Size: a photo is decoded reduced where its format allows (JPEG's DCT scaling) to
-  the smallest size that still holds `max_side`, then resized with area averaging.
+- Size: a photo is resized to `max_side` with area averaging; a JPEG of more than
+  `DRAFT_PIXELS` (50 MP) is first decoded reduced (JPEG's DCT scaling) to the
+  smallest size that holds twice `max_side`.
   Pillow refuses photos over about 179 MP as decompression bombs (a guard for
   untrusted web input); a capture's photos are the user's own, so that guard is
   replaced by `MAX_PHOTO_PIXELS` (1000 MP, five times a 200 MP phone sensor).
@@ -39,6 +40,8 @@ pillow_heif.register_heif_opener()
 PHOTO_SUFFIXES = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".heic", ".heif", ".avif"}
 EXIF_ORIENTATION = 0x0112
 MAX_PHOTO_PIXELS = 1_000_000_000
+# Above this a JPEG is decoded reduced (a 200 MP photo is 600 MB as RGB in full)
+DRAFT_PIXELS = 50_000_000
 # Pillow's decoders raise these for a broken or truncated file
 _READ_ERRORS = (UnidentifiedImageError, OSError, SyntaxError, ValueError, EOFError)
 _LIMIT_LOCK = threading.Lock()
@@ -160,9 +163,11 @@ def read_photo(path: Path | str, max_side: int = 0) -> Photo:
         turned = orientation in (5, 6, 7, 8) and "original_orientation" not in im.info
         upright = (h, w) if turned else (w, h)
         try:
-            if max_side > 0 and max(w, h) >= 2 * max_side and im.format == "JPEG":
-                # JPEG decodes at 1/2, 1/4 or 1/8 scale: the smallest that holds max_side
-                s = max_side / max(w, h)
+            if max_side > 0 and w * h > DRAFT_PIXELS and im.format == "JPEG":
+                # JPEG decodes at 1/2, 1/4 or 1/8 scale: the smallest that still holds
+                # twice max_side, so the area resize below averages as it does for
+                # the others (smaller photos decode whole: the same pixels as ever)
+                s = 2 * max_side / max(w, h)
                 im.draft("RGB", (max(1, int(np.ceil(w * s))), max(1, int(np.ceil(h * s)))))
             im = ImageOps.exif_transpose(im)  # a no-op on HEIF (its tag is reset to 1)
             rgb = _to_rgb8(im)
