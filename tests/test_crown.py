@@ -21,7 +21,8 @@ from headfit.evaluate.crown import (
 )
 from headfit.models.model import load_model
 from headfit.models.uv import uv_layout, vertex_normals
-from headfit.synth.synth import SynthConfig, trajectory
+from headfit.synth.camera_path import trajectory
+from headfit.synth.config import SynthConfig
 from headfit.texture import scalpmap
 
 

@@ -53,7 +53,8 @@ def model_to_truth(
 
 def _subject(truth_folder: Path | str):
     from headfit.recon.truth import read_truth
-    from headfit.synth.synth import SynthConfig, make_subject
+    from headfit.synth.config import SynthConfig
+    from headfit.synth.subject import make_subject
 
     t = read_truth(truth_folder)
     cfg = dict(t["config"])
@@ -66,7 +67,7 @@ def true_albedo(truth_folder: Path | str, points_world: np.ndarray) -> np.ndarra
     """(N, 3) true albedo in [0, 1] at the true-head points nearest to `points_world`."""
     import open3d as o3d
 
-    from headfit.synth.synth import skin_colour, vertex_normals
+    from headfit.synth.subject import skin_colour, vertex_normals
 
     subject, _ = _subject(truth_folder)
     v = subject.vertices

@@ -1,0 +1,75 @@
+"""The synthesiser's settings (config section `synth`, CLI `headfit synth`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from headfit.core.errors import ConfigError
+
+FILL = 0.35  # share of the directional light that comes from the camera side
+
+
+SCALPS = ("textured", "bald_skin")
+
+
+# Bald skin above the ears: low contrast at a fine scale (follicles, faint mottling)
+# and a sheen (sebum): a Blinn-Phong highlight of this strength and exponent.
+BALD_CONTRAST = 0.035
+
+
+SHEEN = (0.12, 24.0)
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    seed: int = 1  # the subject (shape, deformation, appearance)
+    session: int = 1  # the capture (trajectory, lighting, exposure)
+    model: str = "open"
+    n_frames: int = 250
+    width: int = 1920
+    height: int = 1080
+    fps: float = 30.0
+    hfov_deg: float = 65.0  # phone main camera in landscape
+    azimuth_span_deg: float = 360.0
+    elevation_mean_deg: float = 4.0
+    elevation_amp_deg: float = 12.0  # elevation varies within mean +- amp (25 degrees)
+    distance_mm: tuple[float, float] = (400.0, 700.0)
+    out_of_span_mm: float = 3.0  # RMS of the smooth displacement (0: in the model span)
+    hair: str = "bald"  # or "short"
+    # "textured": the face's fine skin texture all over; "bald_skin": the scalp above
+    # the ears has low contrast (a sixth of the face's) and a sheen (docs/limits.md)
+    scalp: str = "textured"
+    shape_sd: float = 1.0
+    motion_blur: bool = False
+    noise_sd: float = 0.0  # sensor noise, in 8-bit levels
+    exposure_drift: float = 0.0  # peak relative change of exposure over the video
+    crf: int = 18
+    workers: int = 2  # rendering processes
+    lidar: bool = False  # also write truth/lidar.db3, a RealSense-style recording
+    lidar_frames: int = 30
+    lesion_mm: float = 0.0  # radius of a painted lesion at the back of the crown (0: none)
+    # the share of the frames spent on a pass over the top of the head after the
+    # orbit (docs/capturing.md): the camera rises to `top_elevation_deg` and circles
+    # the head looking down at it (0: the eye-level orbit alone)
+    top_pass: float = 0.0
+    top_elevation_deg: float = 60.0
+
+    def __post_init__(self) -> None:
+        if self.n_frames < 2 or self.width < 64 or self.height < 64:
+            raise ConfigError("synth: need at least 2 frames of at least 64x64 pixels")
+        if self.hair not in ("bald", "short"):
+            raise ConfigError(f"synth: hair must be 'bald' or 'short', got {self.hair!r}")
+        if self.scalp not in SCALPS:
+            raise ConfigError(f"synth: scalp must be one of {SCALPS}, got {self.scalp!r}")
+        if self.scalp == "bald_skin" and self.hair != "bald":
+            raise ConfigError("synth: scalp 'bald_skin' needs hair 'bald'")
+        if not 0 < self.azimuth_span_deg <= 360:
+            raise ConfigError("synth: azimuth_span_deg must be in (0, 360]")
+        if not 0 <= self.lesion_mm <= 40:
+            raise ConfigError(f"synth: lesion_mm must be in [0, 40], got {self.lesion_mm}")
+        if not 0 <= self.top_pass <= 0.5:
+            raise ConfigError(f"synth: top_pass must be in [0, 0.5], got {self.top_pass}")
+        if not 30 <= self.top_elevation_deg <= 80:
+            raise ConfigError(
+                f"synth: top_elevation_deg must be in [30, 80], got {self.top_elevation_deg}"
+            )
