@@ -689,7 +689,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument(
         "--g-mesh", type=Path, help="mesh/G.ply: colours where G crosses each texel's normal"
     )
-    options(p, "headfit.texture.texture:TextureConfig")
+    options(p, "headfit.texture.config:TextureConfig")
     p.set_defaults(func=cmd_texture)
 
     p = sub.add_parser("texture-truth", help="a texture against a synthetic true albedo")

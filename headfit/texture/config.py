@@ -1,0 +1,51 @@
+"""The texture stage's options (config section `texture`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from headfit.core.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class TextureConfig:
+    model: str = "open"
+    size: int = 2048  # texture side, texels
+    frame_step: int = 2  # every other registered frame (1: all of them)
+    max_frames: int = 90  # at most this many frames (a larger step); 0: no limit
+    depth_scale: float = 0.125  # visibility depth map, relative to the frame
+    min_cos: float = 0.01  # grazing views count (weight cos^2) where nothing better sees
+    exposure: bool = True  # per-frame, per-channel gains
+    delight: str = "lambert"  # or "none"
+    gain_texel_step: int = 48  # subsample for the gains and the light fit
+    edge_margin: float = 0.006  # views nearer S_final's outline weigh less (frame widths)
+    # Views whose ray through the texel misses S_final shrunk by this much (mm) take
+    # no weight: a surface standing a few mm proud of the head (the crown seen edge
+    # on, where G is fused from grazing views) shows the room behind the head there.
+    outline_inset_mm: float = 3.0
+    onto_g_mm: float = 6.0  # colours from G along each texel's normal, this far at most
+    scalp_map_size: int = 512
+    scalp_map_max_deg: float = 90.0  # angular radius of the scalp map
+    threads: int = 1
+
+    def __post_init__(self) -> None:
+        if not 64 <= self.size <= 8192:
+            raise ConfigError(f"texture: size must be in [64, 8192], got {self.size}")
+        if self.frame_step < 1:
+            raise ConfigError("texture: frame_step must be at least 1")
+        if self.max_frames < 0:
+            raise ConfigError("texture: max_frames must be at least 0 (0: no limit)")
+        if not 0.05 <= self.depth_scale <= 1:
+            raise ConfigError("texture: depth_scale must be in [0.05, 1]")
+        if not 0 <= self.min_cos < 1:
+            raise ConfigError("texture: min_cos must be in [0, 1)")
+        if self.delight not in ("lambert", "none"):
+            raise ConfigError(f"texture: delight must be 'lambert' or 'none', got {self.delight!r}")
+        if not 0 <= self.onto_g_mm <= 30:
+            raise ConfigError("texture: onto_g_mm must be in [0, 30]")
+        if not 0 <= self.edge_margin <= 0.1:
+            raise ConfigError("texture: edge_margin must be in [0, 0.1]")
+        if not 0 <= self.outline_inset_mm <= 15:
+            raise ConfigError("texture: outline_inset_mm must be in [0, 15]")
+        if not 10 <= self.scalp_map_max_deg <= 120:
+            raise ConfigError("texture: scalp_map_max_deg must be in [10, 120]")
