@@ -12,7 +12,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from common import parser, write  # noqa: E402
 
-from headfit.cli import model_summary  # noqa: E402
+from headfit.commands import model_summary  # noqa: E402
 from headfit.models.check import landmark_agreement  # noqa: E402
 from headfit.models.model import load_model  # noqa: E402
 

@@ -8,167 +8,16 @@ traceback (exit 1), which the Snakemake rule's log records.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from headfit import __version__
-from headfit.core.errors import HeadfitError, InputError
+from headfit import __version__, commands
+from headfit.core.errors import HeadfitError
 from headfit.core.log import configure, get_logger
 
 log = get_logger()
-
-
-def _set_threads(n: int) -> None:
-    """Pass the rule's thread budget to the libraries that would otherwise take all cores."""
-    import cv2
-
-    cv2.setNumThreads(max(1, n))
-
-
-def cmd_frames(args: argparse.Namespace) -> None:
-    from headfit.capture.frames import FramesConfig, run
-
-    _set_threads(args.threads)
-    cfg = FramesConfig(
-        n_frames=args.n_frames,
-        min_frames=args.min_frames,
-        min_photos=args.min_photos,
-        max_side=args.max_side,
-        max_photo_side=args.max_photo_side,
-        jpeg_quality=args.jpeg_quality,
-        allow_truncated=args.allow_truncated,
-    )
-    run(args.input, args.out_dir, cfg)
-
-
-def cmd_samples(args: argparse.Namespace) -> None:
-    from headfit.capture.samples import load_samples
-
-    if args.sheet[0] == "init":
-        from headfit.capture.samples_init import run as init
-
-        if len(args.sheet) != 2:
-            raise HeadfitError("usage: headfit samples init DIR [--out SHEET]")
-        found = init(args.sheet[1], args.out, args.min_photos)
-        df = load_samples(args.out)  # the sheet it wrote passes the checks
-        print(
-            f"{args.out}: {len(df)} samples, {df['subject'].nunique()} subjects; "
-            f"{len(found.skipped)} items skipped (named above)"
-        )
-        return
-    if len(args.sheet) != 1:
-        raise HeadfitError("usage: headfit samples SHEET, or headfit samples init DIR")
-    args.sheet = Path(args.sheet[0])
-    df = load_samples(args.sheet, base=args.base)
-    print(f"{args.sheet}: {len(df)} samples, {df['subject'].nunique()} subjects: OK")
-
-
-def cmd_model_build_open(args: argparse.Namespace) -> None:
-    from headfit.models.build_open import build_open_model, default_output
-
-    build_open_model(args.out or default_output(), wheel_path=args.wheel, cache_dir=args.cache)
-
-
-def model_summary(spec: str) -> dict:
-    """What `headfit model info` reports."""
-    from headfit.models.measures import head_measures
-    from headfit.models.model import load_model
-
-    model = load_model(spec)
-    m = head_measures(model)
-    return {
-        "name": model.name,
-        "licence": model.licence,
-        "n_vertices": model.n_vertices,
-        "n_faces": int(len(model.faces)),
-        "n_components": model.n_components,
-        "variance_kept": model.provenance.get("variance_kept"),
-        "n_landmarks": int(model.landmark_valid.sum()),
-        "regions": {k: int(v.sum()) for k, v in model.regions.items()},
-        "mean_breadth_mm": round(m["breadth_mm"], 2),
-        "mean_length_mm": round(m["length_mm"], 2),
-        "mean_height_mm": round(m["height_mm"], 2),
-    }
-
-
-def cmd_model_info(args: argparse.Namespace) -> None:
-    info = model_summary(args.model)
-    if args.json:
-        print_json(info)
-        return
-    for k, v in info.items():
-        print(f"{k:>16}: {v}")
-
-
-def cmd_model_sample(args: argparse.Namespace) -> None:
-    from headfit.core.meshio import write_ply
-    from headfit.models.model import load_model
-
-    model = load_model(args.model)
-    args.out.mkdir(parents=True, exist_ok=True)
-    for i in range(args.n):
-        alpha = model.sample_alpha(args.seed + i, sd=args.sd)
-        write_ply(args.out / f"sample_{args.seed + i:04d}.ply", model.shape(alpha), model.faces)
-    print(f"wrote {args.n} meshes (model space, mm) to {args.out}")
-
-
-def cmd_model_convert(args: argparse.Namespace) -> None:
-    from headfit.models.loaders import load_any
-
-    kw: dict = {}
-    if args.format in ("uhm", "lyhm", "bfm2009", "bfm2017"):
-        if args.landmarks is None:
-            raise HeadfitError(f"--landmarks is required for {args.format}")
-        kw["landmarks"] = args.landmarks
-    if args.format == "flame":
-        if args.embedding is None:
-            raise HeadfitError("--embedding (flame_static_embedding.pkl) is required for flame")
-        kw["embedding"] = args.embedding
-        kw["masks"] = args.masks
-    if args.format == "uhm":
-        if args.unit_mm is None:
-            raise HeadfitError("--unit-mm is required for uhm (UHM is not in millimetres)")
-    if args.unit_mm is not None and args.format != "flame":
-        kw["unit_mm"] = args.unit_mm
-    model = load_any(args.format, args.input, **kw)
-    model.save(args.out)
-    print(f"wrote {args.out}: V={model.n_vertices} K={model.n_components}")
-
-
-def cmd_landmarks(args: argparse.Namespace) -> None:
-    from headfit.faces.landmarks import LandmarksConfig, run
-
-    run(args.frames, args.out, _options(LandmarksConfig, args), video=args.video)
-
-
-def cmd_synth(args: argparse.Namespace) -> None:
-    from headfit.synth.synth import SynthConfig, run
-
-    cfg = SynthConfig(
-        seed=args.seed,
-        session=args.session,
-        model=args.model,
-        n_frames=args.frames,
-        width=args.width,
-        height=args.height,
-        fps=args.fps,
-        azimuth_span_deg=args.azimuth_span,
-        out_of_span_mm=args.out_of_span,
-        hair=args.hair,
-        scalp=args.scalp,
-        motion_blur=args.motion_blur,
-        noise_sd=args.noise,
-        exposure_drift=args.exposure_drift,
-        workers=args.workers,
-        lidar=args.lidar,
-        lesion_mm=args.lesion,
-        top_pass=args.top_pass,
-        top_elevation_deg=args.top_elevation,
-    )
-    run(cfg, args.out)
 
 
 def _add_options(p: argparse.ArgumentParser, cls: type) -> None:
@@ -196,244 +45,6 @@ def _add_options(p: argparse.ArgumentParser, cls: type) -> None:
             )
         else:
             p.add_argument(flag, type=kind, default=f.default, help=f"default {f.default}")
-
-
-def _options(cls: type, args: argparse.Namespace):
-    import dataclasses
-
-    return cls(**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls)})
-
-
-def cmd_sfm(args: argparse.Namespace) -> None:
-    from headfit.recon.sfm import SfmConfig, run
-
-    _set_threads(args.threads)
-    run(
-        args.frames,
-        args.out_dir,
-        _options(SfmConfig, args),
-        video=args.video,
-        ground_truth=args.ground_truth or None,
-        stop_after=args.stop_after,
-    )
-
-
-def cmd_dense(args: argparse.Namespace) -> None:
-    from headfit.recon.dense import DenseConfig
-    from headfit.recon.dense_stage import run
-
-    _set_threads(args.threads)
-    run(
-        args.frames,
-        args.sfm,
-        args.out_dir,
-        _options(DenseConfig, args),
-        ground_truth=args.ground_truth or None,
-    )
-
-
-def cmd_mesh(args: argparse.Namespace) -> None:
-    from headfit.recon.mesh import MeshConfig, run
-
-    run(
-        args.mesh_raw,
-        args.out,
-        _options(MeshConfig, args),
-        sfm_dir=args.sfm,
-        frames_meta=args.frames_meta,
-        ground_truth=args.ground_truth or None,
-    )
-
-
-def cmd_silhouettes(args: argparse.Namespace) -> None:
-    from headfit.recon.segment import SilhouetteConfig
-    from headfit.recon.silhouettes import run, sampled_frames
-
-    frames = sampled_frames(args.allpose) if args.allpose else None
-    run(
-        args.mesh,
-        args.sfm,
-        args.out_dir,
-        threads=args.threads,
-        frames=frames,
-        cfg=_options(SilhouetteConfig, args),
-        frames_dir=args.frames,
-        hull_points=args.hull,
-    )
-
-
-def cmd_import(args: argparse.Namespace) -> None:
-    from headfit.recon.importers import run
-
-    run(
-        args.reconstruction,
-        args.frames_meta,
-        args.sfm_out,
-        args.dense_out,
-        ground_truth=args.ground_truth or None,
-    )
-
-
-def _fit_config(args: argparse.Namespace):
-    from headfit.fit.config import FitConfig
-
-    return _options(FitConfig, args)
-
-
-def cmd_stage1(args: argparse.Namespace) -> None:
-    from headfit.fit.stage1 import stage1
-
-    _set_threads(args.threads)
-    stage1(
-        args.mesh,
-        args.sfm,
-        args.landmarks,
-        args.out_dir,
-        _fit_config(args),
-        args.video,
-        args.threads,
-    )
-
-
-def cmd_allpose(args: argparse.Namespace) -> None:
-    from headfit.fit.sampling import allpose
-
-    allpose(args.stage1, args.sfm, args.out, _fit_config(args), frames_meta=args.frames_meta)
-
-
-def cmd_stage2(args: argparse.Namespace) -> None:
-    from headfit.fit.stage2 import reuse, stage2
-
-    _set_threads(args.threads)
-    if args.reference:
-        reuse(
-            args.reference,
-            args.mesh,
-            args.sfm,
-            args.landmarks,
-            args.out_dir,
-            _fit_config(args),
-            args.video,
-            args.threads,
-        )
-    else:
-        stage2(
-            args.stage1,
-            args.allpose,
-            args.silhouettes,
-            args.mesh,
-            args.sfm,
-            args.out_dir,
-            _fit_config(args),
-            args.video,
-            args.threads,
-        )
-
-
-def cmd_overlays(args: argparse.Namespace) -> None:
-    from headfit.fit.overlays import run
-
-    _set_threads(args.threads)
-    run(args.mesh_sfm, args.sfm, args.frames, args.poses, args.out_dir, args.max_side, args.threads)
-
-
-def cmd_texture(args: argparse.Namespace) -> None:
-    from headfit.texture.texture import TextureConfig, run
-
-    cfg = _options(TextureConfig, args)
-    _set_threads(cfg.threads)
-    run(args.mesh, args.poses, args.frames, args.out_dir, cfg, g_mesh=args.g_mesh)
-
-
-def cmd_texture_truth(args: argparse.Namespace) -> None:
-    from headfit.core import atomic
-    from headfit.texture.truth import evaluate
-
-    rec = evaluate(
-        args.texture_dir, args.mesh, args.poses, args.ground_truth, args.sfm, args.frames_meta
-    )
-    atomic.write_json(args.out, rec)
-
-
-def cmd_compare(args: argparse.Namespace) -> None:
-    from headfit.texture.compare import CompareConfig, run
-
-    n = len(args.texture)
-    if len(args.mesh) != n or len(args.label) != n or (args.metrics and len(args.metrics) != n):
-        raise SystemExit("compare: give --texture, --mesh, --label (and --metrics) once per visit")
-    run(
-        args.texture,
-        args.mesh,
-        args.label,
-        args.out_dir,
-        args.metrics or None,
-        _options(CompareConfig, args),
-    )
-
-
-def cmd_evaluate(args: argparse.Namespace) -> None:
-    from headfit.evaluate.evaluation import evaluate
-
-    evaluate(
-        args.fit_dir,
-        args.mesh,
-        args.sfm,
-        args.landmarks,
-        args.frames_meta,
-        args.out,
-        annotations=args.annotations or None,
-        ground_truth=args.ground_truth or None,
-        model_spec=args.model,
-        video=args.video,
-        lidar=args.lidar or None,
-        masks=args.masks or None,
-        masks_orientation=args.masks_orientation,
-    )
-
-
-def cmd_qc(args: argparse.Namespace) -> None:
-    from headfit.evaluate.qc import QcConfig, run
-
-    run(args.video_dir, args.out, _options(QcConfig, args), model_spec=args.model, video=args.video)
-
-
-def cmd_page(args: argparse.Namespace) -> None:
-    from headfit.evaluate.page import run
-
-    run(args.video_dir, args.out, args.glb, video=args.video)
-
-
-def cmd_plots(args: argparse.Namespace) -> None:
-    from headfit.evaluate.plots import run
-
-    run(args.fit_dir, args.metrics, args.out_dir, title=args.title)
-
-
-def cmd_tables(args: argparse.Namespace) -> None:
-    from headfit.evaluate.tables import run
-
-    run(
-        args.samples,
-        args.results,
-        args.out_dir,
-        print_tables=args.print,
-        finished_sheet=args.finished_sheet,
-        include=args.include,
-    )
-
-
-def cmd_diff_results(args: argparse.Namespace) -> None:
-    from headfit.core.reruns import compare
-
-    for d in (args.a, args.b):
-        if not d.is_dir():
-            raise InputError(d, "not a results folder")
-    diffs = compare(args.a, args.b, rel_tol=args.rel_tol)
-    for d in diffs:
-        print(f"{d.path}: {d.what}")
-    if diffs:
-        raise HeadfitError(f"{len(diffs)} files differ between {args.a} and {args.b}")
-    print(f"{args.a} and {args.b}: the same outputs (wall times and logs not compared)")
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
@@ -473,7 +84,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--jpeg-quality", type=int, default=95)
     p.add_argument("--allow-truncated", action="store_true")
     p.add_argument("--threads", type=int, default=1)
-    p.set_defaults(func=cmd_frames)
+    p.set_defaults(func=commands.cmd_frames)
 
     p = sub.add_parser("landmarks", help="the subject's face and 68 landmarks in every frame")
     _add_common(p)
@@ -481,7 +92,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="landmarks.json")
     p.add_argument("--video", default="", help="name used in messages (subject/video)")
     options(p, "headfit.faces.landmarks:LandmarksConfig")
-    p.set_defaults(func=cmd_landmarks)
+    p.set_defaults(func=commands.cmd_landmarks)
 
     p = sub.add_parser(
         "samples", help="check a sample sheet (SHEET), or write one from a folder (init DIR)"
@@ -498,7 +109,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         default=12,
         help="with init: a photo folder needs this many readable photos (frames.min_photos)",
     )
-    p.set_defaults(func=cmd_samples)
+    p.set_defaults(func=commands.cmd_samples)
 
     p = sub.add_parser("model", help="morphable models: build, inspect, sample, convert")
     msub = p.add_subparsers(dest="model_command", required=True, metavar="ACTION")
@@ -507,12 +118,12 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     q.add_argument("--wheel", type=Path, default=None, help="anny-0.6.2 wheel (else pip download)")
     q.add_argument("--cache", type=Path, default=None, help="where pip downloads the wheel")
     q.add_argument("--out", type=Path, default=None, help="default: headfit/data/open_head.npz")
-    q.set_defaults(func=cmd_model_build_open)
+    q.set_defaults(func=commands.cmd_model_build_open)
     q = msub.add_parser("info", help="print a model's size, regions and head measures")
     _add_common(q)
     q.add_argument("model", help="'open' or a model NPZ")
     q.add_argument("--json", action="store_true")
-    q.set_defaults(func=cmd_model_info)
+    q.set_defaults(func=commands.cmd_model_info)
     q = msub.add_parser("sample", help="write random heads from the prior as PLY")
     _add_common(q)
     q.add_argument("model", help="'open' or a model NPZ")
@@ -520,7 +131,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     q.add_argument("--seed", type=int, default=0)
     q.add_argument("--sd", type=float, default=1.0, help="scale of the prior")
     q.add_argument("--out", type=Path, required=True)
-    q.set_defaults(func=cmd_model_sample)
+    q.set_defaults(func=commands.cmd_model_sample)
     q = msub.add_parser("convert", help="convert a UHM/FLAME/LYHM/BFM model to headfit NPZ")
     _add_common(q)
     q.add_argument("format", choices=["uhm", "flame", "lyhm", "bfm2009", "bfm2017"])
@@ -530,7 +141,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     q.add_argument("--embedding", type=Path, help="FLAME static landmark embedding")
     q.add_argument("--masks", type=Path, help="FLAME_masks.pkl (regions)")
     q.add_argument("--unit-mm", type=float, default=None, help="millimetres per model unit")
-    q.set_defaults(func=cmd_model_convert)
+    q.set_defaults(func=commands.cmd_model_convert)
 
     p = sub.add_parser("synth", help="render a ground-truth video of a synthetic head")
     _add_common(p)
@@ -566,7 +177,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument(
         "--top-elevation", type=float, default=60.0, help="the top pass's elevation (degrees)"
     )
-    p.set_defaults(func=cmd_synth)
+    p.set_defaults(func=commands.cmd_synth)
 
     p = sub.add_parser("sfm", help="structure from motion (resumable): sfm/model, summary.json")
     _add_common(p)
@@ -576,7 +187,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--ground-truth", default="", help="synthetic truth folder: pose errors")
     p.add_argument("--stop-after", choices=["", "features", "matches"], default="")
     options(p, "headfit.recon.sfm:SfmConfig")
-    p.set_defaults(func=cmd_sfm)
+    p.set_defaults(func=commands.cmd_sfm)
 
     p = sub.add_parser("dense", help="depth maps (resumable), fused.ply, mesh_raw.ply")
     _add_common(p)
@@ -584,8 +195,8 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--sfm", type=Path, required=True, help="the sfm/ folder")
     p.add_argument("--out-dir", type=Path, required=True, help="the dense/ folder")
     p.add_argument("--ground-truth", default="", help="synthetic truth folder: mesh errors")
-    options(p, "headfit.recon.dense:DenseConfig")
-    p.set_defaults(func=cmd_dense)
+    options(p, "headfit.recon.views:DenseConfig")
+    p.set_defaults(func=commands.cmd_dense)
 
     p = sub.add_parser("mesh", help="filter mesh_raw.ply into G (pymeshlab)")
     _add_common(p)
@@ -595,7 +206,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--frames-meta", type=Path, default=None, help="frames.json (ground truth)")
     p.add_argument("--ground-truth", default="", help="synthetic truth folder: G's errors")
     options(p, "headfit.recon.mesh:MeshConfig")
-    p.set_defaults(func=cmd_mesh)
+    p.set_defaults(func=commands.cmd_mesh)
 
     p = sub.add_parser("silhouettes", help="mask of G in the sampled (or every registered) frame")
     _add_common(p)
@@ -622,7 +233,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--out-dir", type=Path, required=True, help="the silhouettes/ folder")
     p.add_argument("--threads", type=int, default=1)
     options(p, "headfit.recon.segment:SilhouetteConfig")
-    p.set_defaults(func=cmd_silhouettes)
+    p.set_defaults(func=commands.cmd_silhouettes)
 
     p = sub.add_parser("import", help="import a COLMAP or Meshroom reconstruction")
     _add_common(p)
@@ -631,7 +242,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--sfm-out", type=Path, required=True, help="the sfm/ folder")
     p.add_argument("--dense-out", type=Path, default=None, help="the dense/ folder (if a mesh)")
     p.add_argument("--ground-truth", default="")
-    p.set_defaults(func=cmd_import)
+    p.set_defaults(func=commands.cmd_import)
 
     def fit_parser(name: str, help_: str) -> argparse.ArgumentParser:
         q = sub.add_parser(name, help=help_)
@@ -646,7 +257,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--mesh", type=Path, required=True, help="mesh/G.ply")
     p.add_argument("--landmarks", type=Path, required=True, help="landmarks.json")
     p.add_argument("--out-dir", type=Path, required=True, help="the fit/ folder")
-    p.set_defaults(func=cmd_stage1)
+    p.set_defaults(func=commands.cmd_stage1)
 
     p = fit_parser("allpose", "the frames stage 2 fits: fit/allpose.json")
     p.add_argument("--stage1", type=Path, required=True, help="fit/stage1.json")
@@ -657,7 +268,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         help="frames.json (its source type sets fit.allpose_sample: auto; without it, bins)",
     )
     p.add_argument("--out", type=Path, required=True, help="fit/allpose.json")
-    p.set_defaults(func=cmd_allpose)
+    p.set_defaults(func=commands.cmd_allpose)
 
     p = fit_parser("stage2", "all-pose fit with scalp features: S_final, poses.json")
     p.add_argument("--mesh", type=Path, required=True, help="mesh/G.ply")
@@ -667,7 +278,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--silhouettes", type=Path, default=None, help="the silhouettes/ folder")
     p.add_argument("--reference", default="", help="a fitted head (fit/ or stage2.json) to reuse")
     p.add_argument("--landmarks", type=Path, default=None, help="landmarks.json (--reference)")
-    p.set_defaults(func=cmd_stage2)
+    p.set_defaults(func=commands.cmd_stage2)
 
     p = sub.add_parser("overlays", help="the fitted mesh drawn over the sampled frames")
     _add_common(p)
@@ -678,7 +289,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--out-dir", type=Path, required=True, help="the overlays/ folder")
     p.add_argument("--max-side", type=int, default=960)
     p.add_argument("--threads", type=int, default=1)
-    p.set_defaults(func=cmd_overlays)
+    p.set_defaults(func=commands.cmd_overlays)
 
     p = sub.add_parser("texture", help="the video's colour on S_final: texture/ (OBJ, maps)")
     _add_common(p)
@@ -690,7 +301,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         "--g-mesh", type=Path, help="mesh/G.ply: colours where G crosses each texel's normal"
     )
     options(p, "headfit.texture.config:TextureConfig")
-    p.set_defaults(func=cmd_texture)
+    p.set_defaults(func=commands.cmd_texture)
 
     p = sub.add_parser("texture-truth", help="a texture against a synthetic true albedo")
     _add_common(p)
@@ -701,7 +312,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--frames-meta", type=Path, required=True, help="frames.json")
     p.add_argument("--ground-truth", type=Path, required=True, help="synthetic truth folder")
     p.add_argument("--out", type=Path, required=True, help="a JSON file")
-    p.set_defaults(func=cmd_texture_truth)
+    p.set_defaults(func=commands.cmd_texture_truth)
 
     p = sub.add_parser("compare", help="scalp maps of a subject's visits: differences, changes")
     _add_common(p)
@@ -723,7 +334,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     )
     p.add_argument("--out-dir", type=Path, required=True)
     options(p, "headfit.texture.compare:CompareConfig")
-    p.set_defaults(func=cmd_compare)
+    p.set_defaults(func=commands.cmd_compare)
 
     p = sub.add_parser("evaluate", help="the paper's metrics for one video: eval/metrics.json")
     _add_common(p)
@@ -745,7 +356,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     )
     p.add_argument("--model", default="open")
     p.add_argument("--video", default="")
-    p.set_defaults(func=cmd_evaluate)
+    p.set_defaults(func=commands.cmd_evaluate)
 
     p = sub.add_parser("qc", help="a verdict for one video (ok, check, failed): qc.json")
     _add_common(p)
@@ -754,7 +365,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--model", default="open")
     p.add_argument("--video", default="")
     options(p, "headfit.evaluate.qc:QcConfig")
-    p.set_defaults(func=cmd_qc)
+    p.set_defaults(func=commands.cmd_qc)
 
     p = sub.add_parser("page", help="one video's report page (verdict, figures, 3D view)")
     _add_common(p)
@@ -762,7 +373,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="page/index.html")
     p.add_argument("--glb", type=Path, required=True, help="page/S_final.glb")
     p.add_argument("--video", default="")
-    p.set_defaults(func=cmd_page)
+    p.set_defaults(func=commands.cmd_page)
 
     p = sub.add_parser("plots", help="the report's plots of one video (residuals, Chamfer)")
     _add_common(p)
@@ -770,7 +381,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--metrics", type=Path, required=True, help="eval/metrics.json")
     p.add_argument("--out-dir", type=Path, required=True, help="the plots/ folder")
     p.add_argument("--title", default="")
-    p.set_defaults(func=cmd_plots)
+    p.set_defaults(func=commands.cmd_plots)
 
     p = sub.add_parser("tables", help="the cohort's tables from every eval/metrics.json")
     _add_common(p)
@@ -790,7 +401,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         default="ok",
         help="the QC verdicts whose videos the paper's tables average over (default ok)",
     )
-    p.set_defaults(func=cmd_tables)
+    p.set_defaults(func=commands.cmd_tables)
 
     p = sub.add_parser(
         "diff-results", help="are two results folders the same (reruns, resumed runs)?"
@@ -804,7 +415,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         default=0.0,
         help="relative difference allowed in JSON numbers (default 0: exact)",
     )
-    p.set_defaults(func=cmd_diff_results)
+    p.set_defaults(func=commands.cmd_diff_results)
 
     return parser
 
@@ -831,10 +442,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"headfit {args.command}: error: {where}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     return 0
-
-
-def print_json(record: object) -> None:
-    print(json.dumps(record, indent=2, sort_keys=True))
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -19,7 +19,7 @@ from headfit.core.errors import HeadfitError
 from headfit.core.geometry import Similarity, umeyama
 from headfit.core.meshio import read_mesh, write_ply
 from headfit.core.render import Camera, Scene
-from headfit.recon import dense, dense_stage, mesh, sfm, silhouettes
+from headfit.recon import dense, dense_stage, fusion, mesh, sfm, silhouettes
 from headfit.recon import importers as recon_import
 from headfit.recon.segment import SilhouetteConfig
 from headfit.recon.truth import truth_similarity
@@ -815,7 +815,7 @@ def test_poisson_resolution_does_not_follow_a_stray_sample():
     voxel = 0.02
 
     def head_vertices(points, normals, leaf):
-        v, f = dense.fuse_poisson(
+        v, f = fusion.fuse_poisson(
             points, normals, voxel, dense.DenseConfig(poisson_leaf_voxels=leaf)
         )
         r = np.linalg.norm(v, axis=1)
@@ -834,15 +834,15 @@ def test_poisson_grid_sets_the_cell_size_and_caps_the_depth():
     cfg = dense.DenseConfig(poisson_leaf_voxels=1.1)
     box = np.array([[0.0, 0, 0], [2.0, 1.0, 0.5]])  # longest side 2
     # 1.1 x the box spans 200 cells of 0.011: depth 8, the cube 256 cells wide
-    assert dense.poisson_grid(box, 0.01, cfg) == (8, pytest.approx(256 * 0.011 / 2.0))
+    assert fusion.poisson_grid(box, 0.01, cfg) == (8, pytest.approx(256 * 0.011 / 2.0))
     # twice the box: 400 cells, depth 9; the cells stay 0.011 wide
-    depth, scale = dense.poisson_grid(2 * box, 0.01, cfg)
+    depth, scale = fusion.poisson_grid(2 * box, 0.01, cfg)
     assert depth == 9 and scale * 4.0 == pytest.approx(512 * 0.011)
     # samples spread over a kilometre of SfM units: depth 12 over their box, not 27
-    assert dense.poisson_grid(box * 1e5, 0.01, cfg) == (12, 1.1)
+    assert fusion.poisson_grid(box * 1e5, 0.01, cfg) == (12, 1.1)
     # no extent, or the switch off: the configured depth over the box
-    assert dense.poisson_grid(np.zeros((5, 3)), 0.01, cfg) == (8, 1.1)
-    assert dense.poisson_grid(box, 0.01, dense.DenseConfig(poisson_leaf_voxels=0)) == (8, 1.1)
+    assert fusion.poisson_grid(np.zeros((5, 3)), 0.01, cfg) == (8, 1.1)
+    assert fusion.poisson_grid(box, 0.01, dense.DenseConfig(poisson_leaf_voxels=0)) == (8, 1.1)
 
 
 def test_silhouette_marks_the_rim_of_a_hole_not_the_outline():

@@ -52,7 +52,7 @@ def patch_match_depth_maps(frames_dir: Path, sfm_dir: Path, out_dir: Path, cfg):
     them, from PatchMatch on CUDA."""
     import pycolmap
 
-    from headfit.recon import dense
+    from headfit.recon import views as dense_views
 
     if not pycolmap.has_cuda:
         raise HeadfitError(
@@ -74,15 +74,15 @@ def patch_match_depth_maps(frames_dir: Path, sfm_dir: Path, out_dir: Path, cfg):
         )
         tmp.rename(ws)
     urec = pycolmap.Reconstruction(str(ws / "sparse"))
-    views, _ = dense.views_from_model(urec, cfg.work_max_side)
+    views, _ = dense_views.views_from_model(urec, cfg.work_max_side)
     if len(views) < 3:
         raise HeadfitError(f"{frames_dir}: {len(views)} registered frames, dense needs 3")
-    roi = dense.region_of_interest(views, cfg.roi_radius)
-    refs = dense.pick_references(len(views), cfg.n_refs)
+    roi = dense_views.region_of_interest(views, cfg.roi_radius)
+    refs = dense_views.pick_references(len(views), cfg.n_refs)
     ref_views = [views[r] for r in refs]
     sources = {}
     for i, r in enumerate(refs):
-        src = dense.pick_sources(ref_views, i, roi, cfg)
+        src = dense_views.pick_sources(ref_views, i, roi, cfg)
         if src:
             sources[views[r].name] = [ref_views[s].name for s in src]
     if len(sources) < 3:
@@ -127,7 +127,7 @@ def patch_match_depth_maps(frames_dir: Path, sfm_dir: Path, out_dir: Path, cfg):
                 f"{map_path(v.name)}: a {d.shape[1]}x{d.shape[0]} depth map for a "
                 f"{v.width}x{v.height} view"
             )
-        depths[r] = dense.mask_roi(d, v, roi)
+        depths[r] = dense_views.mask_roi(d, v, roi)
         grey = cv2.imread(str(ws / "images" / v.name), cv2.IMREAD_GRAYSCALE)
         if grey is None:
             raise InputError(ws / "images" / v.name, "cannot be read as an image")

@@ -15,10 +15,8 @@ import numpy as np
 from headfit.core.atomic import read_json, write_json
 from headfit.core.errors import HeadfitError
 from headfit.core.log import get_logger
-from headfit.recon.dense import (
-    DenseConfig,
-    backproject,
-    compute_depth_maps,
+from headfit.recon.dense import compute_depth_maps
+from headfit.recon.fusion import (
     consistency_filter,
     fuse_poisson,
     fuse_tsdf,
@@ -26,6 +24,7 @@ from headfit.recon.dense import (
     voxel_average,
 )
 from headfit.recon.hull import hull_samples
+from headfit.recon.views import DenseConfig, backproject
 
 log = get_logger()
 
