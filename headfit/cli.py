@@ -186,7 +186,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--video", default="", help="name used in messages (subject/video)")
     p.add_argument("--ground-truth", default="", help="synthetic truth folder: pose errors")
     p.add_argument("--stop-after", choices=["", "features", "matches"], default="")
-    options(p, "headfit.recon.sfm:SfmConfig")
+    options(p, "headfit.recon.sfm_config:SfmConfig")
     p.set_defaults(func=commands.cmd_sfm)
 
     p = sub.add_parser("dense", help="depth maps (resumable), fused.ply, mesh_raw.ply")

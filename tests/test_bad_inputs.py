@@ -179,6 +179,25 @@ def test_a_model_that_does_not_exist(tmp_path: Path, synth_chain: Path):
     )
 
 
+def test_an_evaluation_with_another_model_than_the_fit(tmp_path: Path, synth_chain: Path):
+    """The evaluation reads the meshes the fit wrote; a model other than the one stage 2
+    recorded is refused, naming the record, and a missing mesh is named."""
+    v = synth_chain / "results/syn1/s1"
+    fit = tmp_path / "fit"
+    shutil.copytree(v / "fit", fit)
+    s2 = json.loads((fit / "stage2.json").read_text())
+    s2["model"] = "another-head-model"
+    (fit / "stage2.json").write_text(json.dumps(s2))
+    out = tmp_path / "metrics.json"
+    args = ["evaluate", "--fit-dir", str(fit), "--mesh", str(v / "mesh/G.ply")]
+    args += ["--sfm", str(v / "sfm"), "--landmarks", str(v / "landmarks.json")]
+    args += ["--frames-meta", str(v / "frames.json"), "--out", str(out)]
+    expect_error(args, "stage2.json", "fitted with model 'another-head-model'", absent=(out,))
+    shutil.copy(v / "fit" / "stage2.json", fit / "stage2.json")
+    (fit / "S_final.ply").unlink()
+    expect_error(args, "S_final.ply", "not found: the fit did not write it", absent=(out,))
+
+
 def test_a_truncated_landmarks_file(tmp_path: Path, synth_chain: Path):
     v = synth_chain / "results/syn1/s1"
     bad = tmp_path / "landmarks.json"

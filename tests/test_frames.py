@@ -282,7 +282,8 @@ def test_exif_focal_reaches_the_sfm_initial_camera(tmp_path: Path):
     """Phones: FocalLengthIn35mmFilm. DSLRs: FocalLength with the sensor width of the
     make and model (the table), or from FocalPlaneXResolution; each frame's camera is
     recorded and becomes its SfM camera group's starting focal length."""
-    from headfit.recon.sfm import SfmConfig, camera_groups
+    from headfit.recon.sfm_config import SfmConfig
+    from headfit.recon.sfm_database import camera_groups
 
     photos = tmp_path / "photos"
     photos.mkdir()

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from conftest import run_cli
 
-from headfit.models.build_open import self_intersecting_faces
 from headfit.models.measures import head_measures
 from headfit.models.model import MorphableModel, load_model, packaged_model_path
+from headfit.models.open_surface import self_intersecting_faces
 
 
 @pytest.fixture(scope="module")

@@ -207,6 +207,7 @@ def test_fault_g_cut_to_a_fragment(baseline, tmp_path: Path):
 
 def test_fault_a_fit_at_the_wrong_scale(baseline, tmp_path: Path):
     """S_final 25% too large about its centre, then evaluated again as the rule does."""
+    from headfit.core.meshio import read_mesh, write_ply
     from headfit.fit.records import sim_from_record
     from headfit.models.model import load_model
 
@@ -219,6 +220,9 @@ def test_fault_a_fit_at_the_wrong_scale(baseline, tmp_path: Path):
     M[:3, 3] = c + 1.25 * (M[:3, 3] - c)
     s2["T"] = {"matrix": M.tolist(), "scale": T.s * 1.25}
     (v / "fit/stage2.json").write_text(json.dumps(s2))
+    # the fit writes its SfM-space mesh with that transform: QC reads the mesh
+    sv, sf = read_mesh(v / "fit/S_final_sfm.ply")
+    write_ply(v / "fit/S_final_sfm.ply", c + 1.25 * (sv - c), sf)
     r = run_cli(
         *("evaluate", "--fit-dir", str(v / "fit"), "--mesh", str(v / "mesh/G.ply")),
         *("--sfm", str(v / "sfm"), "--landmarks", str(v / "landmarks.json")),

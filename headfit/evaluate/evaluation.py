@@ -125,12 +125,37 @@ def truth_ratios(
 
 
 # -- one video ----------------------------------------------------------------------------------
-def _fitted(model: MorphableModel, stage1: dict, stage2: dict) -> dict[str, tuple]:
-    """name -> (vertices in model space (mm), model-to-SfM similarity)."""
+def fitted_mesh(fit_dir: Path, name: str, model: MorphableModel) -> np.ndarray:
+    """(V, 3) vertices of a mesh the fit wrote (`fit/NAME.ply`, model space, mm),
+    checked to be of the model's topology."""
+    path = fit_dir / f"{name}.ply"
+    if not path.is_file():
+        raise InputError(path, "not found: the fit did not write it (rerun the fit)")
+    verts, faces = read_mesh(path)
+    if len(verts) != model.n_vertices or not np.array_equal(faces, model.faces):
+        raise InputError(path, f"not a mesh of model {model.name!r}'s topology")
+    return verts.astype(np.float64)
+
+
+def check_model(fit_dir: Path, record: dict, model: MorphableModel) -> None:
+    """The evaluation's model must be the one the fit recorded."""
+    fitted = record.get("model")
+    if fitted is not None and fitted != model.name:
+        raise InputError(
+            fit_dir / "stage2.json",
+            f"fitted with model {fitted!r}, evaluated with {model.name!r} (fit.model)",
+        )
+
+
+def _fitted(
+    model: MorphableModel, stage1: dict, stage2: dict, fit_dir: Path
+) -> dict[str, tuple]:
+    """name -> (vertices in model space (mm), model-to-SfM similarity): the meshes the
+    fit wrote (the mean shape is the model's own) and the transforms it recorded."""
     return {
         "S_mean": (model.mean.copy(), sim_from_record(stage1["T_mean"])),
-        "S_front": (model.shape(np.asarray(stage1["alpha_front"])), sim_from_record(stage1["T"])),
-        "S_final": (model.shape(np.asarray(stage2["alpha_final"])), sim_from_record(stage2["T"])),
+        "S_front": (fitted_mesh(fit_dir, "S_front", model), sim_from_record(stage1["T"])),
+        "S_final": (fitted_mesh(fit_dir, "S_final", model), sim_from_record(stage2["T"])),
     }
 
 
@@ -184,15 +209,13 @@ def evaluate(
     faces_path = fit_dir / "faces.json"
     lm = atomic.read_json(faces_path if faces_path.is_file() else landmarks_path)
     gv, gf = read_mesh(g_path)
+    check_model(fit_dir, stage2, model)
     if stage1 is None:  # a reused reference head: only S_final exists
         fitted = {
-            "S_final": (
-                model.shape(np.asarray(stage2["alpha_final"])),
-                sim_from_record(stage2["T"]),
-            )
+            "S_final": (fitted_mesh(fit_dir, "S_final", model), sim_from_record(stage2["T"]))
         }
     else:
-        fitted = _fitted(model, stage1, stage2)
+        fitted = _fitted(model, stage1, stage2, fit_dir)
     scalp = model.regions["scalp_top"]
     # One normalisation per video: S_final's breadth scaled to 160 mm.
     v_final, T_final = fitted["S_final"]

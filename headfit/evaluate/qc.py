@@ -27,8 +27,9 @@ one for `failed` (`QcConfig`; the defaults and the distributions they come from 
 in docs/qc.md). A figure that a stage output lacks (an older results folder) gives
 `check` naming the missing figure, never `ok`.
 
-Frames: S_final and G in SfM space; distances in mm after the evaluation's
-normalisation (S_final's head breadth = 160 mm).
+Frames: S_final (as the fit wrote it, `fit/S_final_sfm.ply`) and G in SfM space;
+distances in mm after the evaluation's normalisation (S_final's head breadth = 160
+mm). A model other than the one stage 2 recorded is refused.
 """
 
 from __future__ import annotations
@@ -199,6 +200,7 @@ def measure(video_dir: Path | str, model_spec: str = "open", cfg: QcConfig | Non
     (None where a stage output lacks it), and name -> the file it came from."""
     from headfit.core.cameras import load_views
     from headfit.core.meshio import read_mesh
+    from headfit.evaluate.evaluation import check_model, fitted_mesh
     from headfit.fit.records import sim_from_record
     from headfit.models.model import load_model
 
@@ -278,7 +280,8 @@ def measure(video_dir: Path | str, model_spec: str = "open", cfg: QcConfig | Non
     if stage2 is not None and g_path.is_file() and norm:
         model = load_model(model_spec)
         T = sim_from_record(stage2["T"])
-        verts = T.apply(model.shape(np.asarray(stage2["alpha_final"])))  # SfM space
+        check_model(d / "fit", stage2, model)
+        verts = fitted_mesh(d / "fit", "S_final_sfm", model)  # SfM space, as the fit wrote it
         gv, gf = read_mesh(g_path)
         centre = verts.mean(axis=0)
         scalp = model.regions["scalp_top"]

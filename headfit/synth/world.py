@@ -43,7 +43,7 @@ def torso_mesh(subject: Subject) -> tuple[np.ndarray, np.ndarray, float]:
     """Neck, shoulders and upper torso below the head's neck cut (world mm). The tube
     starts on the cut itself, shrunk a little and just below it, so it never pokes
     through the head's own surface."""
-    from headfit.models.build_open import boundary_loops
+    from headfit.models.open_surface import boundary_loops
 
     v = subject.vertices
     loop = v[max(boundary_loops(subject.model.faces), key=len)]  # the neck cut
