@@ -147,9 +147,7 @@ def check_model(fit_dir: Path, record: dict, model: MorphableModel) -> None:
         )
 
 
-def _fitted(
-    model: MorphableModel, stage1: dict, stage2: dict, fit_dir: Path
-) -> dict[str, tuple]:
+def _fitted(model: MorphableModel, stage1: dict, stage2: dict, fit_dir: Path) -> dict[str, tuple]:
     """name -> (vertices in model space (mm), model-to-SfM similarity): the meshes the
     fit wrote (the mean shape is the model's own) and the transforms it recorded."""
     return {
@@ -211,9 +209,7 @@ def evaluate(
     gv, gf = read_mesh(g_path)
     check_model(fit_dir, stage2, model)
     if stage1 is None:  # a reused reference head: only S_final exists
-        fitted = {
-            "S_final": (fitted_mesh(fit_dir, "S_final", model), sim_from_record(stage2["T"]))
-        }
+        fitted = {"S_final": (fitted_mesh(fit_dir, "S_final", model), sim_from_record(stage2["T"]))}
     else:
         fitted = _fitted(model, stage1, stage2, fit_dir)
     scalp = model.regions["scalp_top"]
