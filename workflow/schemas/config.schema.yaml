@@ -111,6 +111,16 @@ properties:
         enum: [dlib, onnx]
         default: dlib
         description: 68-point landmarks from dlib, or from a FAN-style ONNX heatmap model
+      max_pnp_error:
+        type: number
+        exclusiveMinimum: 0
+        default: 0.12
+        description: a face whose 68 points fit the model's mean landmarks (PnP) worse than this share of its inter-ocular distance is not counted as frontal
+      jump_weight:
+        type: number
+        minimum: 0
+        default: 2.0
+        description: in a video, the subject's face is tracked from frame to frame at this cost per face size of jump of its centre
       onnx_model:
         type: string
         default: ""
@@ -143,15 +153,15 @@ properties:
       n_frames:
         type: integer
         minimum: 2
-        default: 80
+        default: 250
       width:
         type: integer
         minimum: 64
-        default: 960
+        default: 1920
       height:
         type: integer
         minimum: 64
-        default: 540
+        default: 1080
       fps:
         type: number
         exclusiveMinimum: 0
