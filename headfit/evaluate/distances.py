@@ -22,9 +22,7 @@ def point_to_surface(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray
     """(N,) distance from each point to the closest point of a triangle mesh."""
     import open3d as o3d
 
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(np.asarray(vertices, np.float32)),
-        o3d.core.Tensor(np.asarray(faces, np.uint32)),
-    )
+    from headfit.core.render import make_scene
+
+    scene = make_scene(vertices, faces, threads=1)
     return scene.compute_distance(o3d.core.Tensor(np.asarray(points, np.float32))).numpy()

@@ -222,11 +222,9 @@ def register(
     ]
     for _ in range(iterations):
         moved = T.apply(vertices_mm)
-        scene = o3d.t.geometry.RaycastingScene()
-        scene.add_triangles(
-            o3d.core.Tensor(moved.astype(np.float32)),
-            o3d.core.Tensor(model.faces.astype(np.uint32)),
-        )
+        from headfit.core.render import make_scene
+
+        scene = make_scene(moved, model.faces, threads=1)
         ans = scene.compute_closest_points(o3d.core.Tensor(q.astype(np.float32)))
         p = ans["points"].numpy().astype(np.float64)
         tri = ans["primitive_ids"].numpy()

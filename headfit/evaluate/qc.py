@@ -143,11 +143,9 @@ def g_scale(
     measures the part it has."""
     import open3d as o3d
 
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(np.asarray(g_vertices, np.float32)),
-        o3d.core.Tensor(np.asarray(g_faces, np.uint32)),
-    )
+    from headfit.core.render import make_scene
+
+    scene = make_scene(g_vertices, g_faces, threads=1)
     d = points - centre
     r = np.linalg.norm(d, axis=1)
     rays = np.concatenate([np.broadcast_to(centre, d.shape), d / r[:, None]], axis=1)

@@ -117,10 +117,9 @@ def surface_errors(
 
     tv, tf = read_mesh(truth_dir(truth_folder) / "mesh.ply")
     g = sim.apply(np.asarray(mesh_vertices_sfm, np.float64))
-    true_scene = o3d.t.geometry.RaycastingScene()
-    true_scene.add_triangles(
-        o3d.core.Tensor(tv.astype(np.float32)), o3d.core.Tensor(tf.astype(np.uint32))
-    )
+    from headfit.core.render import make_scene
+
+    true_scene = make_scene(tv, tf, threads=1)
     ans = true_scene.compute_closest_points(o3d.core.Tensor(g.astype(np.float32)))
     closest = ans["points"].numpy()
     d_g = np.linalg.norm(closest - g, axis=1)
@@ -129,10 +128,8 @@ def surface_errors(
     if model.n_vertices == len(tv):  # the truth head has the model's topology
         _, nearest_vertex = cKDTree(tv).query(closest)
         near &= ~model.regions["neck"][nearest_vertex]
-    g_scene = o3d.t.geometry.RaycastingScene()
-    g_scene.add_triangles(
-        o3d.core.Tensor(g.astype(np.float32)), o3d.core.Tensor(mesh_faces.astype(np.uint32))
-    )
+
+    g_scene = make_scene(g, mesh_faces, threads=1)
     d_t = g_scene.compute_distance(o3d.core.Tensor(tv.astype(np.float32))).numpy()
     # model space: y up, x across the head
     top = tv[:, 1] >= tv[:, 1].max() - 0.35 * np.ptp(tv[:, 0])

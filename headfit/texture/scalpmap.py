@@ -35,10 +35,9 @@ def map_grid(model: MorphableModel, size: int, max_deg: float) -> dict[str, np.n
     d = np.stack([np.sin(theta) * np.sin(phi), np.cos(theta), np.sin(theta) * np.cos(phi)], -1)
     mean = model.mean
     centre = mean[~model.regions["neck"]].mean(axis=0) if "neck" in model.regions else mean.mean(0)
-    scene = o3d.t.geometry.RaycastingScene(nthreads=1)
-    scene.add_triangles(
-        o3d.core.Tensor(mean.astype(np.float32)), o3d.core.Tensor(model.faces.astype(np.uint32))
-    )
+    from headfit.core.render import make_scene
+
+    scene = make_scene(mean, model.faces, threads=1)
     rays = np.concatenate([np.broadcast_to(centre, d.shape), d], -1).reshape(-1, 6)
     ans = scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))
     hit = np.isfinite(ans["t_hit"].numpy()) & (rho.ravel() <= 1)

@@ -72,8 +72,9 @@ def true_albedo(truth_folder: Path | str, points_world: np.ndarray) -> np.ndarra
     subject, _ = _subject(truth_folder)
     v = subject.vertices
     f = subject.model.faces
-    scene = o3d.t.geometry.RaycastingScene(nthreads=1)
-    scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(f.astype(np.uint32)))
+    from headfit.core.render import make_scene
+
+    scene = make_scene(v, f, threads=1)
     ans = scene.compute_closest_points(o3d.core.Tensor(points_world.astype(np.float32)))
     p = ans["points"].numpy().astype(np.float64)
     fid = ans["primitive_ids"].numpy().astype(np.int64)
