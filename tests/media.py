@@ -54,14 +54,16 @@ def ffmpeg_exe() -> str:
     return imageio_ffmpeg.get_ffmpeg_exe()
 
 
+def ffmpeg_quiet() -> list[str]:
+    """`ffmpeg -y -loglevel error`, the start of every command here."""
+    return [ffmpeg_exe(), "-y", "-loglevel", "error"]
+
+
 def with_display_rotation(src: Path, dst: Path, degrees_ccw: int) -> Path:
     """Copy `src` with a container display matrix, as phones write for portrait video."""
     subprocess.run(
         [
-            ffmpeg_exe(),
-            "-y",
-            "-loglevel",
-            "error",
+            *ffmpeg_quiet(),
             "-display_rotation",
             str(degrees_ccw),
             "-i",
@@ -119,10 +121,7 @@ def write_vfr_mkv(path: Path, n_start: int = 40, seconds: float = 4.0) -> Path:
     timestamps kept: 80 frames in 4 s, which duration x nominal fps counts as 119."""
     subprocess.run(
         [
-            ffmpeg_exe(),
-            "-y",
-            "-loglevel",
-            "error",
+            *ffmpeg_quiet(),
             "-f",
             "lavfi",
             "-i",
@@ -160,10 +159,7 @@ def write_hdr_clip(path: Path, transfer: str, signals: tuple[float, ...], n: int
         frames.append(np.concatenate([y.ravel(), uv.ravel(), uv.ravel()]).astype("<u2").tobytes())
     subprocess.run(
         [
-            ffmpeg_exe(),
-            "-y",
-            "-loglevel",
-            "error",
+            *ffmpeg_quiet(),
             "-f",
             "rawvideo",
             "-pix_fmt",

@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import re
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -397,6 +398,51 @@ def _frame_record(
     }
 
 
+def _take(
+    frames: Iterator[tuple[int, Callable[[], np.ndarray]]],
+    chosen: np.ndarray,
+    cfg: FramesConfig,
+    out_dir: Path,
+    info: StreamInfo,
+    fps: float | None,
+) -> tuple[list[dict[str, Any]], int, list[int] | None]:
+    """Write the chosen frames of a decoder's (index, image getter) sequence; the
+    records, how many frames were decoded, and the first frame's size."""
+    wanted = {int(i): k for k, i in enumerate(chosen)}
+    last = int(chosen[-1])
+    records: list[dict[str, Any]] = []
+    source_size = None
+    idx = -1
+    for idx, get in frames:
+        if idx in wanted:
+            image = get()
+            source_size = source_size or [int(image.shape[1]), int(image.shape[0])]
+            t = _timestamp(info, idx, fps)
+            records.append(_frame_record(image, wanted[idx], idx, cfg, out_dir, t))
+        if idx >= last:
+            break
+    return records, idx + 1, source_size
+
+
+def _opencv_frames(path: Path) -> Iterator[tuple[int, Callable[[], np.ndarray]]]:
+    """Every frame grabbed in order; only those asked for are retrieved and converted."""
+    cap = _probe_video(path)
+
+    def retrieve(idx: int) -> np.ndarray:
+        ok, image = cap.retrieve()
+        if not ok or image is None or image.size == 0:
+            raise InputError(path, f"frame {idx} could not be decoded")
+        return image
+
+    try:
+        idx = -1
+        while cap.grab():
+            idx += 1
+            yield idx, lambda i=idx: retrieve(i)
+    finally:
+        cap.release()
+
+
 def _decode_chosen(
     path: Path,
     chosen: np.ndarray,
@@ -407,26 +453,8 @@ def _decode_chosen(
 ) -> tuple[list[dict[str, Any]], int, list[int] | None]:
     cap = _probe_video(path)
     fps = float(cap.get(cv2.CAP_PROP_FPS)) or None
-    wanted = {int(i): k for k, i in enumerate(chosen)}
-    last = int(chosen[-1])
-    records: list[dict[str, Any]] = []
-    source_size = None
-    idx = -1
-    while idx < last:
-        if not cap.grab():
-            break
-        idx += 1
-        if idx not in wanted:
-            continue
-        ok, image = cap.retrieve()
-        if not ok or image is None or image.size == 0:
-            raise InputError(path, f"frame {idx} could not be decoded")
-        source_size = source_size or [int(image.shape[1]), int(image.shape[0])]
-        t = _timestamp(info, idx, fps)
-        records.append(_frame_record(image, wanted[idx], idx, cfg, out_dir, t))
-    decoded = idx + 1
     cap.release()
-    return records, decoded, source_size
+    return _take(_opencv_frames(path), chosen, cfg, out_dir, info, fps)
 
 
 def _rotate(image: np.ndarray, rotation: float) -> np.ndarray:
@@ -451,27 +479,20 @@ def _decode_chosen_hdr(
 
     from headfit.capture.hdr import frame_to_sdr_bgr
 
-    wanted = {int(i): k for k, i in enumerate(chosen)}
-    last = int(chosen[-1])
-    records: list[dict[str, Any]] = []
-    source_size = None
-    idx = -1
-    try:
-        with av.open(str(path)) as container:
-            stream = container.streams.video[0]
-            stream.thread_type = "NONE"  # the rule's one thread; frame order is the same
-            for frame in container.decode(stream):
-                idx += 1
-                if idx in wanted:
-                    image = _rotate(frame_to_sdr_bgr(frame, info.transfer), rotation)
-                    source_size = source_size or [int(image.shape[1]), int(image.shape[0])]
-                    t = _timestamp(info, idx, None)
-                    records.append(_frame_record(image, wanted[idx], idx, cfg, out_dir, t))
-                if idx >= last:
-                    break
-    except av.FFmpegError as exc:
-        log.warning("%s: decoder stopped at frame %d (%s)", path, idx + 1, exc)
-    return records, idx + 1, source_size
+    seen = [-1]
+
+    def decoded() -> Iterator[tuple[int, Callable[[], np.ndarray]]]:
+        try:
+            with av.open(str(path)) as container:
+                stream = container.streams.video[0]
+                stream.thread_type = "NONE"  # the rule's one thread; the same frame order
+                for idx, frame in enumerate(container.decode(stream)):
+                    seen[0] = idx
+                    yield idx, lambda f=frame: _rotate(frame_to_sdr_bgr(f, info.transfer), rotation)
+        except av.FFmpegError as exc:
+            log.warning("%s: decoder stopped at frame %d (%s)", path, seen[0] + 1, exc)
+
+    return _take(decoded(), chosen, cfg, out_dir, info, None)
 
 
 def run(source: Path | str, out_dir: Path | str, cfg: FramesConfig | None = None) -> Path:
