@@ -74,14 +74,21 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     _add_common(p)
     p.add_argument("--input", type=Path, required=True, help="video file or image folder")
     p.add_argument("--out-dir", type=Path, required=True, help="writes frames/ and frames.json")
-    p.add_argument("--n-frames", type=int, default=250)
-    p.add_argument("--min-frames", type=int, default=30)
-    p.add_argument("--min-photos", type=int, default=12, help="the same for a folder of photos")
-    p.add_argument("--max-side", type=int, default=0, help="longest side in px (0: keep)")
+    from headfit.capture.frames_config import FramesConfig as fc  # the defaults are its
+
+    p.add_argument("--n-frames", type=int, default=fc.n_frames)
+    p.add_argument("--min-frames", type=int, default=fc.min_frames)
     p.add_argument(
-        "--max-photo-side", type=int, default=4096, help="photos read at most this long (0: any)"
+        "--min-photos", type=int, default=fc.min_photos, help="the same for a folder of photos"
     )
-    p.add_argument("--jpeg-quality", type=int, default=95)
+    p.add_argument("--max-side", type=int, default=fc.max_side, help="longest side (0: keep)")
+    p.add_argument(
+        "--max-photo-side",
+        type=int,
+        default=fc.max_photo_side,
+        help="photos read at most this long (0: any)",
+    )
+    p.add_argument("--jpeg-quality", type=int, default=fc.jpeg_quality)
     p.add_argument("--allow-truncated", action="store_true")
     p.add_argument("--threads", type=int, default=1)
     p.set_defaults(func=commands.cmd_frames)
@@ -145,37 +152,46 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
     p = sub.add_parser("synth", help="render a ground-truth video of a synthetic head")
     _add_common(p)
-    p.add_argument("--seed", type=int, default=1, help="the subject")
-    p.add_argument("--session", type=int, default=1, help="the capture of that subject")
+    from headfit.synth.config import SynthConfig as sc  # the defaults are its
+
+    p.add_argument("--seed", type=int, default=sc.seed, help="the subject")
+    p.add_argument("--session", type=int, default=sc.session, help="the capture of that subject")
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--model", default="open")
-    p.add_argument("--frames", type=int, default=250)
-    p.add_argument("--width", type=int, default=1920)
-    p.add_argument("--height", type=int, default=1080)
-    p.add_argument("--fps", type=float, default=30.0)
-    p.add_argument("--azimuth-span", type=float, default=360.0, help="degrees of orbit")
-    p.add_argument("--out-of-span", type=float, default=3.0, help="RMS mm of deformation")
-    p.add_argument("--hair", choices=["bald", "short"], default="bald")
+    p.add_argument("--model", default=sc.model)
+    p.add_argument("--frames", type=int, default=sc.n_frames)
+    p.add_argument("--width", type=int, default=sc.width)
+    p.add_argument("--height", type=int, default=sc.height)
+    p.add_argument("--fps", type=float, default=sc.fps)
+    p.add_argument(
+        "--azimuth-span", type=float, default=sc.azimuth_span_deg, help="degrees of orbit"
+    )
+    p.add_argument(
+        "--out-of-span", type=float, default=sc.out_of_span_mm, help="RMS mm of deformation"
+    )
+    p.add_argument("--hair", choices=["bald", "short"], default=sc.hair)
     p.add_argument(
         "--scalp",
         choices=["textured", "bald_skin"],
-        default="textured",
+        default=sc.scalp,
         help="the scalp's texture: the face's skin texture, or low-contrast bald skin",
     )
     p.add_argument("--motion-blur", action="store_true")
-    p.add_argument("--noise", type=float, default=0.0, help="sensor noise sd (8-bit levels)")
-    p.add_argument("--exposure-drift", type=float, default=0.0)
-    p.add_argument("--workers", type=int, default=2, help="rendering processes")
+    p.add_argument("--noise", type=float, default=sc.noise_sd, help="sensor noise sd (levels)")
+    p.add_argument("--exposure-drift", type=float, default=sc.exposure_drift)
+    p.add_argument("--workers", type=int, default=sc.workers, help="rendering processes")
     p.add_argument("--lidar", action="store_true", help="also write truth/lidar.db3")
-    p.add_argument("--lesion", type=float, default=0.0, help="radius (mm) of a crown lesion")
+    p.add_argument("--lesion", type=float, default=sc.lesion_mm, help="radius (mm) of a lesion")
     p.add_argument(
         "--top-pass",
         type=float,
-        default=0.0,
+        default=sc.top_pass,
         help="share of the frames spent on a pass over the top of the head (0: none)",
     )
     p.add_argument(
-        "--top-elevation", type=float, default=60.0, help="the top pass's elevation (degrees)"
+        "--top-elevation",
+        type=float,
+        default=sc.top_elevation_deg,
+        help="the top pass's elevation (degrees)",
     )
     p.set_defaults(func=commands.cmd_synth)
 

@@ -1,77 +1,63 @@
-"""Every section of the config schema against the dataclass its stage reads: the same
-keys and the same defaults, so that a key's default is the same whether it comes
-from the workflow, from `headfit STAGE` or from Python."""
+"""Every section of the config has one source for its defaults, its stage's dataclass:
+the schema's `default:` entries are written from it (`python -m
+headfit.config_sections --write`) and the CLI's options take them."""
 
 from __future__ import annotations
-
-import dataclasses
-import importlib
 
 import pytest
 import yaml
 from conftest import ROOT
 
-SECTIONS = {
-    "frames": "headfit.capture.frames:FramesConfig",
-    "landmarks": "headfit.faces.landmarks:LandmarksConfig",
-    "synth": "headfit.synth.config:SynthConfig",
-    "sfm": "headfit.recon.sfm_config:SfmConfig",
-    "dense": "headfit.recon.views:DenseConfig",
-    "mesh": "headfit.recon.mesh:MeshConfig",
-    "silhouettes": "headfit.recon.silhouettes:SilhouetteConfig",
-    "fit": "headfit.fit.config:FitConfig",
-    "texture": "headfit.texture.config:TextureConfig",
-    "compare": "headfit.texture.compare:CompareConfig",
-    "qc": "headfit.evaluate.qc:QcConfig",
-}
-# Fields that are not config keys: the rule's thread budget; for synth, what a sample
-# sheet's `synth` cell or the command line sets per video.
-NOT_KEYS = {
-    "sfm": {"threads"},
-    "dense": {"threads"},
-    "synth": {
-        "seed",
-        "session",
-        "model",
-        "hfov_deg",
-        "elevation_mean_deg",
-        "elevation_amp_deg",
-        "distance_mm",
-        "shape_sd",
-        "motion_blur",
-        "noise_sd",
-        "exposure_drift",
-        "crf",
-        "workers",
-        "lidar",
-        "lidar_frames",
-        "lesion_mm",
-        "top_elevation_deg",
-    },
-}
-RENAMED = {"synth": {"azimuth_span": "azimuth_span_deg"}}  # schema key -> field
+from headfit import config_sections as cs
 
 
 def _schema() -> dict:
     return yaml.safe_load((ROOT / "workflow/schemas/config.schema.yaml").read_text())
 
 
-def _fields(ref: str) -> dict:
-    module, name = ref.split(":")
-    cls = getattr(importlib.import_module(module), name)
-    return {f.name: f.default for f in dataclasses.fields(cls)}
-
-
 def test_every_stage_section_of_the_schema_has_its_dataclass():
-    assert set(_schema()["properties"]) - {"samples", "results"} == set(SECTIONS)
+    assert set(_schema()["properties"]) - {"samples", "results"} == set(cs.SECTIONS)
 
 
-@pytest.mark.parametrize("section", sorted(SECTIONS))
+def test_the_schema_holds_the_dataclasses_defaults_as_written():
+    text = cs.SCHEMA.read_text()
+    new, problems = cs.written(text)
+    assert problems == [] and new == text, "run: python -m headfit.config_sections --write"
+
+
+@pytest.mark.parametrize("section", sorted(cs.SECTIONS))
 def test_a_sections_keys_and_defaults_are_its_dataclass(section: str):
     props = _schema()["properties"][section]["properties"]
-    fields = _fields(SECTIONS[section])
-    renamed = RENAMED.get(section, {})
-    schema = {renamed.get(k, k): v.get("default") for k, v in props.items()}
-    want = {k: list(v) if isinstance(v, tuple) else v for k, v in fields.items()}
-    want = {k: v for k, v in want.items() if k not in NOT_KEYS.get(section, set())}
-    assert schema == want
+    assert {k: v.get("default") for k, v in props.items()} == cs.defaults(section)
+
+
+def test_the_writer_fixes_a_default_and_names_a_missing_key():
+    text = cs.SCHEMA.read_text()
+    changed = text.replace("        default: 250\n", "        default: 99\n", 1)
+    new, problems = cs.written(changed)
+    assert new == text and problems == []
+    gone = text.replace("      jpeg_quality:\n", "      jpeg_q:\n", 1)
+    _, problems = cs.written(gone)
+    assert "frames.jpeg_q: in the schema, not a field of its dataclass" in problems
+    assert "frames.jpeg_quality: a field of its dataclass, missing from the schema" in problems
+
+
+def test_the_synth_and_frames_commands_take_the_dataclasses_defaults():
+    from headfit.capture.frames_config import FramesConfig
+    from headfit.cli import build_parser
+    from headfit.synth.config import SynthConfig
+
+    args = build_parser().parse_args(["synth", "--out", "x"])
+    flags = {  # the command's flag -> the dataclass field
+        "seed": "seed", "session": "session", "model": "model", "frames": "n_frames",
+        "width": "width", "height": "height", "fps": "fps",
+        "azimuth_span": "azimuth_span_deg", "out_of_span": "out_of_span_mm", "hair": "hair",
+        "scalp": "scalp", "motion_blur": "motion_blur", "noise": "noise_sd",
+        "exposure_drift": "exposure_drift", "workers": "workers", "lidar": "lidar",
+        "lesion": "lesion_mm", "top_pass": "top_pass", "top_elevation": "top_elevation_deg",
+    }  # fmt: skip
+    for flag, field in flags.items():
+        assert getattr(args, flag) == getattr(SynthConfig, field), flag
+    args = build_parser().parse_args(["frames", "--input", "x", "--out-dir", "y"])
+    for key, value in cs.defaults("frames").items():
+        assert getattr(args, key) == value == getattr(FramesConfig, key), key

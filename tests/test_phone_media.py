@@ -256,25 +256,9 @@ def test_mask_orientation_where_the_size_cannot_tell(tmp_path: Path):
         load_samples(sheet)
 
 
-def test_frames_schema_defaults_equal_the_dataclass_and_the_cli():
-    import dataclasses
-
-    import yaml
-
-    from headfit.cli import build_parser
-
-    root = Path(__file__).resolve().parents[1]
-    schema = yaml.safe_load((root / "workflow/schemas/config.schema.yaml").read_text())
-    props = schema["properties"]["frames"]["properties"]
-    want = {f.name: f.default for f in dataclasses.fields(frames.FramesConfig)}
-    assert {k: v["default"] for k, v in props.items()} == want
-    args = build_parser().parse_args(["frames", "--input", "x", "--out-dir", "y"])
-    for key, value in want.items():
-        assert getattr(args, key) == value, key
+def test_a_negative_max_photo_side_is_refused():
     with pytest.raises(ConfigError, match="max_photo_side"):
         frames.FramesConfig(max_photo_side=-1)
-
-
 def test_constant_rate_sampling_is_the_index_sampling():
     for total, n in ((1800, 250), (250, 250), (97, 40), (300, 7)):
         pts = np.arange(total) / 30.0

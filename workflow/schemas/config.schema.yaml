@@ -165,12 +165,12 @@ properties:
       fps:
         type: number
         exclusiveMinimum: 0
-        default: 30
+        default: 30.0
       azimuth_span:
         type: number
         exclusiveMinimum: 0
         maximum: 360
-        default: 360
+        default: 360.0
       out_of_span_mm:
         type: number
         minimum: 0
