@@ -23,7 +23,7 @@ import numpy as np
 
 # FFmpeg's AVColorTransferCharacteristic codes (as PyAV reports color_trc)
 TRANSFERS = {16: "pq", 18: "hlg"}
-BT2020_MATRIX = 9  # AVColorSpace: BT2020_NCL (10 is BT2020_CL, decoded alike here)
+BT709_MATRIX = 1  # AVColorSpace: BT709 (9 and 10 are BT.2020's)
 FULL_RANGE = 2  # AVColorRange: JPEG (full)
 
 REFERENCE_WHITE_NITS = 203.0
@@ -122,9 +122,9 @@ def to_sdr(rgb_signal: np.ndarray, transfer: str, matrix: str = "bt2020") -> np.
 def frame_to_sdr_bgr(frame, transfer: str) -> np.ndarray:
     """A decoded PyAV video frame of an HDR stream to an SDR BGR uint8 image."""
     yuv = frame.to_ndarray(format="yuv444p16le")
-    matrix = "bt2020" if int(frame.colorspace or 0) in (BT2020_MATRIX, 10) else "bt709"
-    if int(frame.colorspace or 0) in (0, 2):  # unspecified: HDR streams are BT.2020
-        matrix = "bt2020"
+    # HDR streams are BT.2020 (non-constant or constant luminance, decoded alike)
+    # unless they say BT.709
+    matrix = "bt709" if int(frame.colorspace or 0) == BT709_MATRIX else "bt2020"
     rgb = ycbcr_to_rgb(yuv, int(frame.color_range or 0) == FULL_RANGE, matrix)
     sdr = to_sdr(rgb, transfer, matrix)
     return np.ascontiguousarray(sdr[..., ::-1])
