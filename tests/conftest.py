@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -19,6 +20,20 @@ def run_cli(
     return subprocess.run(
         [str(BIN / "headfit"), *args], cwd=cwd, capture_output=True, text=True, check=check
     )
+
+
+def run_benchmark(script: str, tmp_path: Path, stage: str, *args: str) -> dict:
+    """Run `benchmarks/SCRIPT` into `tmp_path` (its records and its cache) as `make
+    bench` does; the record it wrote for `stage`."""
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / script), *args]
+        + ["--out", str(tmp_path / "bench"), "--cache", str(tmp_path / "cache")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return json.loads((tmp_path / "bench" / f"{stage}.json").read_text())
 
 
 def run_snakemake(workdir: Path, *args: str) -> subprocess.CompletedProcess:

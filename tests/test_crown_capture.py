@@ -5,26 +5,15 @@ captures (`benchmarks/bench_crown.py`), about seven minutes: marked slow."""
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
-from conftest import ROOT
+from conftest import run_benchmark
 
 
 @pytest.mark.slow
 def test_a_pass_over_the_top_films_the_crown(tmp_path: Path):
-    r = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "bench_crown.py")]
-        + ["--out", str(tmp_path / "bench"), "--cache", str(tmp_path / "cache")],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-    )
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    rec = json.loads((tmp_path / "bench" / "crown.json").read_text())
+    rec = run_benchmark("bench_crown.py", tmp_path, "crown")
     orbit, top = rec["orbit"], rec["orbit_and_top_pass"]
     assert orbit["crown_check"] and orbit["crown_seen_share"] < 0.2
     assert not top["crown_check"] and top["crown_seen_share"] > 0.8

@@ -259,6 +259,8 @@ def test_mask_orientation_where_the_size_cannot_tell(tmp_path: Path):
 def test_a_negative_max_photo_side_is_refused():
     with pytest.raises(ConfigError, match="max_photo_side"):
         frames.FramesConfig(max_photo_side=-1)
+
+
 def test_constant_rate_sampling_is_the_index_sampling():
     for total, n in ((1800, 250), (250, 250), (97, 40), (300, 7)):
         pts = np.arange(total) / 30.0

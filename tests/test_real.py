@@ -6,13 +6,10 @@ About twenty minutes on 2 cores, so it is marked slow (`make test-slow`); withou
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
-from conftest import ROOT
+from conftest import ROOT, run_benchmark
 
 LIVIA = ROOT.parent / "shared" / "data" / "livia"
 
@@ -20,15 +17,7 @@ LIVIA = ROOT.parent / "shared" / "data" / "livia"
 @pytest.mark.slow
 @pytest.mark.skipif(not LIVIA.is_dir(), reason=f"{LIVIA} is not here (../shared/data/livia)")
 def test_both_livia_passes_go_through_every_stage_within_reals_targets(tmp_path: Path):
-    r = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "bench_real.py")]
-        + ["--out", str(tmp_path / "bench"), "--cache", str(tmp_path / "cache")],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-    )
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    rec = json.loads((tmp_path / "bench" / "real.json").read_text())
+    rec = run_benchmark("bench_real.py", tmp_path, "real")
     for name, p in rec["passes"].items():
         assert p["registered_fraction"] >= 0.9, name
         assert p["stage1_landmarks_rms_iod"] <= 0.06, name
@@ -47,16 +36,9 @@ def test_both_livia_passes_go_through_every_stage_within_reals_targets(tmp_path:
     # count and the same silhouette IoU within 0.005. (Lossy HEIC at quality 90
     # moves the IoU by up to 0.007, as re-encoding the JPEGs does: the pipeline's
     # answer to a re-encoding's pixel noise, docs/real-captures.md.)
-    r = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "bench_real.py"), "--format", "heic"]
-        + ["--quality", "-1"]
-        + ["--out", str(tmp_path / "bench"), "--cache", str(tmp_path / "cache")],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
+    heic = run_benchmark(
+        "bench_real.py", tmp_path, "real_heic_lossless", "--format", "heic", "--quality", "-1"
     )
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    heic = json.loads((tmp_path / "bench" / "real_heic_lossless.json").read_text())
     for name, p in rec["passes"].items():
         h = heic["passes"][name]
         assert h["registered"] == p["registered"], name
