@@ -250,3 +250,44 @@ def test_lidar_chamfer_ranks_the_true_head_above_the_mean(lidar_scan):
     assert true["chamfer_mm"] < 1.5 and true["surface_mm"] < 1.0
     mean = lidar.lidar_metrics(model, model.mean, lidar.register(model, model.mean, surf, lm), surf)
     assert mean["chamfer_mm"] > true["chamfer_mm"] + 0.5
+
+
+def test_a_table_is_written_as_csv_markdown_and_booktabs_latex(tmp_path: Path):
+    md = tables.write_table(
+        tmp_path, "t", ["mesh", "error_mm"], [["S_final", "2.50 ± 0.71"], ["5%", "-"]], "Cap_x"
+    )
+    assert md.splitlines()[2:] == [
+        "| mesh | error_mm |",
+        "|---|---|",
+        "| S_final | 2.50 ± 0.71 |",
+        "| 5% | - |",
+    ]
+    assert (tmp_path / "t.csv").read_text() == "mesh,error_mm\nS_final,2.50 ± 0.71\n5%,-\n"
+    assert (tmp_path / "t.tex").read_text().splitlines() == [
+        r"\begin{table}[t]",
+        r"\centering",
+        r"\caption{Cap\_x}",
+        r"\begin{tabular}{lc}",
+        r"\toprule",
+        r"mesh & error\_mm \\",
+        r"\midrule",
+        r"S\_final & 2.50 $\pm$ 0.71 \\",
+        r"5\% & - \\",
+        r"\bottomrule",
+        r"\end{tabular}",
+        r"\end{table}",
+    ]
+
+
+def test_the_page_escapes_what_it_shows():
+    from headfit.evaluate import page
+
+    qc = {"verdict": "check", "reasons": [{"reason": 'a <b> & "c"'}], "figures": {}}
+    html = page.render_html("v<1>", qc, {}, {"S_final": b"glb"}, [], [], "var x = 1 < 2;")
+    assert "<li>a &lt;b&gt; &amp; &#34;c&#34;</li>" in html
+    assert "<h1>v&lt;1&gt;</h1>" in html and "<title>headfit: v&lt;1&gt; (check)</title>" in html
+    assert (
+        '<script type="application/json" id="meshes">[{"name": "S_final", "glb": "Z2xi"}]' in html
+    )
+    assert "<script>var x = 1 < 2;</script>" in html  # the viewer's code is not escaped
+    assert 'data-toggle="S_final"' in html and "#b36b00" in html and html.endswith("</html>\n")

@@ -32,6 +32,7 @@ DISTRIBUTION = {
     "h5py": "h5py",
     "imageio_ffmpeg": "imageio-ffmpeg",
     "matplotlib": "matplotlib",
+    "jinja2": "jinja2",
     "xatlas": "xatlas",
     "pyrealsense2": "pyrealsense2",
 }
@@ -90,7 +91,7 @@ def test_the_wheel_declares_what_the_package_imports(tmp_path: Path):
     # every module and the data the stages read at run time travel in the wheel
     for path in (ROOT / "headfit").rglob("*.py"):
         assert path.relative_to(ROOT).as_posix() in files, path
-    for data in ("open_head.npz", "sensor_widths.csv", "OPEN_MODEL_LICENSE.txt"):
+    for data in ("open_head.npz", "sensor_widths.csv", "OPEN_MODEL_LICENSE.txt", "page.html.j2"):
         assert f"headfit/data/{data}" in files, data
     if (ROOT / "headfit/data/viewer/viewer.js").is_file():  # built by `make viewer`
         assert "headfit/data/viewer/viewer.js" in files

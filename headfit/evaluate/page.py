@@ -15,7 +15,6 @@ neighbourhood of the head and simplified to at most `g_max_faces` triangles.
 from __future__ import annotations
 
 import base64
-import html
 import io
 import json
 from pathlib import Path
@@ -29,6 +28,7 @@ from headfit.core.log import get_logger
 
 log = get_logger()
 VIEWER_JS = Path(__file__).parents[1] / "data" / "viewer" / "viewer.js"
+PAGE_TEMPLATE = Path(__file__).parents[1] / "data" / "page.html.j2"
 SKIN = (205, 170, 150, 255)
 VERDICT_COLOURS = {"ok": "#1b7f3b", "check": "#b36b00", "failed": "#b00020"}
 # The Snakemake report shows a page in an iframe from a base64 data URL, and Chromium
@@ -183,54 +183,29 @@ def render_html(
     overlays: list[Path],
     script: str,
 ) -> str:
-    e = html.escape
+    """The page from its Jinja2 template (`headfit/data/page.html.j2`, autoescaped)."""
+    import jinja2
+
+    env = jinja2.Environment(
+        loader=jinja2.FileSystemLoader(PAGE_TEMPLATE.parent),
+        autoescape=True,
+        keep_trailing_newline=True,
+    )
     verdict = qc["verdict"]
-    reasons = "".join(f"<li>{e(r['reason'])}</li>" for r in qc.get("reasons", []))
-    figures = "".join(
-        f"<tr><td>{e(k)}</td><td>{e(v)}</td></tr>" for k, v in key_figures(qc, metrics)
+    return env.get_template(PAGE_TEMPLATE.name).render(
+        video=video,
+        verdict=verdict,
+        verdict_colour=VERDICT_COLOURS.get(verdict, "#555"),
+        reasons=[r["reason"] for r in qc.get("reasons", [])],
+        mesh_names=list(glbs),
+        figures=key_figures(qc, metrics),
+        meshes_json=json.dumps(
+            [{"name": n, "glb": base64.b64encode(b).decode()} for n, b in glbs.items()]
+        ),
+        plots=[(_png_data(p), p.stem) for p in plots],
+        overlays=[(_img_data(p, 320), p.stem, p.name) for p in overlays],
+        script=script,
     )
-    meshes = json.dumps([{"name": n, "glb": base64.b64encode(b).decode()} for n, b in glbs.items()])
-    toggles = "".join(
-        f'<label><input type="checkbox" data-toggle="{e(n)}" checked> {e(n)}</label> ' for n in glbs
-    )
-    plot_imgs = "".join(f'<img class="plot" src="{_png_data(p)}" alt="{e(p.stem)}">' for p in plots)
-    overlay_imgs = "".join(
-        f'<figure><img src="{_img_data(p, 320)}" alt="{e(p.stem)}"><figcaption>{e(p.name)}'
-        "</figcaption></figure>"
-        for p in overlays
-    )
-    return f"""<!doctype html>
-<html lang="en"><head><meta charset="utf-8">
-<title>headfit: {e(video)} ({e(verdict)})</title>
-<style>
-body {{ font-family: sans-serif; margin: 1.5em; color: #222; max-width: 1200px; }}
-.row {{ display: flex; gap: 2em; flex-wrap: wrap; }}
-.verdict {{ color: #fff; background: {VERDICT_COLOURS.get(verdict, "#555")};
-  padding: .6em 1em; border-radius: 6px; font-size: 1.3em; }}
-table {{ border-collapse: collapse; }} td {{ padding: .2em .8em; border-bottom: 1px solid #ddd; }}
-.headfit-view {{ width: 640px; height: 480px; border: 1px solid #ccc; }}
-.plot {{ max-width: 520px; margin: .3em; }}
-figure {{ display: inline-block; margin: .3em; font-size: .8em; }}
-</style></head><body>
-<h1>{e(video)}</h1>
-<div class="verdict" id="verdict" data-verdict="{e(verdict)}">QC verdict: {e(verdict)}</div>
-<ul id="reasons">{reasons or "<li>every figure within its bounds</li>"}</ul>
-<div class="row">
-<div><h2>S_final and G in 3D</h2>
-<p>Drag to turn, scroll to zoom. {toggles}</p>
-<div class="headfit-view" id="view" data-meshes="meshes"></div>
-<p>S_final as glTF for other viewers: <code>S_final.glb</code> beside this page.</p></div>
-<div><h2>Key figures</h2>
-<table id="figures">{figures}</table></div>
-</div>
-<script type="application/json" id="meshes">{meshes}</script>
-<h2>Plots</h2>
-{plot_imgs}
-<h2>Overlays</h2>
-{overlay_imgs}
-<script>{script}</script>
-</body></html>
-"""
 
 
 def run(

@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 from headfit.core import atomic
 from headfit.core.errors import HeadfitError
@@ -109,18 +110,16 @@ def write_table(
     def tex(s: str) -> str:
         return s.replace("±", r"$\pm$").replace("_", r"\_").replace("%", r"\%")
 
-    lines = [
-        r"\begin{table}[t]",
-        r"\centering",
-        r"\caption{" + tex(caption) + "}",
-        r"\begin{tabular}{l" + "c" * (len(header) - 1) + "}",
-        r"\toprule",
-        " & ".join(tex(h) for h in header) + r" \\",
-        r"\midrule",
-    ]
-    lines += [" & ".join(tex(c) for c in r) + r" \\" for r in rows]
-    lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
-    atomic_text(out_dir / f"{stem}.tex", "\n".join(lines) + "\n")
+    # booktabs through pandas' Styler (its cells and header already escaped)
+    cells = pd.DataFrame([[tex(c) for c in r] for r in rows], columns=[tex(h) for h in header])
+    latex = cells.style.hide(axis="index").to_latex(
+        caption=tex(caption),
+        position="t",
+        position_float="centering",
+        column_format="l" + "c" * (len(header) - 1),
+        hrules=True,
+    )
+    atomic_text(out_dir / f"{stem}.tex", latex)
     return markdown
 
 
