@@ -28,7 +28,7 @@ CASES = {"orbit": (), "orbit_and_top_pass": ("--top-pass", "0.2")}
 
 
 def crown_figures(work: Path) -> dict:
-    from headfit.core.cameras import load_views
+    from headfit.core.cameras import load_cameras
     from headfit.core.meshio import read_mesh
     from headfit.evaluate.crown import crown_seen_share
     from headfit.evaluate.qc import QcConfig, judge
@@ -36,7 +36,7 @@ def crown_figures(work: Path) -> dict:
 
     model = load_model("open")
     verts, _ = read_mesh(work / "fit" / "S_final_sfm.ply")
-    views = load_views(work / "sfm")
+    views = load_cameras(work / "sfm")
     share = crown_seen_share(model, verts, views.values())
     cfg = QcConfig()
     _, reasons = judge({"crown_seen_share": share}, cfg)

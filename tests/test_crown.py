@@ -9,7 +9,8 @@ import numpy as np
 import pycolmap
 import pytest
 
-from headfit.core.cameras import View
+from headfit.core.cameras import Camera
+from headfit.core.geometry import vertex_normals
 from headfit.core.render import look_at
 from headfit.evaluate import qc
 from headfit.evaluate.crown import (
@@ -20,7 +21,7 @@ from headfit.evaluate.crown import (
     squarely_seen_counts,
 )
 from headfit.models.model import load_model
-from headfit.models.uv import uv_layout, vertex_normals
+from headfit.models.uv import uv_layout
 from headfit.synth.camera_path import trajectory
 from headfit.synth.config import SynthConfig
 from headfit.texture import scalpmap
@@ -31,7 +32,7 @@ def model():
     return load_model("open")
 
 
-def _views(model, elevations_deg, n_az: int = 24, dist_mm: float = 550.0) -> list[View]:
+def _views(model, elevations_deg, n_az: int = 24, dist_mm: float = 550.0) -> list[Camera]:
     cam = pycolmap.Camera.create_from_model_name(1, "SIMPLE_PINHOLE", 900.0, 960, 720)
     c = head_centre(model)
     views = []
@@ -41,7 +42,7 @@ def _views(model, elevations_deg, n_az: int = 24, dist_mm: float = 550.0) -> lis
             d = np.array([np.sin(az) * np.cos(e), np.sin(e), np.cos(az) * np.cos(e)])
             eye = c + dist_mm * d
             R, t = look_at(eye, c)
-            views.append(View(f"{el}_{az:.2f}", cam, R, t))
+            views.append(Camera(f"{el}_{az:.2f}", cam, R, t))
     return views
 
 

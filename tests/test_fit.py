@@ -11,7 +11,7 @@ import pycolmap
 import pytest
 import yaml
 
-from headfit.core.cameras import View
+from headfit.core.cameras import Camera
 from headfit.core.errors import HeadfitError
 from headfit.core.geometry import Similarity, rotation_angle_deg
 from headfit.core.render import look_at
@@ -34,14 +34,14 @@ def model():
     return load_model("open")
 
 
-def _views(n: int = 8, radius: float = 6.0, span_deg: float = 120.0) -> list[View]:
+def _views(n: int = 8, radius: float = 6.0, span_deg: float = 120.0) -> list[Camera]:
     """Pinhole cameras on an arc around the origin of SfM space, looking at it."""
     cam = pycolmap.Camera.create_from_model_name(1, "PINHOLE", 1000.0, 960, 540)
     views = []
     for i, az in enumerate(np.radians(np.linspace(-span_deg / 2, span_deg / 2, n))):
         eye = radius * np.array([np.sin(az), 0.15 * np.cos(3 * az), np.cos(az)])
         R, t = look_at(eye, np.zeros(3))
-        views.append(View(f"{i:04d}.jpg", cam, R, t))
+        views.append(Camera(f"{i:04d}.jpg", cam, R, t))
     return views
 
 
@@ -381,7 +381,7 @@ def _tiny_inputs(
     views = _views(n=6)
     T = _true_T()
     rec = pycolmap.Reconstruction()
-    cam = views[0].camera
+    cam = views[0].intrinsics
     rec.add_camera_with_trivial_rig(cam)
     frames = []
     lm = model.landmarks()
@@ -391,7 +391,7 @@ def _tiny_inputs(
     for i, v in enumerate(views):
         im = pycolmap.Image(name=v.name, camera_id=cam.camera_id, image_id=i + 1)
         rec.add_image_with_trivial_frame(im, pycolmap.Rigid3d(pycolmap.Rotation3d(v.R), v.t))
-        px = v.project(T.apply(lm)) + rng.normal(scale=noise_px, size=(68, 2))
+        px = v.project(T.apply(lm))[0] + rng.normal(scale=noise_px, size=(68, 2))
         cands = [
             {"points": p.tolist(), "box": [0, 0, 1, 1], "yaw_deg": 0.0}
             for p in (extra or {}).get(i, [])
@@ -434,7 +434,7 @@ def _other_face(model, views, scale: float = 1.3, shift=(0.9, 0.2, -1.5)) -> lis
     """A larger face behind the subject, seen by each of `views` (a bust, a poster)."""
     T = _true_T()
     other = Similarity(T.s * scale, T.R, T.t + np.array(shift))
-    return [v.project(other.apply(model.landmarks())) for v in views]
+    return [v.project(other.apply(model.landmarks()))[0] for v in views]
 
 
 def test_stage1_recovers_the_pose_of_a_known_head(tmp_path, model):

@@ -16,6 +16,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from headfit.core import render
+from headfit.core.cameras import Camera
 from headfit.core.errors import HeadfitError
 from headfit.recon import hull
 from headfit.recon.segment import SilhouetteConfig
@@ -51,12 +52,13 @@ def sphere(subdivisions: int = 4) -> tuple[np.ndarray, np.ndarray]:
 
 def exact_views(poses) -> list[hull.HullView]:
     v, f = sphere()
-    scene = render.make_scene(v, f)
+    scene = render.make_scene(v, f, threads=1)
     cam = camera()
     out = []
     for i, (R, t) in enumerate(poses):
-        mask = render.silhouette(scene, cam, R, t)
-        out.append(hull.HullView(f"{i:04d}.png", copy.copy(cam), R, t, hull.signed_distance(mask)))
+        view = Camera(f"{i:04d}.png", copy.copy(cam), R, t)
+        mask = render.silhouette(scene, view)
+        out.append(hull.HullView(view, hull.signed_distance(mask)))
     return out
 
 
@@ -93,14 +95,14 @@ def write_capture(folder: Path, poses) -> pycolmap.Reconstruction:
     """Frames of a whole sphere (skin-coloured, shaded) in front of a textured room,
     and the COLMAP text model of their cameras, read back by pycolmap."""
     v, f = sphere()
-    scene = render.make_scene(v, f)
+    scene = render.make_scene(v, f, threads=1)
     cam = camera()
     frames = folder / "frames"
     frames.mkdir(parents=True)
     rng = np.random.default_rng(0)
     lines = []
     for i, (R, t) in enumerate(poses):
-        mask = render.silhouette(scene, cam, R, t) > 0
+        mask = render.silhouette(scene, Camera("", cam, R, t)) > 0
         room = cv2.GaussianBlur(rng.normal(0, 1, (H, W, 3)), (0, 0), 3)
         img = (np.array([90, 110, 70]) + 25 * room / room.std()).clip(0, 255)
         img[mask] = [150, 170, 215]  # BGR skin

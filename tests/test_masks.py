@@ -11,14 +11,14 @@ import trimesh
 from PIL import Image
 
 from headfit.capture.masks import find_mask, load_mask, silhouette_iou
-from headfit.core.cameras import View
+from headfit.core.cameras import Camera
 from headfit.core.errors import InputError
 from headfit.recon.silhouettes import make_scene, silhouette
 
 
-def _view() -> View:
+def _view() -> Camera:
     cam = pycolmap.Camera.create_from_model_name(1, "PINHOLE", 800.0, 640, 480)
-    return View("0000.jpg", cam, np.eye(3), np.array([0.0, 0.0, 5.0]))
+    return Camera("0000.jpg", cam, np.eye(3), np.array([0.0, 0.0, 5.0]))
 
 
 def test_a_mask_stored_as_shot_is_turned_upright(tmp_path: Path):
@@ -41,8 +41,8 @@ def test_a_mask_stored_as_shot_is_turned_upright(tmp_path: Path):
 def test_silhouette_iou_is_one_for_its_own_silhouette_and_cut_below_the_chin():
     view = _view()
     sphere = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
-    scene = make_scene(np.asarray(sphere.vertices), np.asarray(sphere.faces))
-    own = silhouette(scene, view.camera, view.R, view.t) > 0
+    scene = make_scene(np.asarray(sphere.vertices), np.asarray(sphere.faces), threads=1)
+    own = silhouette(scene, view) > 0
     # chin at the sphere's centre, up = image up (-y in the camera): the lower half goes
     chin, up = np.zeros(3), np.array([0.0, -1.0, 0.0])
     assert silhouette_iou(scene, view, own, chin, up) == pytest.approx(1.0)

@@ -15,10 +15,11 @@ from conftest import run_cli
 
 from headfit.core import cameras, render
 from headfit.core.atomic import read_json
+from headfit.core.cameras import Camera
 from headfit.core.errors import HeadfitError
 from headfit.core.geometry import Similarity, umeyama
 from headfit.core.meshio import read_mesh, write_ply
-from headfit.core.render import Camera, Scene
+from headfit.core.render import Scene
 from headfit.recon import dense, dense_stage, fusion, mesh, sfm, silhouettes
 from headfit.recon import importers as recon_import
 from headfit.recon.segment import SilhouetteConfig
@@ -325,10 +326,10 @@ def test_dense_mesh_and_silhouettes_match_the_true_head(video):
     K = np.array(truth["intrinsics"]["K"])
     for f in truth["frames"][::15]:
         m4 = np.array(f["cam_from_world"])
-        cam = Camera(K, m4[:3, :3], m4[:3, 3], 960, 540)
-        scene = Scene()
+        cam = Camera.pinhole(K, 960, 540, m4[:3, :3], m4[:3, 3])
+        scene = Scene(threads=1)
         scene.add(tv, tf)
-        head = np.isfinite(np.asarray(scene.cast(cam.rays())["t_hit"]))
+        head = np.isfinite(np.asarray(scene.cast(cam.pixel_rays())["t_hit"]))
         png = out / "silhouettes" / f"{f['index']:04d}.png"
         if not png.is_file():
             continue  # an unregistered frame
@@ -340,14 +341,10 @@ def test_dense_mesh_and_silhouettes_match_the_true_head(video):
     scene = render.make_scene(gv, gf, threads=2)
     rec = cameras.load_model(out / "sfm")
     im = next(iter(rec.images.values()))
-    cam = rec.cameras[im.camera_id]
-    m3 = im.cam_from_world().matrix()
+    cam = cameras.camera_of(rec, im)
     u, v = np.meshgrid(np.arange(cam.width) + 0.5, np.arange(cam.height) + 0.5)
-    rays = render._rays(cam, m3[:, :3], m3[:, 3], u.ravel(), v.ravel())
-    import open3d as o3d
-
-    full = scene.test_occlusions(o3d.core.Tensor(rays)).numpy().reshape(v.shape)
-    fast = render.silhouette(scene, cam, m3[:, :3], m3[:, 3]) > 0
+    full = scene.occluded(cam.rays(np.c_[u.ravel(), v.ravel()])).reshape(v.shape)
+    fast = render.silhouette(scene, cam) > 0
     assert (full != fast).mean() < 1e-3
 
     # refine: image (the default; frames/ beside sfm/) moves G's mask onto the
@@ -367,10 +364,10 @@ def test_dense_mesh_and_silhouettes_match_the_true_head(video):
     spill = {"G": [], "refined": []}
     for name, f in picked.items():
         m4 = np.array(f["cam_from_world"])
-        cam = Camera(K, m4[:3, :3], m4[:3, 3], 960, 540)
-        scene = Scene()
+        cam = Camera.pinhole(K, 960, 540, m4[:3, :3], m4[:3, 3])
+        scene = Scene(threads=1)
         scene.add(tv, tf)
-        head = np.isfinite(np.asarray(scene.cast(cam.rays())["t_hit"]))
+        head = np.isfinite(np.asarray(scene.cast(cam.pixel_rays())["t_hit"]))
         for kind, folder in (("G", "silhouettes"), ("refined", "refined")):
             sil = cv2.imread(str(out / folder / name.replace(".jpg", ".png")), 0) > 0
             recall[kind].append((sil & head).sum() / head.sum())
@@ -418,7 +415,6 @@ def test_dense_cuda_backend_around_patch_match(video, tmp_path, monkeypatch):
     config, reading the maps back and fusing them. PatchMatch itself (CUDA only) is
     stood in for by depth maps cast from the true head, written as COLMAP writes
     them; G must then lie on the true head. Without CUDA the backend says so."""
-    import open3d as o3d
 
     from headfit.recon.truth import reconstruction_poses
 
@@ -432,11 +428,8 @@ def test_dense_cuda_backend_around_patch_match(video, tmp_path, monkeypatch):
         reconstruction_poses(rec), read_json(out / "frames.json"), video["synth"]
     )
     tv, tf = read_mesh(video["synth"] / "truth" / "mesh.ply")
-    scene = o3d.t.geometry.RaycastingScene()
     v_sfm = ((tv - sim.t) @ sim.R) / sim.s
-    scene.add_triangles(
-        o3d.core.Tensor(v_sfm.astype(np.float32)), o3d.core.Tensor(tf.astype(np.uint32))
-    )
+    scene = render.make_scene(v_sfm, tf, threads=1)
     ran = []
 
     def cast_true_depths(workspace, options=None, **_):
@@ -457,7 +450,7 @@ def test_dense_cuda_backend_around_patch_match(video, tmp_path, monkeypatch):
             R, t = m[:, :3], m[:, 3]
             origin = -R.T @ t
             rays = np.c_[np.broadcast_to(origin, d_cam.shape), d_cam @ R].astype(np.float32)
-            hit = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+            hit = scene.cast(rays)["t_hit"]
             depth = np.where(np.isfinite(hit), hit, 0).reshape(cam.height, cam.width)
             _write_colmap_array(ws / "stereo" / "depth_maps" / f"{name}.geometric.bin", depth)
             ran.append(name)
@@ -753,8 +746,8 @@ def _plane_pair(rng, blur: float, contrast: float):
     tex = cv2.GaussianBlur(rng.normal(0, 1, (size, size + disparity)), (0, 0), blur)
     tex = (128 + contrast * tex / tex.std()).astype(np.float32)
     K = np.array([[320.0, 0, size / 2], [0, 320.0, size / 2], [0, 0, 1]])
-    ref = dense.View("ref", K, np.eye(3), np.zeros(3), size, size, np.zeros(0, np.int64))
-    src = dense.View("src", K, np.eye(3), np.array([-0.5, 0, 0]), size, size, np.zeros(0))
+    ref = dense.View.of("ref", K, np.eye(3), np.zeros(3), size, size, np.zeros(0, np.int64))
+    src = dense.View.of("src", K, np.eye(3), np.array([-0.5, 0, 0]), size, size, np.zeros(0))
     return ref, src, tex[:, :size].copy(), tex[:, disparity:].copy()
 
 
@@ -859,10 +852,11 @@ def test_silhouette_marks_the_rim_of_a_hole_not_the_outline():
     assert len(rim) > 10 and np.allclose(v[rim, 1], 0.7, atol=0.1)
     cam = pycolmap.Camera(model="PINHOLE", width=400, height=400, params=[400, 400, 200, 200])
     R, t = np.diag([1.0, -1.0, -1.0]), np.array([0.0, 0.0, 4.0])  # at z = +4, y up
-    scene = render.make_scene(v, f)
-    mask = render.silhouette(scene, cam, R, t)
+    scene = render.make_scene(v, f, threads=1)
+    camera = cameras.Camera("", cam, R, t)
+    mask = render.silhouette(scene, camera)
     edges = np.linalg.norm(v[f[:, 1]] - v[f[:, 0]], axis=1)
-    marked = render.mark_rims(mask, scene, cam, R, t, cKDTree(v[rim]), 3 * np.median(edges))
+    marked = render.mark_rims(mask, scene, camera, cKDTree(v[rim]), 3 * np.median(edges))
     assert np.array_equal(marked > 0, mask > 0)  # the same silhouette
     rows = np.nonzero((marked == render.RIM).any(axis=1))[0]
     top = np.nonzero((mask > 0).any(axis=1))[0][0]
@@ -874,7 +868,7 @@ def test_silhouette_marks_the_rim_of_a_hole_not_the_outline():
 
 def test_depth_maps_resume_only_under_the_same_options_and_cameras(tmp_path):
     K = np.array([[100.0, 0, 32], [0, 100.0, 24], [0, 0, 1]])
-    view = dense.View("0001.jpg", K, np.eye(3), np.zeros(3), 64, 48, np.zeros(0, np.int64))
+    view = dense.View.of("0001.jpg", K, np.eye(3), np.zeros(3), 64, 48, np.zeros(0, np.int64))
     depth_dir = tmp_path / "depth"
     dense._forget_stale_maps(depth_dir, dense.DenseConfig())
     path = dense._depth_file(tmp_path, view.name)
@@ -882,7 +876,7 @@ def test_depth_maps_resume_only_under_the_same_options_and_cameras(tmp_path):
     dense.save_depth(path, d, np.ones_like(d), view)
     assert np.array_equal(dense._load_fresh(path, view), d)
     # the same frame after SfM moved it: stale
-    moved = dense.View(view.name, K, np.eye(3), np.array([0.0, 0, 0.1]), 64, 48, view.point_ids)
+    moved = dense.View.of(view.name, K, np.eye(3), np.array([0.0, 0, 0.1]), 64, 48, view.point_ids)
     assert dense._load_fresh(path, moved) is None
     # the same options keep the maps; another min_ncc discards them
     dense._forget_stale_maps(depth_dir, dense.DenseConfig())
@@ -954,7 +948,7 @@ def _ring(step_deg: float, n: int) -> list[dense.View]:
         x /= np.linalg.norm(x)
         R = np.stack([x, np.cross(z, x), z])
         K = np.array([[500.0, 0, 320], [0, 500.0, 180], [0, 0, 1]])
-        views.append(dense.View(f"{i:04d}.jpg", K, R, -R @ eye, 640, 360, np.zeros(0, np.int64)))
+        views.append(dense.View.of(f"{i:04d}.jpg", K, R, -R @ eye, 640, 360, np.zeros(0, np.int64)))
     return views
 
 

@@ -12,7 +12,7 @@ import numpy as np
 import pycolmap
 import pytest
 
-from headfit.core.cameras import View
+from headfit.core.cameras import Camera
 from headfit.core.geometry import Similarity
 from headfit.core.meshio import read_mesh, write_ply
 from headfit.core.render import look_at, make_scene, silhouette
@@ -45,7 +45,7 @@ def known_head(tmp_path_factory):
     up = T_TRUE.R[:, 1]
     front = T_TRUE.R[:, 2]
     side = np.cross(up, front)
-    scene = make_scene(g_verts, model.faces)
+    scene = make_scene(g_verts, model.faces, threads=1)
     frames = []
     (root / "silhouettes").mkdir()
     for i, az in enumerate(np.radians(np.arange(-180, 180, 15.0))):
@@ -53,14 +53,14 @@ def known_head(tmp_path_factory):
         d = np.cos(el) * (np.cos(az) * front + np.sin(az) * side) + np.sin(el) * up
         R, t = look_at(centre + 6.0 * d, centre, up=tuple(up))
         name = f"{i:04d}.jpg"
-        v = View(name, cam, R, t)
+        v = Camera(name, cam, R, t)
         im = pycolmap.Image(name=name, camera_id=cam.camera_id, image_id=i + 1)
         rec.add_image_with_trivial_frame(im, pycolmap.Rigid3d(pycolmap.Rotation3d(R), t))
-        cv2.imwrite(str(root / "silhouettes" / f"{i:04d}.png"), silhouette(scene, cam, R, t))
+        cv2.imwrite(str(root / "silhouettes" / f"{i:04d}.png"), silhouette(scene, v))
         yaw = float(np.degrees(az))
         face = None
         if abs(yaw) <= 35:
-            px = v.project(T_TRUE.apply(model.landmarks(truth)))
+            px = v.project(T_TRUE.apply(model.landmarks(truth)))[0]
             face = {"points": px.tolist(), "box": [0, 0, 2, 2], "yaw_deg": yaw}
         frames.append(
             {

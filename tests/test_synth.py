@@ -34,7 +34,7 @@ def _cameras(truth: dict) -> list[Camera]:
     cams = []
     for fr in truth["frames"]:
         m = np.array(fr["cam_from_world"])
-        cams.append(Camera(K, m[:3, :3], m[:3, 3], w, h))
+        cams.append(Camera.pinhole(K, w, h, m[:3, :3], m[:3, 3]))
     return cams
 
 

@@ -391,13 +391,14 @@ def test_the_outline_that_weighs_views_is_s_final_shrunk():
     import pycolmap
     import trimesh
 
-    from headfit.texture.texture import FramePose, Projector, TextureConfig
+    from headfit.core.cameras import Camera
+    from headfit.texture.texture import Projector, TextureConfig
 
     sphere = trimesh.creation.icosphere(subdivisions=5, radius=80.0)
     v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
     cam = pycolmap.Camera.create_from_model_name(1, "PINHOLE", 1000.0, 800, 800)
     # model mm -> camera (SfM units = mm here): looking down +z from z = -500
-    fp = FramePose("f.png", np.eye(3), np.array([0.0, 0.0, 500.0]), cam)
+    fp = Camera("f.png", cam, np.eye(3), np.array([0.0, 0.0, 500.0]))
     radius_px = {}
     for inset in (0.0, 3.0, 10.0):
         proj = Projector(v, f, TextureConfig(outline_inset_mm=inset, depth_scale=1.0))

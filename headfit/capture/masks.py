@@ -27,6 +27,7 @@ the head stands on, which no head model covers.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +35,7 @@ import cv2
 import numpy as np
 from PIL import Image
 
-from headfit.core.cameras import View
+from headfit.core.cameras import Camera
 from headfit.core.errors import InputError
 
 # PIL transposes that undo EXIF orientations (as ImageOps.exif_transpose applies them)
@@ -119,10 +120,12 @@ def load_mask(path: Path, frame: dict[str, Any], orientation: str = "auto") -> n
     return cv2.resize(head.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
 
 
-def below_chin(shape: tuple[int, int], view: View, chin: np.ndarray, up: np.ndarray) -> np.ndarray:
+def below_chin(
+    shape: tuple[int, int], view: Camera, chin: np.ndarray, up: np.ndarray
+) -> np.ndarray:
     """(H, W) bool: the pixels below the chin line of a head (SfM space: the chin
     point and a point above it along the head's up axis)."""
-    c, a = view.project(np.array([chin, up]))
+    c, a = view.project(np.array([chin, up]))[0]
     d = a - c
     if not np.isfinite(d).all() or np.linalg.norm(d) < 1e-9:
         return np.zeros(shape, bool)
@@ -131,7 +134,9 @@ def below_chin(shape: tuple[int, int], view: View, chin: np.ndarray, up: np.ndar
     return (uu + 0.5 - c[0]) * d[0] + (vv + 0.5 - c[1]) * d[1] < 0
 
 
-def silhouette_iou(scene, view: View, mask: np.ndarray, chin: np.ndarray, up: np.ndarray) -> float:
+def silhouette_iou(
+    scene, view: Camera, mask: np.ndarray, chin: np.ndarray, up: np.ndarray
+) -> float:
     """IoU of a mesh's silhouette (its ray-casting `scene`, SfM space) and a reference
     mask (H, W) in one frame, both cut below the chin line; at most
     `RASTER_MAX_SIDE` px."""
@@ -139,12 +144,9 @@ def silhouette_iou(scene, view: View, mask: np.ndarray, chin: np.ndarray, up: np
 
     W, H = view.size
     s = min(1.0, RASTER_MAX_SIDE / max(W, H))
-    cam = view.camera
-    if s < 1.0:
-        cam = _scaled_camera(cam, s)
-    sil = silhouette(scene, cam, view.R, view.t) > 0
+    small = replace(view, intrinsics=_scaled_camera(view.intrinsics, s)) if s < 1.0 else view
+    sil = silhouette(scene, small) > 0
     ref = cv2.resize(mask.astype(np.uint8), sil.shape[::-1], interpolation=cv2.INTER_NEAREST) > 0
-    small = View(view.name, cam, view.R, view.t)
     keep = ~below_chin(sil.shape, small, chin, up)
     a, b = sil & keep, ref & keep
     union = int((a | b).sum())

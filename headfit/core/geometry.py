@@ -91,3 +91,14 @@ def axes_convergence(centres: np.ndarray, directions: np.ndarray) -> np.ndarray:
     if np.linalg.cond(A) > 1e8:
         raise HeadfitError("camera axes are (nearly) parallel: they converge nowhere")
     return np.linalg.solve(A, b)
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V, 3) area-weighted unit vertex normals of a triangle mesh (the vertices'
+    frame; outward for the model's winding); a vertex of no face gets (0, 0, 0)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    fn = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+    n = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(n, faces[:, k], fn)
+    return n / (np.linalg.norm(n, axis=1, keepdims=True) + 1e-12)

@@ -1,63 +1,15 @@
-"""Pinhole cameras and ray-cast rendering with Open3D's RaycastingScene (no OpenGL).
-
-Conventions (COLMAP's): a camera looks down +z with x right and y down;
-`cam_from_world` maps world points to camera points, `x_cam = R @ x_world + t`.
-Image coordinates put the top-left corner of the top-left pixel at (0, 0), so the
-centre of pixel (col u, row v) is (u + 0.5, v + 0.5).
-"""
+"""Ray-cast rendering with Open3D's RaycastingScene (no OpenGL): the one helper that
+builds a scene (`make_scene`, `Scene`, each with an explicit thread count), shaded
+images, and the silhouettes of a mesh in a camera (`headfit.core.cameras.Camera`,
+whose module states the conventions)."""
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import cv2
 import numpy as np
 import open3d as o3d
 
-
-@dataclass(frozen=True)
-class Camera:
-    """A pinhole camera: intrinsics `K` (pixels) and pose `R`, `t` (world -> camera)."""
-
-    K: np.ndarray  # (3, 3)
-    R: np.ndarray  # (3, 3) rotation, world -> camera
-    t: np.ndarray  # (3,) translation, in world units
-    width: int
-    height: int
-
-    @property
-    def cam_from_world(self) -> np.ndarray:
-        m = np.eye(4)
-        m[:3, :3] = self.R
-        m[:3, 3] = self.t
-        return m
-
-    @property
-    def centre(self) -> np.ndarray:
-        """Camera centre in world coordinates."""
-        return -self.R.T @ self.t
-
-    def project(self, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Pixel coordinates (N, 2) and depths (N,) of world points (N, 3)."""
-        pc = points_world @ self.R.T + self.t
-        z = pc[:, 2]
-        uvw = pc @ self.K.T
-        with np.errstate(divide="ignore", invalid="ignore"):
-            uv = uvw[:, :2] / uvw[:, 2:3]
-        return uv, z
-
-    def rays(self, supersample: int = 1) -> np.ndarray:
-        """(H*s, W*s, 6) rays (origin, unit direction) in world coordinates."""
-        s = supersample
-        u = (np.arange(self.width * s) + 0.5) / s
-        v = (np.arange(self.height * s) + 0.5) / s
-        uu, vv = np.meshgrid(u, v)
-        pix = np.stack([uu, vv, np.ones_like(uu)], axis=-1)
-        d_cam = pix @ np.linalg.inv(self.K).T
-        d_world = d_cam @ self.R  # R^T applied to row vectors
-        d_world /= np.linalg.norm(d_world, axis=-1, keepdims=True)
-        origin = np.broadcast_to(self.centre, d_world.shape)
-        return np.concatenate([origin, d_world], axis=-1).astype(np.float32)
+from headfit.core.cameras import Camera
 
 
 def intrinsics(width: int, height: int, fov_x_deg: float) -> np.ndarray:
@@ -79,12 +31,14 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: tuple[float, float, float] 
 
 
 class Scene:
-    """Triangle meshes to ray-cast; each added mesh gets a geometry id."""
+    """Triangle meshes to ray-cast (Open3D's RaycastingScene, no OpenGL); each added
+    mesh gets a geometry id. Every query runs on `threads` threads: the stage that
+    builds a scene says how many (Open3D's own default takes every core)."""
 
-    def __init__(self, nthreads: int = 0) -> None:
-        self._scene = o3d.t.geometry.RaycastingScene()
+    def __init__(self, threads: int) -> None:
+        self._scene = o3d.t.geometry.RaycastingScene(nthreads=threads)
         self.meshes: list[tuple[np.ndarray, np.ndarray]] = []
-        self.nthreads = nthreads  # 0: all cores
+        self.threads = threads
 
     def add(self, vertices: np.ndarray, faces: np.ndarray) -> int:
         mesh = o3d.t.geometry.TriangleMesh()
@@ -97,11 +51,28 @@ class Scene:
     def cast(self, rays: np.ndarray) -> dict[str, np.ndarray]:
         """Hits of rays (..., 6): t_hit (inf on miss), geometry_ids, primitive_ids, uvs, normals."""
         ans = self._scene.cast_rays(
-            o3d.core.Tensor(np.ascontiguousarray(rays, dtype=np.float32)), nthreads=self.nthreads
+            o3d.core.Tensor(np.ascontiguousarray(rays, dtype=np.float32)), nthreads=self.threads
         )
         out = {k: v.numpy() for k, v in ans.items()}
         out["hit"] = np.isfinite(out["t_hit"])
         return out
+
+    def occluded(self, rays: np.ndarray) -> np.ndarray:
+        """(N,) bool: whether each ray (N, 6) hits anything."""
+        t = o3d.core.Tensor(np.ascontiguousarray(rays, dtype=np.float32))
+        return self._scene.test_occlusions(t, nthreads=self.threads).numpy()
+
+    def closest_points(self, points: np.ndarray) -> dict[str, np.ndarray]:
+        """The nearest surface point of each query point (N, 3): points, geometry_ids,
+        primitive_ids, primitive_normals, primitive_uvs."""
+        t = o3d.core.Tensor(np.ascontiguousarray(points, dtype=np.float32))
+        ans = self._scene.compute_closest_points(t, nthreads=self.threads)
+        return {k: v.numpy() for k, v in ans.items()}
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """(N,) float32 unsigned distance of each point (N, 3) to the surface."""
+        t = o3d.core.Tensor(np.ascontiguousarray(points, dtype=np.float32))
+        return self._scene.compute_distance(t, nthreads=self.threads).numpy()
 
     def visible(self, points_world: np.ndarray, camera: Camera, tol: float) -> np.ndarray:
         """Whether each point is the first surface hit from the camera (within `tol`)."""
@@ -154,7 +125,7 @@ def render_shaded(
 
     `light_dir`: the direction the light travels (world); None lights from the camera.
     """
-    rays = camera.rays(supersample)
+    rays = camera.pixel_rays(supersample)
     hits = scene.cast(rays)
     shade = lambert(hits["primitive_normals"], rays[..., 3:], light_dir)
     img = np.where(hits["hit"], 255.0 * albedo * shade, float(background))
@@ -164,31 +135,24 @@ def render_shaded(
 
 
 # -- masks of a mesh in SfM cameras (silhouettes, masks, fit, overlays) ----------------
-def _rays(cam, R: np.ndarray, t: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """(N, 6) float32 world rays through continuous image points (u, v)."""
-    xy = cam.cam_from_img(np.stack([u, v], axis=1).astype(np.float64))
-    d = np.concatenate([xy, np.ones((len(xy), 1))], axis=1) @ R  # R^T applied to rows
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    o = np.broadcast_to(-R.T @ t, d.shape)
-    return np.concatenate([o, d], axis=1).astype(np.float32)
+def _rays(camera: Camera, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return camera.rays(np.stack([u, v], axis=1).astype(np.float64))
 
 
-def silhouette(scene, cam, R: np.ndarray, t: np.ndarray, coarse: int = 2) -> np.ndarray:
-    """uint8 mask (H, W), 255 where a pixel's ray hits G."""
-    import open3d as o3d
-
-    W, H = cam.width, cam.height
+def silhouette(scene, camera: Camera, coarse: int = 2) -> np.ndarray:
+    """uint8 mask (H, W), 255 where a pixel's ray hits the scene's mesh."""
+    W, H = camera.width, camera.height
     w, h = -(-W // coarse), -(-H // coarse)
     uu, vv = np.meshgrid((np.arange(w) + 0.5) * coarse, (np.arange(h) + 0.5) * coarse)
-    hits = scene.test_occlusions(o3d.core.Tensor(_rays(cam, R, t, uu.ravel(), vv.ravel())))
-    small = hits.numpy().reshape(h, w).astype(np.uint8) * 255
+    hits = scene.occluded(_rays(camera, uu.ravel(), vv.ravel()))
+    small = hits.reshape(h, w).astype(np.uint8) * 255
     mask = cv2.resize(small, (w * coarse, h * coarse), interpolation=cv2.INTER_NEAREST)[:H, :W]
     k = np.ones((2 * coarse + 1, 2 * coarse + 1), np.uint8)
     band = cv2.dilate(mask, k) != cv2.erode(mask, k)
     vb, ub = np.nonzero(band)
     if len(vb):
-        hb = scene.test_occlusions(o3d.core.Tensor(_rays(cam, R, t, ub + 0.5, vb + 0.5)))
-        mask[vb, ub] = hb.numpy().astype(np.uint8) * 255
+        hb = scene.occluded(_rays(camera, ub + 0.5, vb + 0.5))
+        mask[vb, ub] = hb.astype(np.uint8) * 255
     return mask
 
 
@@ -203,23 +167,19 @@ def open_boundary_vertices(faces: np.ndarray) -> np.ndarray:
     return np.unique(uniq[count == 1])
 
 
-def mark_rims(
-    mask: np.ndarray, scene, cam, R: np.ndarray, t: np.ndarray, rim_tree, radius: float
-) -> np.ndarray:
+def mark_rims(mask: np.ndarray, scene, camera: Camera, rim_tree, radius: float) -> np.ndarray:
     """`mask` with its edge pixels set to RIM where the ray through the pixel hits
     the mesh within `radius` (world units) of an open-boundary vertex (`rim_tree`, a
     cKDTree of them): there the silhouette is the edge of a hole, not the outline
     of a surface turning away from the camera."""
-    import open3d as o3d
-
     m = (mask > 0).astype(np.uint8)
     edge = m & ~cv2.erode(m, np.ones((3, 3), np.uint8))
     v, u = np.nonzero(edge)
     out = mask.copy()
     if not len(v) or rim_tree is None or rim_tree.n == 0:
         return out
-    rays = _rays(cam, R, t, u + 0.5, v + 0.5)
-    hit = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+    rays = _rays(camera, u + 0.5, v + 0.5)
+    hit = scene.cast(rays)["t_hit"]
     ok = np.isfinite(hit)
     pts = rays[ok, :3] + rays[ok, 3:] * hit[ok, None]
     near = rim_tree.query(pts, distance_upper_bound=radius)[0] <= radius
@@ -227,12 +187,8 @@ def mark_rims(
     return out
 
 
-def make_scene(vertices: np.ndarray, faces: np.ndarray, threads: int = 1):
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene(nthreads=threads)
-    scene.add_triangles(
-        o3d.core.Tensor(np.asarray(vertices, np.float32)),
-        o3d.core.Tensor(np.asarray(faces, np.uint32)),
-    )
+def make_scene(vertices: np.ndarray, faces: np.ndarray, threads: int):
+    """A `Scene` of one triangle mesh, built and queried on `threads` threads."""
+    scene = Scene(threads)
+    scene.add(vertices, faces)
     return scene

@@ -22,10 +22,10 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from headfit.core.cameras import View
+from headfit.core.cameras import Camera
+from headfit.core.geometry import vertex_normals
 from headfit.core.render import make_scene
 from headfit.models.model import MorphableModel
-from headfit.models.uv import vertex_normals
 
 CROWN_CAP_DEG = 30.0
 SEEN_WITHIN_DEG = 45.0
@@ -55,7 +55,7 @@ def crown_region(model: MorphableModel, cap_deg: float = CROWN_CAP_DEG) -> np.nd
 def squarely_seen_counts(
     points: np.ndarray,
     normals: np.ndarray,
-    views: Iterable[View],
+    views: Iterable[Camera],
     vertices: np.ndarray,
     faces: np.ndarray,
     max_deg: float = SEEN_WITHIN_DEG,
@@ -64,8 +64,6 @@ def squarely_seen_counts(
     """(N,) how many of `views` see each point (N, 3) within `max_deg` of its unit
     normal, inside the frame and unoccluded by the mesh (`vertices`, `faces`). All
     in one frame (SfM space for registered views)."""
-    import open3d as o3d
-
     scene = make_scene(vertices, faces, threads)
     scale = float(np.linalg.norm(vertices.max(0) - vertices.min(0)))
     lift = 1e-3 * scale  # start rays off the surface they leave
@@ -78,7 +76,7 @@ def squarely_seen_counts(
         ok = np.einsum("ij,ij->i", normals, u) >= min_cos
         if not ok.any():
             continue
-        px = v.project(points[ok])
+        px = v.project(points[ok])[0]
         w, h = v.size
         inside = np.isfinite(px).all(1)
         inside[inside] &= (
@@ -89,7 +87,7 @@ def squarely_seen_counts(
             continue
         origin = points[idx] + lift * normals[idx]
         rays = np.concatenate([origin, u[idx]], axis=1).astype(np.float32)
-        t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+        t = scene.cast(rays)["t_hit"]
         clear = ~(t < dist[idx] - 2 * lift)
         counts[idx[clear]] += 1
     return counts
@@ -98,7 +96,7 @@ def squarely_seen_counts(
 def crown_seen_share(
     model: MorphableModel,
     vertices_sfm: np.ndarray,
-    views: Iterable[View],
+    views: Iterable[Camera],
     threads: int = 1,
 ) -> float:
     """The share of the crown that at least MIN_VIEWS registered frames see squarely

@@ -20,9 +20,6 @@ def chamfer_to_vertices(points: np.ndarray, target: np.ndarray) -> float:
 
 def point_to_surface(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(N,) distance from each point to the closest point of a triangle mesh."""
-    import open3d as o3d
-
     from headfit.core.render import make_scene
 
-    scene = make_scene(vertices, faces, threads=1)
-    return scene.compute_distance(o3d.core.Tensor(np.asarray(points, np.float32))).numpy()
+    return make_scene(vertices, faces, threads=1).distance(points)

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from headfit.core import atomic
-from headfit.core.cameras import View, load_views
+from headfit.core.cameras import Camera, load_cameras
 from headfit.core.errors import InputError
 from headfit.core.geometry import Similarity
 from headfit.core.log import get_logger
@@ -65,11 +65,11 @@ def projected_ratios(
     views: dict[str, dict[str, Any]],
 ) -> dict[str, float]:
     """The annotation ratios measured on a fitted mesh (model space, mm) projected into
-    the annotated frames. `views`: view name -> {"view": View, ...}."""
+    the annotated frames. `views`: view name -> {"view": Camera, ...}."""
     ms = []
     for kind, rec in views.items():
-        view: View = rec["view"]
-        px = image_points(model, vertices, lambda p, v=view: v.project(T.apply(p)), kind)
+        view: Camera = rec["view"]
+        px = image_points(model, vertices, lambda p, v=view: v.project(T.apply(p))[0], kind)
         ms.append({"view": kind, "points": px})
     return ratios(ms)
 
@@ -78,13 +78,13 @@ def landmark_rms(
     model: MorphableModel,
     vertices: np.ndarray,
     T: Similarity,
-    frames: list[tuple[View, np.ndarray]],
+    frames: list[tuple[Camera, np.ndarray]],
 ) -> dict[str, float | None]:
     """RMS (px) of projected model landmarks against 2D landmarks (68, 2) per frame."""
     lm = model.landmarks(vertices)
     err, iod = [], []
     for view, pts in frames:
-        px = view.project(T.apply(lm))
+        px = view.project(T.apply(lm))[0]
         err.append(np.linalg.norm(px - pts, axis=1))
         iod.append(max(float(np.linalg.norm(pts[36] - pts[45])), 1.0))
     if not err:
@@ -201,7 +201,7 @@ def evaluate(
         atomic.read_json(fit_dir / "stage1.json") if (fit_dir / "stage1.json").is_file() else None
     )
     stage2 = atomic.read_json(fit_dir / "stage2.json")
-    views = load_views(sfm_dir)
+    views = load_cameras(sfm_dir)
     meta = atomic.read_json(frames_meta_path)
     # the subject's faces as the fit checked them against G (older results: as detected)
     faces_path = fit_dir / "faces.json"
@@ -333,7 +333,7 @@ def evaluate(
 
 
 def _reference_masks(
-    folder: Path, meta: dict, views: dict[str, View], orientation: str = "auto"
+    folder: Path, meta: dict, views: dict[str, Camera], orientation: str = "auto"
 ) -> list[tuple]:
     """(view, mask) of every registered frame that has a reference mask."""
     from headfit.capture.masks import find_mask, load_mask

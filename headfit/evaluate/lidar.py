@@ -195,7 +195,6 @@ def register(
     max_mm: float = 10.0,
 ) -> Similarity:
     """Similarity model space (mm) -> G_lidar (m): landmarks, then trimmed ICP with scale."""
-    import open3d as o3d
 
     from headfit.models.model import NON_JAWLINE
 
@@ -225,9 +224,9 @@ def register(
         from headfit.core.render import make_scene
 
         scene = make_scene(moved, model.faces, threads=1)
-        ans = scene.compute_closest_points(o3d.core.Tensor(q.astype(np.float32)))
-        p = ans["points"].numpy().astype(np.float64)
-        tri = ans["primitive_ids"].numpy()
+        ans = scene.closest_points(q)
+        p = ans["points"].astype(np.float64)
+        tri = ans["primitive_ids"]
         d = np.linalg.norm(p - q, axis=1)
         keep = ~neck_face[tri]
         keep &= d <= min(3.0 * np.median(d[keep]), max_mm * T.s)

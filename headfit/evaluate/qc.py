@@ -141,15 +141,13 @@ def g_scale(
     has G's size. Rays that miss G, or meet it beyond twice or within half the
     point's distance (another surface), do not count, so a partial G still
     measures the part it has."""
-    import open3d as o3d
-
     from headfit.core.render import make_scene
 
     scene = make_scene(g_vertices, g_faces, threads=1)
     d = points - centre
     r = np.linalg.norm(d, axis=1)
     rays = np.concatenate([np.broadcast_to(centre, d.shape), d / r[:, None]], axis=1)
-    t = scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))["t_hit"].numpy()
+    t = scene.cast(rays)["t_hit"]
     ratio = t / r
     ratio = ratio[np.isfinite(ratio) & (ratio > 0.5) & (ratio < 2.0)]
     return float(np.median(ratio)) if len(ratio) >= 20 else None
@@ -196,7 +194,7 @@ def _median_iod(faces: dict[str, Any], names: list[str]) -> float | None:
 def measure(video_dir: Path | str, model_spec: str = "open", cfg: QcConfig | None = None):
     """Every figure of the verdict for one video's results folder: name -> value
     (None where a stage output lacks it), and name -> the file it came from."""
-    from headfit.core.cameras import load_views
+    from headfit.core.cameras import load_cameras
     from headfit.core.meshio import read_mesh
     from headfit.evaluate.evaluation import check_model, fitted_mesh
     from headfit.fit.records import sim_from_record
@@ -274,7 +272,7 @@ def measure(video_dir: Path | str, model_spec: str = "open", cfg: QcConfig | Non
         norm = (metrics.get("normalisation") or {}).get("sfm_to_mm")
     put("chamfer_G_mm", chamfer, "eval/metrics.json")
     g_path = d / "mesh" / "G.ply"
-    views = load_views(d / "sfm") if (d / "sfm").is_dir() else {}
+    views = load_cameras(d / "sfm") if (d / "sfm").is_dir() else {}
     if stage2 is not None and g_path.is_file() and norm:
         model = load_model(model_spec)
         T = sim_from_record(stage2["T"])

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from headfit.core.cameras import View
-from headfit.core.geometry import Similarity
+from headfit.core.cameras import Camera
+from headfit.core.geometry import Similarity, vertex_normals
 from headfit.fit.config import FitConfig
 from headfit.fit.solve import (
     Observations,
@@ -23,7 +23,7 @@ from headfit.models.model import JAWLINE, NON_JAWLINE, MorphableModel
 
 
 def landmarks_on_g(
-    scene, views: list[View], points_px: list[np.ndarray], min_share: float = 0.3
+    scene, views: list[Camera], points_px: list[np.ndarray], min_share: float = 0.3
 ) -> tuple[np.ndarray, np.ndarray]:
     """The 68 landmarks cast into G (SfM space), combined over frames.
 
@@ -56,7 +56,13 @@ def landmark_vertices(model: MorphableModel, idx: np.ndarray) -> tuple[np.ndarra
 
 
 def observations_of(
-    view: View, frame: int, vids: np.ndarray, bary: np.ndarray, xy: np.ndarray, w: float, kind: int
+    view: Camera,
+    frame: int,
+    vids: np.ndarray,
+    bary: np.ndarray,
+    xy: np.ndarray,
+    w: float,
+    kind: int,
 ) -> Observations:
     m = len(xy)
     return Observations(
@@ -72,16 +78,6 @@ def observations_of(
     )
 
 
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    fn = np.cross(
-        vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]]
-    )
-    n = np.zeros_like(vertices)
-    for j in range(3):
-        np.add.at(n, faces[:, j], fn)
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-
-
 def jaw_candidates(model: MorphableModel) -> np.ndarray:
     """Model vertices that can lie on the jaw's occluding contour: face region, between
     the menton and the eyes (model y), in front of the ears."""
@@ -93,7 +89,7 @@ def jaw_candidates(model: MorphableModel) -> np.ndarray:
 
 
 def contour_correspondences(
-    view: View,
+    view: Camera,
     T: Similarity,
     vertices: np.ndarray,
     normals: np.ndarray,
@@ -110,14 +106,14 @@ def contour_correspondences(
     on = np.abs((n_c * vdir).sum(1)) < grazing
     if not on.any():
         return -np.ones(len(jaw_px), dtype=np.int64)
-    px = view.project(P[on])
+    px = view.project(P[on])[0]
     d = np.linalg.norm(px[None] - jaw_px[:, None], axis=2)
     return cand[on][np.nanargmin(d, axis=1)]
 
 
 @dataclass
 class FrameLandmarks:
-    view: View
+    view: Camera
     index: int  # position in the stage's frame list
     points_px: np.ndarray  # (68, 2)
     yaw_deg: float | None

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from headfit.core import atomic
-from headfit.core.cameras import View, load_views
+from headfit.core.cameras import Camera, load_cameras
 from headfit.core.errors import HeadfitError, InputError
 from headfit.core.log import get_logger
 from headfit.core.meshio import read_mesh
@@ -24,20 +24,18 @@ log = get_logger()
 
 
 def render(
-    scene, view: View, vertices: np.ndarray, faces: np.ndarray, scale: float
+    scene, view: Camera, vertices: np.ndarray, faces: np.ndarray, scale: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Shade (h, w) float in [0, 1], hit mask (h, w) and depth (h, w) of the mesh in a
     frame downscaled by `scale` (<= 1). Vertices in SfM space."""
-    import open3d as o3d
-
     W, H = view.size
     w, h = max(1, round(W * scale)), max(1, round(H * scale))
     uu, vv = np.meshgrid((np.arange(w) + 0.5) / scale, (np.arange(h) + 0.5) / scale)
     rays = view.rays(np.stack([uu.ravel(), vv.ravel()], axis=1))
-    ans = scene.cast_rays(o3d.core.Tensor(rays))
-    t = ans["t_hit"].numpy().reshape(h, w)
+    ans = scene.cast(rays)
+    t = ans["t_hit"].reshape(h, w)
     hit = np.isfinite(t)
-    n = ans["primitive_normals"].numpy().reshape(h, w, 3)
+    n = ans["primitive_normals"].reshape(h, w, 3)
     d = rays[:, 3:].reshape(h, w, 3)
     # Headlight shading: brightest where the surface faces the camera.
     shade = np.abs((n * d).sum(-1))
@@ -47,7 +45,12 @@ def render(
 
 
 def overlay(
-    frame_bgr: np.ndarray, scene, view: View, vertices: np.ndarray, faces: np.ndarray, max_side: int
+    frame_bgr: np.ndarray,
+    scene,
+    view: Camera,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    max_side: int,
 ) -> np.ndarray:
     """A strip [frame | shaded mesh blended | wireframe] at `max_side` long side."""
     W, H = view.size
@@ -64,7 +67,7 @@ def overlay(
     a = 0.65 * hit[..., None]
     solid = (1 - a) * solid + a * (shade[..., None] * colour)
     wire = small.copy()
-    px = view.project(vertices) * scale
+    px = view.project(vertices)[0] * scale
     cam = view.to_camera(vertices)
     edges = np.unique(
         np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1),
@@ -104,7 +107,7 @@ def run(
 ) -> list[str]:
     """`overlays/NNNN.jpg` for every sampled frame of `poses.json`."""
     verts, faces = read_mesh(mesh_sfm)
-    views = load_views(sfm_dir)
+    views = load_cameras(sfm_dir)
     poses = atomic.read_json(poses_json)
     names = sorted(n for n, p in poses["frames"].items() if p.get("sampled"))
     if not names:

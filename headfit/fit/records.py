@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from headfit.core.cameras import View
+from headfit.core.cameras import Camera
 from headfit.core.geometry import Similarity
 from headfit.core.meshio import write_ply
 from headfit.fit.config import SCHEMA_VERSION
@@ -39,11 +39,14 @@ def sim_from_record(rec: dict[str, Any]) -> Similarity:
 
 
 def poses_record(
-    T: Similarity, views: dict[str, View], angles: dict[str, tuple[float, float]], sampled: set[str]
+    T: Similarity,
+    views: dict[str, Camera],
+    angles: dict[str, tuple[float, float]],
+    sampled: set[str],
 ) -> dict[str, Any]:
     frames = {}
     for name, v in views.items():
-        cam = v.camera
+        cam = v.intrinsics
         frames[name] = {
             "model_to_camera": (v.cam_from_world @ T.matrix).tolist(),
             "cam_from_world": v.cam_from_world.tolist(),

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from headfit.core import atomic
-from headfit.core.cameras import View, load_views
+from headfit.core.cameras import Camera, load_cameras
 from headfit.core.errors import HeadfitError
 from headfit.core.geometry import Similarity
 from headfit.core.log import get_logger
@@ -23,7 +23,7 @@ from headfit.fit.records import (
 log = get_logger()
 
 
-def camera_angles(T: Similarity, views: dict[str, View]) -> dict[str, tuple[float, float]]:
+def camera_angles(T: Similarity, views: dict[str, Camera]) -> dict[str, tuple[float, float]]:
     """Azimuth and elevation (degrees) of every camera around the head, in model space:
     azimuth 0 in front of the face (+z), 90 at the head's left (+x), elevation up (+y)."""
     Ti = T.inverse()
@@ -111,7 +111,7 @@ def allpose(
     frame's angles."""
     cfg = cfg or FitConfig()
     s1 = atomic.read_json(stage1_json)
-    views = load_views(sfm_dir)
+    views = load_cameras(sfm_dir)
     angles = camera_angles(sim_from_record(s1["T"]), views)
     source_type = atomic.read_json(frames_meta).get("source_type") if frames_meta else None
     mode = sample_mode(cfg, source_type)

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from headfit.core import atomic
-from headfit.core.cameras import View, load_views
+from headfit.core.cameras import Camera, load_cameras
 from headfit.core.errors import HeadfitError
 from headfit.core.geometry import Similarity, umeyama
 from headfit.core.log import get_logger
@@ -139,7 +139,7 @@ def align_and_fit(
 
 
 def fit_frames(
-    lm: dict[str, Any], views: dict[str, View], names: list[str]
+    lm: dict[str, Any], views: dict[str, Camera], names: list[str]
 ) -> list[FrameLandmarks]:
     by_name = {r["file"]: r for r in lm["frames"]}
     out = []
@@ -161,7 +161,7 @@ def load_inputs(g_path: Path, sfm_dir: Path, landmarks_path: Path, cfg: FitConfi
     from headfit.faces.landmarks import load as load_landmarks
 
     model = load_model(cfg.model)
-    views = load_views(sfm_dir)
+    views = load_cameras(sfm_dir)
     lm = load_landmarks(landmarks_path)
     verts, faces = read_mesh(g_path)
     scene = make_scene(verts, faces, threads)
@@ -171,7 +171,7 @@ def load_inputs(g_path: Path, sfm_dir: Path, landmarks_path: Path, cfg: FitConfi
 def subject_faces(
     model: MorphableModel,
     lm: dict[str, Any],
-    views: dict[str, View],
+    views: dict[str, Camera],
     scene,
     cfg: FitConfig,
     out_dir: Path,
@@ -186,7 +186,7 @@ def subject_faces(
 
 
 def frames_on_g(
-    lm: dict[str, Any], views: dict[str, View], scene, names: list[str], cfg: FitConfig, name: str
+    lm: dict[str, Any], views: dict[str, Camera], scene, names: list[str], cfg: FitConfig, name: str
 ) -> tuple[list[FrameLandmarks], np.ndarray, np.ndarray]:
     """The registered frames among `names` with their landmarks, checked against
     `min_fit_frames`, and the landmarks cast on G."""
@@ -205,7 +205,7 @@ def frame_rms(model: MorphableModel, verts: np.ndarray, T: Similarity, f: FrameL
     detected ones, and as a share of the frame's inter-ocular distance (points 36, 45)."""
     inner = NON_JAWLINE[model.landmark_valid[NON_JAWLINE]]
     X = T.apply(model.landmarks(verts)[inner])
-    e = np.linalg.norm(f.view.project(X) - f.points_px[inner], axis=1)
+    e = np.linalg.norm(f.view.project(X)[0] - f.points_px[inner], axis=1)
     e = e[np.isfinite(e)]
     rms_px = float(np.sqrt((e**2).mean())) if len(e) else float("inf")
     iod = max(float(np.linalg.norm(f.points_px[36] - f.points_px[45])), 1.0)

@@ -15,9 +15,9 @@ import cv2
 import numpy as np
 
 from headfit.core import atomic
-from headfit.core.cameras import View, load_views
+from headfit.core.cameras import Camera, load_cameras
 from headfit.core.errors import HeadfitError, InputError
-from headfit.core.geometry import Similarity
+from headfit.core.geometry import Similarity, vertex_normals
 from headfit.core.log import get_logger
 from headfit.core.meshio import read_mesh
 from headfit.fit.config import SCHEMA_VERSION, FitConfig
@@ -25,7 +25,6 @@ from headfit.fit.observations import (
     landmark_vertices,
     observations_of,
     stage1_observations,
-    vertex_normals,
 )
 from headfit.fit.records import (
     poses_record,
@@ -61,7 +60,7 @@ def read_mask(path: Path) -> np.ndarray:
 def stage2_observations(
     model: MorphableModel,
     cfg: FitConfig,
-    views: list[View],
+    views: list[Camera],
     mask_paths: list[Path],
     S_front: np.ndarray,
     T_front: Similarity,
@@ -95,7 +94,7 @@ def stage2_observations(
     masks = []  # per view: G's silhouette, or (normal matching) its filled outline
     for v, path in zip(views, mask_paths, strict=True):
         mask = read_mask(path)
-        px = v.project(T_front.apply(S_front[scalp]))
+        px = v.project(T_front.apply(S_front[scalp]))[0]
         px = px[np.isfinite(px).all(axis=1)]
         width = float(np.ptp(px[:, 0])) if len(px) else 0.0
         eligible.append(
@@ -120,8 +119,8 @@ def stage2_observations(
         up_pts = T.apply(np.array([[0.0, 0.0, 0.0], [0.0, 50.0, 0.0]]))
         parts = [base]
         for i, (v, mask) in enumerate(zip(views, masks, strict=True)):
-            px = v.project(T.apply(verts[scalp]))
-            o_up = v.project(up_pts)
+            px = v.project(T.apply(verts[scalp]))[0]
+            o_up = v.project(up_pts)[0]
             up = o_up[1] - o_up[0]  # the head's +y axis, in the image
             if not np.isfinite(up).all() or np.linalg.norm(up) < 1e-6:
                 continue
@@ -196,7 +195,7 @@ def stage2(
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
     model = load_model(cfg.model)
-    views = load_views(sfm_dir)
+    views = load_cameras(sfm_dir)
     s1 = atomic.read_json(stage1_json)
     ap = atomic.read_json(allpose_json)
     g_lm = np.array([[np.nan] * 3 if p is None else p for p in s1["landmarks_on_G"]], dtype=float)

@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from headfit.core.cameras import View
+from headfit.core.cameras import Camera
 from headfit.core.errors import HeadfitError
 from headfit.core.log import get_logger
 from headfit.faces.landmarks import split_fit_withheld
@@ -64,13 +64,11 @@ class SubjectConfig:
             raise HeadfitError("subject: tau in (0, 2], min_hits and min_share in (0, 1]")
 
 
-def cast_on_g(scene, view: View, points_px: np.ndarray) -> np.ndarray:
+def cast_on_g(scene, view: Camera, points_px: np.ndarray) -> np.ndarray:
     """(N, 3) SfM-space points where the rays through `points_px` (N, 2) first hit G;
     NaN where a ray misses."""
-    import open3d as o3d
-
     rays = view.rays(points_px)
-    th = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().astype(np.float64)
+    th = scene.cast(rays)["t_hit"].astype(np.float64)
     p = rays[:, :3] + th[:, None] * rays[:, 3:]
     p[~np.isfinite(th)] = np.nan
     return p
@@ -116,8 +114,8 @@ class _Candidates:
         return np.where(n >= 10, rms, np.inf)
 
 
-def _candidates(lm: dict[str, Any], views: dict[str, View]) -> tuple[_Candidates, list]:
-    rows: list[tuple[int, int, np.ndarray, View]] = []
+def _candidates(lm: dict[str, Any], views: dict[str, Camera]) -> tuple[_Candidates, list]:
+    rows: list[tuple[int, int, np.ndarray, Camera]] = []
     files = [r["file"] for r in lm["frames"]]
     for i, rec in enumerate(lm["frames"]):
         view = views.get(rec["file"])
@@ -259,7 +257,7 @@ def _consensus_points(casts: np.ndarray, chosen: np.ndarray) -> np.ndarray:
 
 def verify(
     lm: dict[str, Any],
-    views: dict[str, View],
+    views: dict[str, Camera],
     scene,
     template: np.ndarray,
     cfg: SubjectConfig | None = None,

@@ -317,12 +317,13 @@ def orbit_camera(
     fov_deg: float = 30.0,
 ):
     """A camera on a sphere around `centre` (model frame: y up, +z towards the face)."""
-    from headfit.core.render import Camera, intrinsics, look_at
+    from headfit.core.cameras import Camera
+    from headfit.core.render import intrinsics, look_at
 
     a, p = np.radians(yaw_deg), np.radians(pitch_deg)
     eye = centre + distance * np.array([np.sin(a) * np.cos(p), np.sin(p), np.cos(a) * np.cos(p)])
     R, t = look_at(eye, centre)
-    return Camera(intrinsics(size, size, fov_deg), R, t, size, size)
+    return Camera.pinhole(intrinsics(size, size, fov_deg), size, size, R, t)
 
 
 def barycentric(points: np.ndarray, tri: np.ndarray) -> np.ndarray:
@@ -345,15 +346,11 @@ def snap_to_surface(
     points: np.ndarray, vertices: np.ndarray, faces: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Closest surface point of each point, as (face ids, barycentric weights)."""
-    import open3d as o3d
+    from headfit.core.render import make_scene
 
-    from headfit.core.render import Scene
-
-    scene = Scene()
-    scene.add(vertices, faces)
-    ans = scene._scene.compute_closest_points(o3d.core.Tensor(points.astype(np.float32)))
-    fid = ans["primitive_ids"].numpy().astype(np.int64)
-    return fid, barycentric(ans["points"].numpy().astype(np.float64), vertices[faces[fid]])
+    ans = make_scene(vertices, faces, threads=0).closest_points(points)
+    fid = ans["primitive_ids"].astype(np.int64)
+    return fid, barycentric(ans["points"].astype(np.float64), vertices[faces[fid]])
 
 
 def detect_model_landmarks(
@@ -383,7 +380,7 @@ def detect_model_landmarks(
     frontal: list[np.ndarray] = []
     n_views = n_found = 0
     for verts in shapes:
-        scene = Scene()
+        scene = Scene(threads=0)  # a developer tool: every core
         scene.add(verts, faces)
         for yaw in LANDMARK_YAWS:
             n_views += 1

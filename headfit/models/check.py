@@ -24,7 +24,7 @@ def landmark_agreement(
     Returns RMS errors as fractions of the inter-ocular distance (outer eye corners
     36-45 of the projected model landmarks), jawline (0-16) and the rest separately.
     """
-    scene = Scene()
+    scene = Scene(threads=0)  # a developer check: every core
     scene.add(vertices, model.faces)
     cam = orbit_camera(vertices.mean(axis=0), yaw_deg, pitch_deg, distance=600.0, size=size)
     img = render_shaded(scene, cam, light_dir=key_light(cam) if light == "key" else None)

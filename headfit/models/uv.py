@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from headfit.core.errors import HeadfitError
+from headfit.core.geometry import vertex_normals
 from headfit.core.log import get_logger
 from headfit.models.model import MorphableModel
 
@@ -122,17 +123,6 @@ def surface_points(
     n = np.einsum("nk,nkc->nc", w, vn[f])
     n /= np.linalg.norm(n, axis=1, keepdims=True) + 1e-12
     return p, n
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals (outward for the model's winding)."""
-    fn = np.cross(
-        vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]]
-    )
-    n = np.zeros_like(vertices, dtype=np.float64)
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
-    return n / (np.linalg.norm(n, axis=1, keepdims=True) + 1e-12)
 
 
 def pad_index(covered: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:

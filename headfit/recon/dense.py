@@ -36,6 +36,7 @@ import cv2
 import numpy as np
 
 from headfit.core.atomic import atomic_file
+from headfit.core.cameras import in_frame, project
 from headfit.core.errors import HeadfitError
 from headfit.core.log import Progress, get_logger
 from headfit.recon.views import (
@@ -48,7 +49,6 @@ from headfit.recon.views import (
     mask_roi,
     pick_references,
     pick_sources,
-    project,
     region_of_interest,
     scaled_view,
     undistort_maps,
@@ -218,7 +218,8 @@ def sweep_window(
     the frame, or a box that is most of the frame anyway."""
     if margin < 0 or len(roi_points) == 0:
         return None
-    uv, _, inside = project(roi_points, view)
+    uv = project(roi_points, view)[0]
+    inside = in_frame(uv, view)
     if inside.sum() < 20:
         return None
     lo, hi = np.percentile(uv[inside], [2, 98], axis=0)

@@ -9,6 +9,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from headfit.core.cameras import in_frame, project
 from headfit.core.log import get_logger
 from headfit.recon.views import (
     DenseConfig,
@@ -47,17 +48,11 @@ def consistency_filter(
         ]:
             if not len(todo):
                 break
-            # `project`, on the points that land in front of the camera only
             vo = views[o]
-            pc = pts[todo] @ vo.R.T + vo.t
-            front = np.flatnonzero(pc[:, 2] > 0)
-            pc = pc[front]
-            z = pc[:, 2]
-            u = pc[:, 0] / z * vo.K[0, 0] + vo.K[0, 2]
-            v = pc[:, 1] / z * vo.K[1, 1] + vo.K[1, 2]
-            inside = (u >= 0) & (u < vo.width) & (v >= 0) & (v < vo.height)
-            front, z = front[inside], z[inside]
-            flat = v[inside].astype(np.int64) * vo.width + u[inside].astype(np.int64)
+            uv, z = project(pts[todo], vo)
+            front = np.flatnonzero(in_frame(uv, vo))
+            z, uv = z[front], uv[front]
+            flat = uv[:, 1].astype(np.int64) * vo.width + uv[:, 0].astype(np.int64)
             zo = depths[o].ravel()[flat]
             ok = (zo > 0) & (np.abs(zo - z) <= cfg.consistency_rel * z)
             count[todo[front[ok]]] += 1

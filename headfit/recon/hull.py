@@ -50,6 +50,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from headfit.core.cameras import Camera, camera_of, in_frame, project
 from headfit.core.errors import HeadfitError, InputError
 from headfit.core.log import get_logger
 from headfit.recon.segment import NO_RIM, SilhouetteConfig, refine
@@ -86,13 +87,10 @@ class HullConfig:
 
 @dataclass
 class HullView:
-    """One frame of the hull: its camera at the hull's size, its pose and the head's
-    signed distance image (px, positive inside the head's mask)."""
+    """One frame of the hull: its camera at the hull's size and the head's signed
+    distance image (px, positive inside the head's mask)."""
 
-    name: str
-    cam: Any  # pycolmap.Camera, rescaled
-    R: np.ndarray  # (3, 3) cam_from_world, SfM space
-    t: np.ndarray  # (3,) SfM units
+    camera: Camera  # SfM space, intrinsics rescaled to the hull's size
     sdf: np.ndarray  # (H, W) float32 px
 
 
@@ -135,18 +133,12 @@ def hull_field(
     n = len(points)
     dist = np.full((len(views), n), np.inf, np.float32)
     for i, v in enumerate(views):
-        pc = points @ v.R.T + v.t
-        z = pc[:, 2]
-        front = z > 1e-9
-        uv = np.full((n, 2), -1.0)
-        if front.any():
-            uv[front] = v.cam.img_from_cam(pc[front] / z[front, None])
-        H, W = v.sdf.shape
-        seen = front & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+        uv, z = project(points, v.camera)
+        seen = in_frame(uv, v.camera)
         d_px = map_coordinates(
             v.sdf, [uv[seen, 1] - 0.5, uv[seen, 0] - 0.5], order=1, mode="nearest"
         )
-        dist[i, seen] = d_px * z[seen] / v.cam.mean_focal_length()
+        dist[i, seen] = d_px * z[seen] / v.camera.focal
     count = np.isfinite(dist).sum(axis=0)
     k = min(outliers, len(views) - 1)
     field = np.partition(dist, k, axis=0)[k]
@@ -254,22 +246,21 @@ def hull_views(
         if frame.shape[:2] != (cam.height, cam.width):
             raise InputError(frames_dir / im.name, "size differs from its SfM camera")
         frame = cv2.resize(frame, (w, h), interpolation=cv2.INTER_AREA)
-        m = im.cam_from_world().matrix()
-        R, t = m[:, :3].copy(), m[:, 3].copy()
-        mask = silhouette(scene, small, R, t)
-        mask = mark_rims(mask, scene, small, R, t, rim_tree, rim_radius)
+        camera = camera_of(rec, im, small)
+        mask = silhouette(scene, camera)
+        mask = mark_rims(mask, scene, camera, rim_tree, rim_radius)
         head, figures = refine(frame, mask, seg)
-        return im.name, small, R, t, head, figures
+        return im.name, camera, head, figures
 
     with ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
-        for name, small, R, t, head, figures in pool.map(one, picks):
+        for name, camera, head, figures in pool.map(one, picks):
             if not figures["refined"] and figures["reason"] != NO_RIM:
                 # G's own mask, holes and all (the cut was not trusted): too small at
                 # the top by construction, it would carve the head the hull is to fill
                 dropped.append(name)
                 continue
             refined += bool(figures["refined"])
-            out.append(HullView(name, small, R, t, signed_distance(head)))
+            out.append(HullView(camera, signed_distance(head)))
     return out, {"views": len(out), "refined_views": refined, "dropped_views": dropped}
 
 
@@ -327,10 +318,8 @@ def hull_samples(
         keep &= ~np.isfinite(d)
     pts, nrm = pts[keep], nrm[keep]
     if len(pts):
-        import open3d as o3d
-
         rays = np.hstack([pts, -nrm]).astype(np.float32)
-        hit = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+        hit = scene.cast(rays)["t_hit"]
         over = hit <= cfg.under_voxels * voxel
         stats["over_surface"] = int(over.sum())
         pts, nrm = pts[~over], nrm[~over]

@@ -39,6 +39,7 @@ import cv2
 import numpy as np
 
 from headfit.core.atomic import atomic_dir, read_json, write_json
+from headfit.core.cameras import camera_of
 from headfit.core.errors import HeadfitError, InputError
 from headfit.core.log import Progress, get_logger
 from headfit.core.meshio import read_mesh, read_points
@@ -115,10 +116,9 @@ def run(
     progress = Progress("silhouettes", len(images))
 
     def one(im) -> tuple[np.ndarray, dict | None]:
-        cam = rec.cameras[im.camera_id]
-        m = im.cam_from_world().matrix()
-        mask = silhouette(scene, cam, m[:, :3], m[:, 3])
-        mask = mark_rims(mask, scene, cam, m[:, :3], m[:, 3], rim_tree, radius)
+        camera = camera_of(rec, im)
+        mask = silhouette(scene, camera)
+        mask = mark_rims(mask, scene, camera, rim_tree, radius)
         if cfg.refine == "image":
             return _refined(mask, frames_dir / im.name, cfg)
         return mask, None

@@ -109,7 +109,6 @@ def surface_errors(
     vertices within 35% of the head's breadth below its vertex (seen from an orbit
     at head height only at grazing angles: where a bald scalp's G has its holes).
     """
-    import open3d as o3d
     from scipy.spatial import cKDTree
 
     from headfit.core.meshio import read_mesh
@@ -120,8 +119,7 @@ def surface_errors(
     from headfit.core.render import make_scene
 
     true_scene = make_scene(tv, tf, threads=1)
-    ans = true_scene.compute_closest_points(o3d.core.Tensor(g.astype(np.float32)))
-    closest = ans["points"].numpy()
+    closest = true_scene.closest_points(g)["points"]
     d_g = np.linalg.norm(closest - g, axis=1)
     near = d_g < 20.0
     model = load_model(read_truth(truth_folder).get("config", {}).get("model", "open"))
@@ -130,7 +128,7 @@ def surface_errors(
         near &= ~model.regions["neck"][nearest_vertex]
 
     g_scene = make_scene(g, mesh_faces, threads=1)
-    d_t = g_scene.compute_distance(o3d.core.Tensor(tv.astype(np.float32))).numpy()
+    d_t = g_scene.distance(tv)
     # model space: y up, x across the head
     top = tv[:, 1] >= tv[:, 1].max() - 0.35 * np.ptp(tv[:, 0])
     return {

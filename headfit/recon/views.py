@@ -1,17 +1,18 @@
 """The dense stage's cameras and what each depth map covers: its settings
 (`DenseConfig`, config section `dense`), the registered frames undistorted at the
 working size, the head's region of interest, each reference frame's sources, and
-projection to and from a depth map (SfM space; pixels with centres at +0.5)."""
+back-projection of a depth map (SfM space; pixels with centres at +0.5)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 
+from headfit.core.cameras import Camera, in_frame, pinhole_intrinsics, project
 from headfit.core.errors import HeadfitError, InputError
 from headfit.core.geometry import axes_convergence
 from headfit.recon.hull import HullConfig
@@ -109,26 +110,30 @@ class DenseConfig:
         )
 
 
-@dataclass
-class View:
-    """One registered frame at working resolution, undistorted (pinhole)."""
+@dataclass(frozen=True, eq=False)
+class View(Camera):
+    """One registered frame at working resolution, undistorted: a pinhole `Camera`
+    (SfM space) and the sparse points the frame observes."""
 
-    name: str
-    K: np.ndarray  # (3, 3) pixels at working resolution, centres at +0.5
-    R: np.ndarray  # (3, 3) cam_from_world rotation, SfM space
-    t: np.ndarray  # (3,) SfM units
-    width: int
-    height: int
-    point_ids: np.ndarray  # 3D point ids this frame observes
+    point_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     camera_id: int = 0  # the SfM camera (frames of several sizes have several)
 
-    @property
-    def centre(self) -> np.ndarray:
-        return -self.R.T @ self.t
-
-    @property
-    def axis(self) -> np.ndarray:
-        return self.R[2]
+    @classmethod
+    def of(
+        cls,
+        name: str,
+        K: np.ndarray,
+        R: np.ndarray,
+        t: np.ndarray,
+        width: int,
+        height: int,
+        point_ids: np.ndarray | None = None,
+        camera_id: int = 0,
+    ) -> View:
+        """A working view of calibration `K` (pixels at working size, centres at +0.5)."""
+        pids = np.zeros(0, np.int64) if point_ids is None else np.asarray(point_ids)
+        intr = pinhole_intrinsics(K, width, height)
+        return cls(name, intr, np.asarray(R), np.asarray(t), pids, camera_id)
 
 
 def views_from_model(rec, work_max_side: int) -> tuple[list[View], dict[int, Any]]:
@@ -148,7 +153,7 @@ def views_from_model(rec, work_max_side: int) -> tuple[list[View], dict[int, Any
         )
         m = im.cam_from_world().matrix()
         pids = np.array([p.point3D_id for p in im.points2D if p.has_point3D()], dtype=np.int64)
-        views.append(View(im.name, K, m[:, :3].copy(), m[:, 3].copy(), w, h, pids, im.camera_id))
+        views.append(View.of(im.name, K, m[:, :3].copy(), m[:, 3].copy(), w, h, pids, im.camera_id))
     return views, dict(rec.cameras)
 
 
@@ -243,7 +248,7 @@ def depth_range(
     if len(pts):
         pts = pts[np.linalg.norm(pts - roi.centre, axis=1) < roi.radius]
     if len(pts) < 20 and roi_points is not None and len(roi_points):
-        pts = roi_points[project(roi_points, view)[2]]
+        pts = roi_points[in_frame(project(roi_points, view)[0], view)]
     if len(pts) >= 20:
         z = (pts @ view.R.T + view.t)[:, 2]
         near, far = np.percentile(z, [1, 99])
@@ -260,7 +265,7 @@ def scaled_view(view: View, factor: int) -> View:
     """`view` at 1/factor of its size (the area-downscaled image's pinhole)."""
     w, h = max(1, view.width // factor), max(1, view.height // factor)
     S = np.diag([w / view.width, h / view.height, 1.0])  # continuous coordinates scale
-    return replace(view, K=S @ view.K, width=w, height=h)
+    return view.with_pinhole(S @ view.K, w, h)
 
 
 def cropped_view(view: View, box: tuple[int, int, int, int]) -> View:
@@ -269,7 +274,7 @@ def cropped_view(view: View, box: tuple[int, int, int, int]) -> View:
     K = view.K.copy()
     K[0, 2] -= x0
     K[1, 2] -= y0
-    return replace(view, K=K, width=x1 - x0, height=y1 - y0)
+    return view.with_pinhole(K, x1 - x0, y1 - y0)
 
 
 def mask_roi(depth: np.ndarray, view: View, roi: Roi) -> np.ndarray:
@@ -279,18 +284,6 @@ def mask_roi(depth: np.ndarray, view: View, roi: Roi) -> np.ndarray:
     far = np.linalg.norm(pts - roi.centre, axis=-1) > roi.radius
     out[far] = 0
     return out
-
-
-def project(points: np.ndarray, view: View) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """SfM-space points (N, 3) in `view`: pixel coordinates (N, 2, centres at +0.5),
-    depth (N,) and whether they land inside the frame in front of the camera."""
-    pc = points @ view.R.T + view.t
-    z = pc[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = pc[:, :2] / z[:, None] * [view.K[0, 0], view.K[1, 1]] + [view.K[0, 2], view.K[1, 2]]
-    inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < view.width)
-    inside &= (uv[:, 1] >= 0) & (uv[:, 1] < view.height)
-    return uv, z, inside
 
 
 def backproject(depth: np.ndarray, view: View) -> np.ndarray:

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from headfit.core.render import Camera, look_at
+from headfit.core.cameras import Camera
+from headfit.core.render import look_at
 from headfit.synth.config import SynthConfig
 
 
@@ -53,7 +54,7 @@ def _top_pass(cfg: SynthConfig, centre: np.ndarray, K: np.ndarray, n: int, last:
             [np.sin(az[i]) * np.cos(el[i]), np.sin(el[i]), np.cos(az[i]) * np.cos(el[i])]
         )
         R, _ = look_at(eye, aim[i])
-        cams.append(Camera(K, R, -R @ eye, cfg.width, cfg.height))
+        cams.append(Camera.pinhole(K, cfg.width, cfg.height, R, -R @ eye))
     return cams
 
 
@@ -90,5 +91,5 @@ def _orbit(cfg: SynthConfig, centre: np.ndarray, K: np.ndarray, n: int) -> list[
         R, _ = look_at(eye, aim[i])
         c, s = np.cos(roll[i]), np.sin(roll[i])
         R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ R
-        cams.append(Camera(K, R, -R @ eye, cfg.width, cfg.height))
+        cams.append(Camera.pinhole(K, cfg.width, cfg.height, R, -R @ eye))
     return cams

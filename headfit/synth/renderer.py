@@ -6,13 +6,13 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from headfit.core.render import Camera
+from headfit.core.cameras import Camera
+from headfit.core.geometry import vertex_normals
 from headfit.synth.config import FILL, SHEEN
 from headfit.synth.subject import (
     MaterialTable,
     Subject,
     skin_colour,
-    vertex_normals,
 )
 from headfit.synth.world import World
 

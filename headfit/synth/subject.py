@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from headfit.core.geometry import vertex_normals
 from headfit.models.model import MorphableModel
 from headfit.synth.config import BALD_CONTRAST, SynthConfig
 
@@ -145,14 +146,6 @@ def lesion_site(model: MorphableModel, vertices: np.ndarray) -> np.ndarray:
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     e = np.radians(35.0)
     return vertices[top[np.argmax(d @ np.array([0.0, np.sin(e), -np.cos(e)]))]].copy()
-
-
-def vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, f[:, k], fn)
-    return n / (np.linalg.norm(n, axis=1, keepdims=True) + 1e-12)
 
 
 def out_of_span(

@@ -40,8 +40,9 @@ import cv2
 import numpy as np
 
 from headfit.core import atomic
+from headfit.core.cameras import Camera
 from headfit.core.log import get_logger
-from headfit.core.render import Camera, Scene, look_at
+from headfit.core.render import Scene, look_at
 from headfit.models.model import load_model
 from headfit.synth.camera_path import trajectory
 from headfit.synth.config import SynthConfig
@@ -156,7 +157,7 @@ def region_contrast(cfg: SynthConfig, sigma_mm: float = 2.0) -> dict[str, float]
         a, e = np.radians(az), np.radians(el)
         eye = centre + 550.0 * np.array([np.sin(a) * np.cos(e), np.sin(e), np.cos(a) * np.cos(e)])
         R, t = look_at(eye, centre)
-        cam = Camera(K, R, t, cfg.width, cfg.height)
+        cam = Camera.pinhole(K, cfg.width, cfg.height, R, t)
         img, head = renderer.render(cam)
         d = renderer.d_cam @ R.astype(np.float32)
         rays = np.concatenate([np.broadcast_to(eye.astype(np.float32), d.shape), d], 1)
@@ -348,7 +349,7 @@ def lidar_capture(
         a, e = np.radians(yaw), np.radians(15.0)
         eye = centre + 500.0 * np.array([np.sin(a) * np.cos(e), np.sin(e), np.cos(a) * np.cos(e)])
         R, t = look_at(eye, centre)
-        cam = Camera(K, R, t, w, h)
+        cam = Camera.pinhole(K, w, h, R, t)
         img, _ = renderer.render(cam)
         d_world = renderer.d_cam @ R.astype(np.float32)
         rays = np.concatenate(

@@ -93,7 +93,7 @@ class World:
 
 
 def build_world(subject: Subject, rng: np.random.Generator) -> World:
-    scene = Scene()
+    scene = Scene(threads=1)  # one per rendering process: the processes are the parallelism
     materials: dict[int, Material] = {}
     head_id = scene.add(subject.vertices, subject.model.faces)
     tv, tf, shoulder_y = torso_mesh(subject)

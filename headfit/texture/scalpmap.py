@@ -24,7 +24,6 @@ from headfit.models.model import MorphableModel
 def map_grid(model: MorphableModel, size: int, max_deg: float) -> dict[str, np.ndarray]:
     """(face (S, S) int32, -1 where no head; bary (S, S, 3); region (S, S) bool:
     the pixel lies on `scalp_top`; rho_deg (S, S) angle from the vertex)."""
-    import open3d as o3d
 
     S = int(size)
     c = (np.arange(S) + 0.5) / S * 2 - 1
@@ -39,10 +38,10 @@ def map_grid(model: MorphableModel, size: int, max_deg: float) -> dict[str, np.n
 
     scene = make_scene(mean, model.faces, threads=1)
     rays = np.concatenate([np.broadcast_to(centre, d.shape), d], -1).reshape(-1, 6)
-    ans = scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))
-    hit = np.isfinite(ans["t_hit"].numpy()) & (rho.ravel() <= 1)
-    face = np.where(hit, ans["primitive_ids"].numpy().astype(np.int64), -1)
-    uv = ans["primitive_uvs"].numpy().astype(np.float64)
+    ans = scene.cast(rays)
+    hit = ans["hit"] & (rho.ravel() <= 1)
+    face = np.where(hit, ans["primitive_ids"].astype(np.int64), -1)
+    uv = ans["primitive_uvs"].astype(np.float64)
     bary = np.c_[1 - uv.sum(1), uv]
     region = np.zeros(S * S, bool)
     if "scalp_top" in model.regions:

@@ -62,6 +62,7 @@ import cv2
 import numpy as np
 
 from headfit.core import atomic
+from headfit.core.cameras import Camera
 from headfit.core.errors import InputError
 from headfit.core.images import to_u8, write_png
 from headfit.core.log import get_logger
@@ -72,7 +73,6 @@ from headfit.models.uv import TexelGrid, pad_index, surface_points, texel_grid, 
 from headfit.texture.config import TextureConfig
 from headfit.texture.shading import blend, fit_light, shading, solve_gains
 from headfit.texture.views import (
-    FramePose,
     Projector,
     Surface,
     g_in_model,
@@ -99,7 +99,7 @@ def _read(path: Path, reduced: bool) -> np.ndarray:
 class _BlendJob:
     cfg: TextureConfig
     frames_dir: Path
-    fps: list[FramePose]
+    fps: list[Camera]
     surf: Surface
     depths: list[np.ndarray]
     outlines: list[np.ndarray]
@@ -178,7 +178,7 @@ def _frames_seen(job: _BlendJob, ids: list[int], reduced: bool):
         if len(vis):
             # S_final shrunk: a view from outside its outline sees no skin (weight 0)
             floor = 0.0 if job.cfg.outline_inset_mm > 0 else 0.05
-            ew = edge_weight(job.outlines[i], px, fp.camera.width, job.cfg.edge_margin, floor)
+            ew = edge_weight(job.outlines[i], px, fp.width, job.cfg.edge_margin, floor)
             yield i, fp, vis, px, cos, dist, ew, _read(job.frames_dir / fp.name, reduced)
 
 
@@ -189,7 +189,7 @@ def _observe_sub(ids: list[int]) -> list[tuple]:
     assert job is not None
     out = []
     for i, fp, vis, px, cos, dist, ew, img in _frames_seen(job, ids, reduced=True):
-        scale = img.shape[1] / fp.camera.width
+        scale = img.shape[1] / fp.width
         out.append((i, vis, sample(img, px, scale), cos, dist, sharpness(img, px, scale), ew))
     return out
 

@@ -65,9 +65,9 @@ def _subject(truth_folder: Path | str):
 
 def true_albedo(truth_folder: Path | str, points_world: np.ndarray) -> np.ndarray:
     """(N, 3) true albedo in [0, 1] at the true-head points nearest to `points_world`."""
-    import open3d as o3d
 
-    from headfit.synth.subject import skin_colour, vertex_normals
+    from headfit.core.geometry import vertex_normals
+    from headfit.synth.subject import skin_colour
 
     subject, _ = _subject(truth_folder)
     v = subject.vertices
@@ -75,10 +75,10 @@ def true_albedo(truth_folder: Path | str, points_world: np.ndarray) -> np.ndarra
     from headfit.core.render import make_scene
 
     scene = make_scene(v, f, threads=1)
-    ans = scene.compute_closest_points(o3d.core.Tensor(points_world.astype(np.float32)))
-    p = ans["points"].numpy().astype(np.float64)
-    fid = ans["primitive_ids"].numpy().astype(np.int64)
-    uv = ans["primitive_uvs"].numpy().astype(np.float64)
+    ans = scene.closest_points(points_world)
+    p = ans["points"].astype(np.float64)
+    fid = ans["primitive_ids"].astype(np.int64)
+    uv = ans["primitive_uvs"].astype(np.float64)
     bary = np.c_[1 - uv.sum(1), uv]
     vn = vertex_normals(v, f)
     n = np.einsum("nk,nkc->nc", bary, vn[f[fid]])

@@ -13,22 +13,11 @@ import cv2
 import numpy as np
 
 from headfit.core import atomic
+from headfit.core.cameras import Camera, project
 from headfit.core.errors import InputError
 from headfit.core.meshio import read_mesh
+from headfit.core.render import make_scene
 from headfit.texture.config import TextureConfig
-
-
-@dataclass
-class FramePose:
-    name: str
-    A: np.ndarray  # (3, 3) model mm -> camera (SfM units): scale x rotation
-    b: np.ndarray  # (3,) camera-frame translation, SfM units
-    camera: Any  # pycolmap.Camera
-
-    @property
-    def centre(self) -> np.ndarray:
-        """Camera centre in model space, mm."""
-        return -np.linalg.solve(self.A, self.b)
 
 
 def colmap_camera(spec: dict):
@@ -42,8 +31,10 @@ def colmap_camera(spec: dict):
     )
 
 
-def load_poses(poses_json: Path | str) -> list[FramePose]:
-    """Every frame of `poses.json` with its model-to-camera transform and camera."""
+def load_poses(poses_json: Path | str) -> list[Camera]:
+    """Every frame of `poses.json` as a `Camera` in model space: `model_to_camera`
+    is a rotation times the model-to-SfM scale, so the camera frame is taken in mm
+    (divided by that scale), which leaves every pixel where it was."""
     data = atomic.read_json(poses_json)
     frames = data.get("frames")
     if not frames:
@@ -59,7 +50,8 @@ def load_poses(poses_json: Path | str) -> list[FramePose]:
                 cams[key] = colmap_camera(rec["camera"])
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(poses_json, f"frame {name}: bad pose or camera ({exc})") from exc
-        out.append(FramePose(name, M[:3, :3], M[:3, 3], cams[key]))
+        s = float(np.cbrt(abs(np.linalg.det(M[:3, :3]))))
+        out.append(Camera(name, cams[key], M[:3, :3] / s, M[:3, 3] / s))
     return out
 
 
@@ -83,7 +75,7 @@ class Surface:
     def of(
         cls, points: np.ndarray, normals: np.ndarray, face: np.ndarray, vertices, faces
     ) -> Surface:
-        from headfit.models.uv import vertex_normals
+        from headfit.core.geometry import vertex_normals
 
         if np.any(np.diff(face) < 0):
             raise ValueError("Surface points must be sorted by face")
@@ -136,18 +128,13 @@ class Projector:
     """Visibility and pixel positions of surface points (model mm) in one frame."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, cfg: TextureConfig):
-        import open3d as o3d
 
-        from headfit.models.uv import vertex_normals
+        from headfit.core.geometry import vertex_normals
 
         self.cfg = cfg
 
         def scene_of(v: np.ndarray):
-            scene = o3d.t.geometry.RaycastingScene(nthreads=max(1, cfg.threads))
-            scene.add_triangles(
-                o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32))
-            )
-            return scene
+            return make_scene(v, faces, max(1, cfg.threads))
 
         self.scene = scene_of(vertices)
         self.inset_scene = None
@@ -171,36 +158,35 @@ class Projector:
             self._dirs[key] = d / np.linalg.norm(d, axis=1, keepdims=True)
         return self._dirs[key], h, w
 
-    def depth(self, fp: FramePose) -> np.ndarray:
+    def depth(self, fp: Camera) -> np.ndarray:
         """Distance (model mm) from the camera centre to S_final along each grid ray."""
         return self._cast(self.scene, fp)
 
-    def outline_depth(self, fp: FramePose) -> np.ndarray:
+    def outline_depth(self, fp: Camera) -> np.ndarray:
         """The depth map whose outline weighs the views: S_final shrunk by
         `outline_inset_mm`, or S_final itself when that is 0."""
         return self.depth(fp) if self.inset_scene is None else self._cast(self.inset_scene, fp)
 
-    def _cast(self, scene, fp: FramePose) -> np.ndarray:
-        import open3d as o3d
+    def _cast(self, scene, fp: Camera) -> np.ndarray:
 
-        d_cam, h, w = self._grid_dirs(fp.camera)
-        d = np.linalg.solve(fp.A, d_cam.T).T
+        d_cam, h, w = self._grid_dirs(fp.intrinsics)
+        d = d_cam @ fp.R  # R^T applied to rows: model-space directions
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         rays = np.empty((len(d), 6), np.float32)
         rays[:, :3] = fp.centre
         rays[:, 3:] = d
-        t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+        t = scene.cast(rays)["t_hit"]
         return t.reshape(h, w)
 
     def observe(
-        self, fp: FramePose, surf: Surface, D: np.ndarray | None = None
+        self, fp: Camera, surf: Surface, D: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """`observe` with this frame's depth map cast now unless given."""
         return observe(fp, surf, self.depth(fp) if D is None else D, self.cfg)
 
 
 def observe(
-    fp: FramePose, surf: Surface, D: np.ndarray, cfg: TextureConfig
+    fp: Camera, surf: Surface, D: np.ndarray, cfg: TextureConfig
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(indices of visible points, their pixels (M, 2) COLMAP convention, cos of
     the viewing angle, distance in mm) in a frame, against its depth map `D`."""
@@ -208,16 +194,14 @@ def observe(
     cand = surf.candidates(c, cfg.min_cos)
     c32 = c.astype(np.float32)
     pts = surf.points[cand]
-    xc = pts @ fp.A.T.astype(np.float32) + fp.b.astype(np.float32)
-    # x_cam = s R (p - c): the distance in mm is |x_cam| / s
-    s_scale = float(np.cbrt(abs(np.linalg.det(fp.A))))
-    dist = np.sqrt(np.einsum("ij,ij->i", xc, xc)) / s_scale
+    xc = pts @ fp.R.T.astype(np.float32) + fp.t.astype(np.float32)  # camera frame, mm
+    dist = np.sqrt(np.einsum("ij,ij->i", xc, xc))
     cos = (surf.normals[cand] @ c32 - surf.n_dot_p[cand]) / np.maximum(dist, 1e-6)
     keep = np.flatnonzero((cos > cfg.min_cos) & (xc[:, 2] > 0))
     if not len(keep):
         return keep, np.zeros((0, 2)), cos[keep], dist[keep]
-    px = np.asarray(fp.camera.img_from_cam(xc[keep].astype(np.float64)))
-    W, H = fp.camera.width, fp.camera.height
+    px = project(pts[keep], fp)[0]
+    W, H = fp.width, fp.height
     h, w = D.shape
     iu = (px[:, 0] * (w / W)).astype(np.int64)
     iv = (px[:, 1] * (h / H)).astype(np.int64)
@@ -226,7 +210,7 @@ def observe(
     d, cs = dist[keep], cos[keep]
     # Tolerance: 1 mm plus the depth change across one depth-grid pixel on a
     # surface this slanted (capped: far behind is hidden however slanted).
-    mm_per_px = d * (W / w / fp.camera.mean_focal_length())  # footprint is angular
+    mm_per_px = d * (W / w / fp.focal)  # footprint is angular
     tan = np.sqrt(np.maximum(1 - cs * cs, 0)) / np.maximum(cs, 1e-3)
     # A point moved onto G may lie that much behind S_final's depth.
     slack = surf.slack[cand[keep]] / np.maximum(cs, 0.3)
@@ -261,18 +245,14 @@ def onto_g(
     head is smooth and a few mm off the real surface, so the views of a texel
     placed on S_final see slightly different skin (parallax); G is where the
     cameras agree."""
-    import open3d as o3d
 
-    scene = o3d.t.geometry.RaycastingScene(nthreads=max(1, threads))
-    scene.add_triangles(
-        o3d.core.Tensor(g_vertices.astype(np.float32)), o3d.core.Tensor(g_faces.astype(np.uint32))
-    )
+    scene = make_scene(g_vertices, g_faces, max(1, threads))
     p = points.astype(np.float32)
     n = normals.astype(np.float32)
     best = np.full(len(p), np.inf, np.float32)
     for sign in (1.0, -1.0):
         rays = np.concatenate([p, sign * n], axis=1)
-        t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+        t = scene.cast(rays)["t_hit"]
         t = np.where(t <= max_mm, t, np.inf).astype(np.float32)
         best = np.where(np.abs(t) < np.abs(best), sign * t, best)
     hit = np.isfinite(best)
