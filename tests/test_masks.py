@@ -52,3 +52,16 @@ def test_silhouette_iou_is_one_for_its_own_silhouette_and_cut_below_the_chin():
     shifted = np.roll(own, 40, axis=1)  # 40 px to the right, radius 160 px
     iou = silhouette_iou(scene, view, shifted, chin, up)
     assert 0.6 < iou < 0.8
+
+
+def test_the_evaluations_mask_iou_scores_a_mesh_against_masks_of_frames():
+    from headfit.evaluate.evaluation import mask_iou
+
+    view = _view()
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
+    v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    own = silhouette(make_scene(v, f, threads=1), view) > 0
+    chin_up = (np.array([0.0, 2.0, 0.0]), np.array([0.0, 1.0, 0.0]))  # the cut below the frame
+    assert mask_iou(v, f, [(view, own)], chin_up) == pytest.approx(1.0)
+    # a sphere of 0.9 the radius against those masks: IoU about 0.81 (areas)
+    assert mask_iou(0.9 * v, f, [(view, own)], chin_up) == pytest.approx(0.81, abs=0.02)

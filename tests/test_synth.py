@@ -64,7 +64,7 @@ def test_true_mesh_projects_onto_the_rendered_head(frontal):
     v, f = read_mesh(out / "truth" / "mesh.ply")
     model = synth.load_model(cfg.model)
     subject = synth.make_subject(cfg, model)
-    world = synth.build_world(subject, np.random.default_rng([cfg.seed, 31337]))
+    world = synth.build_world(subject, np.random.default_rng([cfg.seed, 31337]), threads=1)
     cams = _cameras(truth)
     K = cams[0].K
     renderer = synth.Renderer(

@@ -295,7 +295,7 @@ def evaluate(
             tr["landmarks_withheld_rms_px"] = landmark_rms(model, verts, T, true_frames)
             rec["truth"] = tr
         if chin_up is not None:
-            rec["mask_iou"] = _mask_iou(sfm_v, model.faces, mask_frames, chin_up)
+            rec["mask_iou"] = mask_iou(sfm_v, model.faces, mask_frames, chin_up)
         if surface is not None:
             from headfit.evaluate.lidar import lidar_metrics, register
 
@@ -324,7 +324,7 @@ def evaluate(
         record["masks"] = {
             "folder": str(masks),
             "n_frames": len(mask_frames),
-            "G_iou": _mask_iou(gv, gf, mask_frames, chin_up) if chin_up is not None else None,
+            "G_iou": mask_iou(gv, gf, mask_frames, chin_up) if chin_up is not None else None,
             "cut": "below S_final's chin (the line through its projected menton, across "
             "its projected up axis)",
         }
@@ -352,12 +352,12 @@ def _reference_masks(
     return out
 
 
-def _mask_iou(vertices: np.ndarray, faces: np.ndarray, frames: list[tuple], chin_up) -> float:
+def mask_iou(vertices: np.ndarray, faces: np.ndarray, frames: list[tuple], chin_up) -> float:
     """Mean silhouette IoU of a mesh (SfM space) against the reference masks."""
     from headfit.capture.masks import silhouette_iou
     from headfit.core.render import make_scene
 
-    scene = make_scene(vertices, faces)
+    scene = make_scene(vertices, faces, threads=1)
     ious = [silhouette_iou(scene, view, mask, *chin_up) for view, mask in frames]
     return float(np.nanmean(ious))
 

@@ -114,7 +114,7 @@ def _stage(cfg: SynthConfig):
     model space, mm), and the session's generator where the exposure is drawn next."""
     model = load_model(cfg.model)
     subject = make_subject(cfg, model)
-    world = build_world(subject, np.random.default_rng([cfg.seed, 31337]))
+    world = build_world(subject, np.random.default_rng([cfg.seed, 31337]), cfg.workers)
     srng = np.random.default_rng([cfg.seed, cfg.session, 15485863])
     f = 0.5 * cfg.width / np.tan(np.radians(cfg.hfov_deg) / 2)
     K = np.array([[f, 0, cfg.width / 2], [0, f, cfg.height / 2], [0, 0, 1.0]])
@@ -211,7 +211,7 @@ def run(cfg: SynthConfig, out_dir: Path | str) -> Path:
         # scene is shared) and encode in order.
         workers = max(1, min(cfg.workers, cfg.n_frames))
         if workers > 1:
-            world.scene.nthreads = 1  # one core per worker process
+            world.scene.threads = 1  # one core per worker process
             pool = mp.get_context("fork").Pool(workers)
             frames = pool.imap(_render_frame, range(cfg.n_frames), chunksize=2)
         else:
@@ -223,7 +223,7 @@ def run(cfg: SynthConfig, out_dir: Path | str) -> Path:
             if pool is not None:
                 pool.terminate()
             _FRAME_JOB = None
-            world.scene.nthreads = 0
+            world.scene.threads = cfg.workers
         write_ply(tmp / "truth" / "mesh.ply", subject.vertices, model.faces)
         yaw, elev = head_angles(cams, subject)
         measures = head_measures(model, subject.vertices)

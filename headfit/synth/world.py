@@ -92,8 +92,8 @@ class World:
     shoulder_y: float
 
 
-def build_world(subject: Subject, rng: np.random.Generator) -> World:
-    scene = Scene(threads=1)  # one per rendering process: the processes are the parallelism
+def build_world(subject: Subject, rng: np.random.Generator, threads: int) -> World:
+    scene = Scene(threads)
     materials: dict[int, Material] = {}
     head_id = scene.add(subject.vertices, subject.model.faces)
     tv, tf, shoulder_y = torso_mesh(subject)
