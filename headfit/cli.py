@@ -168,7 +168,10 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument(
         "--out-of-span", type=float, default=sc.out_of_span_mm, help="RMS mm of deformation"
     )
-    p.add_argument("--hair", choices=["bald", "short"], default=sc.hair)
+    from headfit.synth.config import HAIR_COLOURS, HAIRS
+
+    p.add_argument("--hair", choices=HAIRS, default=sc.hair, help="bald, or a style with volume")
+    p.add_argument("--hair-colour", choices=HAIR_COLOURS, default=sc.hair_colour)
     p.add_argument(
         "--scalp",
         choices=["textured", "bald_skin"],
@@ -192,6 +195,18 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         type=float,
         default=sc.top_elevation_deg,
         help="the top pass's elevation (degrees)",
+    )
+    p.add_argument(
+        "--sway-mm",
+        type=float,
+        default=sc.sway_mm,
+        help="the sitter's sway: the head's largest drift from its mean position (mm)",
+    )
+    p.add_argument(
+        "--sway-deg",
+        type=float,
+        default=sc.sway_deg,
+        help="the sitter's largest turn from the mean orientation (degrees)",
     )
     p.set_defaults(func=commands.cmd_synth)
 

@@ -151,6 +151,7 @@ def cmd_synth(args: argparse.Namespace) -> None:
         azimuth_span_deg=args.azimuth_span,
         out_of_span_mm=args.out_of_span,
         hair=args.hair,
+        hair_colour=args.hair_colour,
         scalp=args.scalp,
         motion_blur=args.motion_blur,
         noise_sd=args.noise,
@@ -160,6 +161,8 @@ def cmd_synth(args: argparse.Namespace) -> None:
         lesion_mm=args.lesion,
         top_pass=args.top_pass,
         top_elevation_deg=args.top_elevation,
+        sway_mm=args.sway_mm,
+        sway_deg=args.sway_deg,
     )
     run(cfg, args.out)
 

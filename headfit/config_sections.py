@@ -34,7 +34,8 @@ NOT_KEYS = {
     "synth": {
         "seed", "session", "model", "hfov_deg", "elevation_mean_deg", "elevation_amp_deg",
         "distance_mm", "shape_sd", "motion_blur", "noise_sd", "exposure_drift", "crf",
-        "workers", "lidar", "lidar_frames", "lesion_mm", "top_elevation_deg",
+        "workers", "lidar", "lidar_frames", "lesion_mm", "top_elevation_deg", "sway_mm",
+        "sway_deg", "hair_colour",
     },
 }  # fmt: skip
 RENAMED = {"synth": {"azimuth_span": "azimuth_span_deg"}}  # schema key -> field

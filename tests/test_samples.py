@@ -82,7 +82,13 @@ def test_synth_rows_need_no_existing_video(tmp_path: Path):
         load_samples(sheet, base=tmp_path)
     assert parse_synth_spec("seed=3; session=2") == {"seed": 3, "session": 2}
     assert parse_synth_spec("seed=3;scalp=bald_skin") == {"seed": 3, "scalp": "bald_skin"}
+    assert parse_synth_spec("seed=3;sway_mm=5;sway_deg=2.5") == {
+        "seed": 3,
+        "sway_mm": 5.0,
+        "sway_deg": 2.5,
+    }
     for spec, msg in {
+        "seed=3;sway_mm=far": "sway_mm must be a number",
         "seed=3;scalp=shiny": "scalp must be one of textured, bald_skin",
         "seed=3;lighting=2": "unknown key 'lighting'",
         "seed=x": "seed must be an integer",

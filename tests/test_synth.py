@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from conftest import run_cli
 
+from headfit.core.cameras import Camera
 from headfit.core.meshio import read_mesh
-from headfit.core.render import Camera
 from headfit.models.annotations import ratios, read_annotations
 from headfit.synth import synth
 
@@ -160,3 +160,83 @@ def test_bad_annotation_file_is_named(tmp_path):
     )
     with pytest.raises(InputError, match=r"a.json: measurement 0 \(portrait\): point 'vertex'"):
         read_annotations(p)
+
+
+def test_a_swaying_sitter_is_rendered_where_the_head_frame_cameras_see_it(tmp_path: Path):
+    """The head and torso move relative to the room by the configured sway; the
+    truth's cameras are the head's: the swaying render's head is where the still
+    head is through the truth's camera, and not where the room's camera sees it."""
+    cfg = synth.SynthConfig(
+        seed=3, n_frames=12, width=320, height=180, workers=1, sway_mm=15.0, sway_deg=5.0
+    )
+    out = synth.run(cfg, tmp_path / "sway")
+    truth = synth.load_truth(out)
+    sway = truth["sway"]
+    assert sway["max_mm"] == pytest.approx(15.0, rel=1e-6)
+    assert sway["max_deg"] == pytest.approx(5.0, rel=0.1)
+    model = synth.load_model(cfg.model)
+    subject = synth.make_subject(cfg, model)
+    world = synth.build_world(subject, np.random.default_rng([cfg.seed, 31337]), threads=1)
+    head_cams = _cameras(truth)
+    K = head_cams[0].K
+    light = np.array([0, -1.0, -1])
+    renderer = synth.Renderer(world, subject, cfg.width, cfg.height, K, light, 0.4)
+
+    def iou(a: np.ndarray, b: np.ndarray) -> float:
+        return float((a & b).sum() / (a | b).sum())
+
+    still_room = []
+    for i in range(cfg.n_frames):
+        m = np.array(sway["cam_from_room"][i])
+        room_cam = Camera.pinhole(K, cfg.width, cfg.height, m[:3, :3], m[:3, 3])
+        pose = np.array(sway["room_from_head"][i])
+        _, swaying = renderer.render(room_cam, pose=(pose[:3, :3], pose[:3, 3]))
+        _, still = renderer.render(head_cams[i])
+        assert iou(swaying, still) >= 0.98, i
+        still_room.append(iou(swaying, renderer.render(room_cam)[1]))
+    assert min(still_room) < 0.9  # the room's cameras miss the moved head
+
+
+@pytest.mark.parametrize(("style", "lo", "hi"), [("short", 10.0, 25.0), ("bun", 70.0, 115.0)])
+def test_a_haired_subject_has_its_hair_layer_in_the_truth_and_in_the_frames(
+    tmp_path: Path, style: str, lo: float, hi: float
+):
+    """The hair is the skin pushed out along its normals by the thickness in
+    truth/hair.npz; the rendered head (skin and hair) is where truth/outer.ply
+    projects through the truth's cameras, and its hair is dark where the skin is not."""
+    from headfit.core.geometry import vertex_normals
+    from headfit.core.render import make_scene, silhouette
+
+    cfg = synth.SynthConfig(
+        seed=4, n_frames=6, width=480, height=270, workers=1, hair=style, hair_colour="dark"
+    )
+    out = synth.run(cfg, tmp_path / style)
+    truth = synth.load_truth(out)
+    skin, faces = read_mesh(out / "truth" / "mesh.ply")
+    outer, _ = read_mesh(out / "truth" / "outer.ply")
+    per_vertex = np.load(out / "truth" / "hair.npz")
+    t, covered = per_vertex["thickness_mm"], per_vertex["covered"]
+    assert truth["hair"]["style"] == style and truth["hair"]["covered_vertices"] == covered.sum()
+    assert lo <= t.max() <= hi and (t[~covered] == 0).all() and (t[covered] >= 0.5).all()
+    model = synth.load_model(cfg.model)
+    assert not covered[model.regions["face"]].any()  # hair never grows on the face
+    n = vertex_normals(skin, faces)
+    assert np.allclose(outer, skin + n * t[:, None], atol=1e-3)  # PLY stores float32
+    scene = make_scene(outer, faces, threads=1)
+    subject = synth.make_subject(cfg, model)
+    world = synth.build_world(subject, np.random.default_rng([cfg.seed, 31337]), threads=1)
+    cams = _cameras(truth)
+    renderer = synth.Renderer(
+        world, subject, cfg.width, cfg.height, cams[0].K, np.array([0, -1.0, -1]), 0.4
+    )
+    frames = _decode(out / "video.mp4")
+    for i in (0, 3):
+        img, head = renderer.render(cams[i])
+        sil = silhouette(scene, cams[i]) > 0
+        assert (sil & head).sum() / (sil | head).sum() >= 0.93, i
+        # the encoded frame shows the same dark hair over the lighter skin
+        hair_px = sil & ~(silhouette(make_scene(skin, faces, threads=1), cams[i]) > 0)
+        if hair_px.sum() > 50:
+            grey = cv2.cvtColor(frames[i], cv2.COLOR_BGR2GRAY)
+            face_px = silhouette(make_scene(skin, faces, threads=1), cams[i]) > 0
+            assert grey[hair_px].mean() < grey[face_px & ~hair_px].mean() - 20

@@ -49,12 +49,16 @@ SYNTH_PRODUCED = ("path", "annotations", "lidar", "ground_truth")
 
 # Keys of a `synth` spec: integers, but for the scalp's texture (SynthConfig.scalp).
 SYNTH_INT_KEYS = ("seed", "session")
+SYNTH_FLOAT_KEYS = ("sway_mm", "sway_deg")
+# names the synthesiser checks itself (SynthConfig): the hair style and its colour
+SYNTH_NAME_KEYS = ("hair", "hair_colour")
 SYNTH_SCALPS = ("textured", "bald_skin")
 
 
 def parse_synth_spec(spec: str) -> dict[str, int | str]:
     """`seed=1;session=2;scalp=bald_skin` -> {"seed": 1, "session": 2, "scalp":
-    "bald_skin"}. seed is required; session and scalp are optional."""
+    "bald_skin"}. seed is required; session, scalp, the sitter's sway (`sway_mm`,
+    `sway_deg`, numbers) and the hair (`hair`, `hair_colour`: names) are optional."""
     out: dict[str, int | str] = {}
     for part in filter(None, (p.strip() for p in spec.split(";"))):
         key, sep, value = (x.strip() for x in part.partition("="))
@@ -66,13 +70,23 @@ def parse_synth_spec(spec: str) -> dict[str, int | str]:
                     f"synth spec {spec!r}: scalp must be one of {', '.join(SYNTH_SCALPS)}"
                 )
             out[key] = value
+        elif key in SYNTH_NAME_KEYS:
+            if not re.fullmatch(r"[a-z_]+", value):
+                raise ConfigError(f"synth spec {spec!r}: {key} must be a name such as 'short'")
+            out[key] = value
+        elif key in SYNTH_FLOAT_KEYS:
+            try:
+                out[key] = float(value)
+            except ValueError:
+                raise ConfigError(f"synth spec {spec!r}: {key} must be a number") from None
         elif key in SYNTH_INT_KEYS:
             if not re.fullmatch(r"-?\d+", value):
                 raise ConfigError(f"synth spec {spec!r}: {key} must be an integer")
             out[key] = int(value)
         else:
             raise ConfigError(
-                f"synth spec {spec!r}: unknown key {key!r} (known: seed, session, scalp)"
+                f"synth spec {spec!r}: unknown key {key!r} "
+                "(known: seed, session, scalp, sway_mm, sway_deg, hair, hair_colour)"
             )
     if "seed" not in out:
         raise ConfigError(f"synth spec {spec!r}: needs a seed (e.g. seed=1)")

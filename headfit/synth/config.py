@@ -18,6 +18,9 @@ BALD_CONTRAST = 0.035
 
 
 SHEEN = (0.12, 24.0)
+HAIR_STYLES = ("crop", "short", "voluminous", "bun", "receding", "thin_crown")
+HAIR_COLOURS = ("dark", "fair", "black")
+HAIRS = ("bald", *HAIR_STYLES)
 
 
 @dataclass(frozen=True)
@@ -35,7 +38,10 @@ class SynthConfig:
     elevation_amp_deg: float = 12.0  # elevation varies within mean +- amp (25 degrees)
     distance_mm: tuple[float, float] = (400.0, 700.0)
     out_of_span_mm: float = 3.0  # RMS of the smooth displacement (0: in the model span)
-    hair: str = "bald"  # or "short"
+    # bald, or a hair style with volume (headfit.synth.hair: crop, short, voluminous,
+    # bun, receding, thin_crown) of a colour (dark, fair, black)
+    hair: str = "bald"
+    hair_colour: str = "dark"
     # "textured": the face's fine skin texture all over; "bald_skin": the scalp above
     # the ears has low contrast (a sixth of the face's) and a sheen (docs/limits.md)
     scalp: str = "textured"
@@ -53,12 +59,21 @@ class SynthConfig:
     # the head looking down at it (0: the eye-level orbit alone)
     top_pass: float = 0.0
     top_elevation_deg: float = 60.0
+    # a sitter who sways: the head and torso drift relative to the room by up to
+    # `sway_mm` (the head's centre from its mean position) and `sway_deg` (0: still)
+    sway_mm: float = 0.0
+    sway_deg: float = 0.0
 
     def __post_init__(self) -> None:
         if self.n_frames < 2 or self.width < 64 or self.height < 64:
             raise ConfigError("synth: need at least 2 frames of at least 64x64 pixels")
-        if self.hair not in ("bald", "short"):
-            raise ConfigError(f"synth: hair must be 'bald' or 'short', got {self.hair!r}")
+        if self.hair not in HAIRS:
+            raise ConfigError(f"synth: hair must be one of {', '.join(HAIRS)}, got {self.hair!r}")
+        if self.hair_colour not in HAIR_COLOURS:
+            raise ConfigError(
+                f"synth: hair_colour must be one of {', '.join(HAIR_COLOURS)}, "
+                f"got {self.hair_colour!r}"
+            )
         if self.scalp not in SCALPS:
             raise ConfigError(f"synth: scalp must be one of {SCALPS}, got {self.scalp!r}")
         if self.scalp == "bald_skin" and self.hair != "bald":
@@ -69,6 +84,11 @@ class SynthConfig:
             raise ConfigError(f"synth: lesion_mm must be in [0, 40], got {self.lesion_mm}")
         if not 0 <= self.top_pass <= 0.5:
             raise ConfigError(f"synth: top_pass must be in [0, 0.5], got {self.top_pass}")
+        if not 0 <= self.sway_mm <= 50 or not 0 <= self.sway_deg <= 15:
+            raise ConfigError(
+                f"synth: sway_mm must be in [0, 50] and sway_deg in [0, 15], got "
+                f"{self.sway_mm} and {self.sway_deg}"
+            )
         if not 30 <= self.top_elevation_deg <= 80:
             raise ConfigError(
                 f"synth: top_elevation_deg must be in [30, 80], got {self.top_elevation_deg}"

@@ -11,6 +11,7 @@ import numpy as np
 from headfit.core.geometry import vertex_normals
 from headfit.models.model import MorphableModel
 from headfit.synth.config import BALD_CONTRAST, SynthConfig
+from headfit.synth.hair import Hair, make_hair
 
 
 def noise_texture(rng: np.random.Generator, size: int, octaves: tuple[int, ...]) -> np.ndarray:
@@ -130,6 +131,7 @@ class Subject:
     lesion_mm: float = 0.0  # radius
     scalp_skin: Material | None = None  # bald skin over the scalp (scalp "bald_skin")
     scalp_mask: np.ndarray | None = None  # (V,) float weight of that skin per vertex
+    hair_layer: Hair | None = None  # hair with volume over the scalp
 
 
 # A lesion darkens and reddens the skin (albedo factor per channel).
@@ -258,15 +260,13 @@ def make_subject(cfg: SynthConfig, model: MorphableModel) -> Subject:
         mm_per_texel=0.35,
         contrast=0.12,
     )
-    hair_w = np.zeros(model.n_vertices)
+    hair_w = np.zeros(model.n_vertices)  # no hair painted on the skin: it has volume
     hair = None
-    if cfg.hair == "short":
-        hair_w = scalp_weight(model, vertices)
-        hair = Material(
-            np.array([0.18, 0.13, 0.10]) * rng.uniform(0.7, 1.3),
-            noise_texture(rng, 1024, (64, 256, 512)),
-            mm_per_texel=0.25,  # period 256 mm: no repeat on the head
-            contrast=0.6,
+    layer = None
+    if cfg.hair != "bald":
+        # its own generator: the skin of a subject of the same seed stays bit-identical
+        layer = make_hair(
+            model, vertices, cfg.hair, cfg.hair_colour, np.random.default_rng([cfg.seed, 7933])
         )
     scalp_skin, scalp_w = None, None
     if cfg.scalp == "bald_skin":
@@ -298,6 +298,7 @@ def make_subject(cfg: SynthConfig, model: MorphableModel) -> Subject:
         cfg.lesion_mm,
         scalp_skin,
         scalp_w,
+        layer,
     )
 
 
@@ -338,8 +339,4 @@ def skin_colour(
         w = np.clip((subject.lesion_mm - d) / 1.5 + 0.5, 0, 1)  # 1.5 mm soft edge
         sel = w > 0
         col[sel] *= 1 - w[sel, None] * (1 - LESION_RGB)
-    if subject.hair is not None:
-        sel = hair_w > 0
-        hc = subject.hair.colour(p_model[sel], n[sel])
-        col[sel] = col[sel] * (1 - hair_w[sel, None]) + hc * hair_w[sel, None]
     return col

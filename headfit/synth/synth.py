@@ -53,6 +53,7 @@ from headfit.synth.subject import (
     make_subject,
     scalp_weight,
 )
+from headfit.synth.sway import in_head_frame, motion_figures, sitter_poses
 from headfit.synth.world import World, build_world
 
 log = get_logger()
@@ -197,6 +198,12 @@ def run(cfg: SynthConfig, out_dir: Path | str) -> Path:
     out_dir = Path(out_dir)
     model, subject, world, renderer, cams, centre, srng = _stage(cfg)
     K = renderer.K
+    # `cams` film the room; the truth is the head's: where the sitter sways, every
+    # camera is given relative to the head (its rest frame, the truth mesh's)
+    poses = sitter_poses(cfg, centre)
+    head_cams = (
+        cams if poses is None else [in_head_frame(c, p) for c, p in zip(cams, poses, strict=True)]
+    )
     exposure = 1.0 + cfg.exposure_drift * np.sin(
         np.linspace(0, np.pi, cfg.n_frames) + srng.uniform(0, np.pi)
     )
@@ -204,7 +211,7 @@ def run(cfg: SynthConfig, out_dir: Path | str) -> Path:
 
     with atomic.atomic_dir(out_dir) as tmp:
         (tmp / "truth").mkdir()
-        _FRAME_JOB = _FrameJob(renderer, cams, gain * exposure, cfg, centre)
+        _FRAME_JOB = _FrameJob(renderer, cams, head_cams, poses, gain * exposure, cfg, centre)
         import multiprocessing as mp
 
         # Frames are independent: render them in worker processes (forked, so the
@@ -225,7 +232,14 @@ def run(cfg: SynthConfig, out_dir: Path | str) -> Path:
             _FRAME_JOB = None
             world.scene.threads = cfg.workers
         write_ply(tmp / "truth" / "mesh.ply", subject.vertices, model.faces)
-        yaw, elev = head_angles(cams, subject)
+        hair = subject.hair_layer
+        if hair is not None:
+            # the outer surface (model topology: the skin where no hair grows), the
+            # thickness per vertex and the scalp's hair/skin mask
+            write_ply(tmp / "truth" / "outer.ply", hair.outer, model.faces)
+            with open(tmp / "truth" / "hair.npz", "wb") as fh:
+                np.savez_compressed(fh, thickness_mm=hair.thickness, covered=hair.covered)
+        yaw, elev = head_angles(head_cams, subject)
         measures = head_measures(model, subject.vertices)
         truth = {
             "schema_version": SCHEMA_VERSION,
@@ -250,11 +264,24 @@ def run(cfg: SynthConfig, out_dir: Path | str) -> Path:
                     "yaw_deg": float(yaw[i]),
                     "elevation_deg": float(elev[i]),
                 }
-                for i, cam in enumerate(cams)
+                for i, cam in enumerate(head_cams)
             ],
-            "landmarks": landmark_truth(subject, cams, world.scene),
+            "landmarks": landmark_truth(subject, head_cams, world.scene),
             "measures": {k: v for k, v in measures.items()},
         }
+        if hair is not None:
+            on = hair.covered
+            truth["hair"] = {
+                "style": hair.style,
+                "colour": hair.colour,
+                "thickness_mean_mm": round(float(hair.thickness[on].mean()), 3)
+                if on.any()
+                else 0.0,
+                "thickness_max_mm": round(float(hair.thickness.max()), 3),
+                "covered_vertices": int(on.sum()),
+                "outer_mesh": "outer.ply",
+                "per_vertex": "hair.npz",
+            }
         if subject.lesion_centre is not None:
             truth["lesion"] = {
                 "centre_mm": subject.lesion_centre.tolist(),
@@ -277,7 +304,15 @@ def run(cfg: SynthConfig, out_dir: Path | str) -> Path:
                     tmp / "truth" / "lidar.db3",
                 ),
             }
-        annotation = annotation_from_truth(model, subject.vertices, cams, yaw, elev)
+        if poses is not None:
+            # the room's cameras and the sitter's pose in the room, frame by frame
+            truth["sway"] = {
+                **motion_figures(poses, centre),
+                "head_centre_mm": centre.tolist(),
+                "room_from_head": [_matrix(*p).tolist() for p in poses],
+                "cam_from_room": [c.cam_from_world.tolist() for c in cams],
+            }
+        annotation = annotation_from_truth(model, subject.vertices, head_cams, yaw, elev)
         truth["ratios"] = annotation["truth_ratios"]
         atomic.write_json(tmp / "truth" / "annotations.json", annotation["annotation"])
         atomic.write_json(tmp / "truth" / "truth.json", truth)
@@ -294,10 +329,18 @@ def run(cfg: SynthConfig, out_dir: Path | str) -> Path:
     return out_dir
 
 
+def _matrix(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = R, t
+    return m
+
+
 @dataclass
 class _FrameJob:
     renderer: Renderer
-    cams: list[Camera]
+    cams: list[Camera]  # in the room
+    head_cams: list[Camera]  # relative to the head
+    poses: list | None  # the sitter's, per frame (None: still)
     exposure: np.ndarray
     cfg: SynthConfig
     centre: np.ndarray
@@ -309,9 +352,10 @@ _FRAME_JOB: _FrameJob | None = None  # set for the forked workers of one run()
 def _render_frame(i: int) -> np.ndarray:
     job = _FRAME_JOB
     assert job is not None
-    img, _ = job.renderer.render(job.cams[i], exposure=float(job.exposure[i]))
+    pose = None if job.poses is None else job.poses[i]
+    img, _ = job.renderer.render(job.cams[i], exposure=float(job.exposure[i]), pose=pose)
     if job.cfg.motion_blur and i > 0:
-        img = _motion_blur(img, job.cams[i - 1], job.cams[i], job.centre)
+        img = _motion_blur(img, job.head_cams[i - 1], job.head_cams[i], job.centre)
     if job.cfg.noise_sd > 0:
         rng = np.random.default_rng([job.cfg.seed, job.cfg.session, 2, i])
         img = np.clip(img + rng.normal(0, job.cfg.noise_sd, img.shape), 0, 255).astype(np.uint8)

@@ -90,6 +90,22 @@ class World:
     head_id: int
     torso_id: int
     shoulder_y: float
+    hair_id: int | None = None  # the hair layer and its flyaway strands, if any
+    strands_id: int | None = None
+
+    @property
+    def sitter_ids(self) -> tuple[int, ...]:
+        """The geometry that moves with the sitter: head, torso and hair."""
+        ids = (self.head_id, self.torso_id, self.hair_id, self.strands_id)
+        return tuple(i for i in ids if i is not None)
+
+    def posed(self, R: np.ndarray, t: np.ndarray) -> Scene:
+        """The scene with the sitter (head, torso, hair) moved by `x -> R @ x + t` and
+        the room where it is; the geometry ids stay."""
+        scene = Scene(self.scene.threads)
+        for gid, (v, f) in enumerate(self.scene.meshes):
+            scene.add(v @ R.T + t if gid in self.sitter_ids else v, f)
+        return scene
 
 
 def build_world(subject: Subject, rng: np.random.Generator, threads: int) -> World:
@@ -144,4 +160,11 @@ def build_world(subject: Subject, rng: np.random.Generator, threads: int) -> Wor
             mm_per_texel=3.6,  # period 1.84 m, more than the tallest box
             contrast=0.5,
         )
-    return World(scene, materials, head_id, torso_id, shoulder_y)
+    hair_id = strands_id = None
+    hair = subject.hair_layer
+    if hair is not None and len(hair.faces):
+        # added last: the room's geometry ids stay what they are without hair
+        hair_id = scene.add(hair.outer, hair.faces)
+        if len(hair.strands[1]):
+            strands_id = scene.add(*hair.strands)
+    return World(scene, materials, head_id, torso_id, shoulder_y, hair_id, strands_id)

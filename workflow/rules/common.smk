@@ -41,12 +41,16 @@ def per_video(pattern):
 
 
 def synth_spec(wildcards):
-    """seed, session and scalp texture of a `synth` row."""
+    """seed, session, scalp texture and the sitter's sway of a `synth` row."""
     spec = parse_synth_spec(sample(wildcards)["synth"])
     return {
         "seed": spec["seed"],
         "session": spec.get("session", 1),
         "scalp": spec.get("scalp", config["synth"]["scalp"]),
+        "sway_mm": spec.get("sway_mm", 0.0),
+        "sway_deg": spec.get("sway_deg", 0.0),
+        "hair": spec.get("hair", config["synth"]["hair"]),
+        "hair_colour": spec.get("hair_colour", "dark"),
     }
 
 

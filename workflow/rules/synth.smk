@@ -24,7 +24,6 @@ rule synth:
         fps=config["synth"]["fps"],
         span=config["synth"]["azimuth_span"],
         out_of_span=config["synth"]["out_of_span_mm"],
-        hair=config["synth"]["hair"],
         top_pass=config["synth"]["top_pass"],
         lidar=synth_lidar_flag,
     message:
@@ -33,7 +32,9 @@ rule synth:
         "headfit synth --seed {params.spec[seed]} --session {params.spec[session]}"
         " --out {params.out_dir:q} --frames {params.n_frames} --width {params.width}"
         " --height {params.height} --fps {params.fps} --azimuth-span {params.span}"
-        " --out-of-span {params.out_of_span} --hair {params.hair} --scalp {params.spec[scalp]}"
+        " --out-of-span {params.out_of_span} --hair {params.spec[hair]}"
+        " --hair-colour {params.spec[hair_colour]} --scalp {params.spec[scalp]}"
         " --top-pass {params.top_pass} {params.lidar}"
+        " --sway-mm {params.spec[sway_mm]} --sway-deg {params.spec[sway_deg]}"
         " --workers {threads}"
         " > {log:q} 2>&1"

@@ -177,8 +177,9 @@ properties:
         default: 3.0
       hair:
         type: string
-        enum: [bald, short]
+        enum: [bald, crop, short, voluminous, bun, receding, thin_crown]
         default: bald
+        description: the hair where a row's synth spec does not name one (hair=...); every style but bald has volume (docs/synthetic.md)
       scalp:
         type: string
         enum: [textured, bald_skin]

@@ -1,0 +1,111 @@
+"""Heads with hair: the synthetic subject of seed 1 (250 frames at 1080p, the
+real-capture defaults) with hair of four styles (`synth --hair`: close crop,
+short, voluminous, a bun at the back) against its bald twin (the same skin, camera
+path and light).
+
+Figures per style, in the truth's frame (mm, after the similarity of the cameras):
+the hair's thickness (mean and largest over the covered scalp); G's mean distance
+to the true outer surface (skin where no hair grows, hair elsewhere) and to the
+true skin, over G's points within 20 mm of the outer surface; S_final's mean
+distance over the scalp to the true skin and to the true outer surface, and over
+the face to the true skin; Table 1's ratio errors on S_final against the true
+head's; QC's g_scale and S_final's scalp Chamfer to G. headfit fits one surface: these
+figures measure what hair costs it today.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from bench_fit import fit_subject, reconstruct  # noqa: E402
+from common import parser, write  # noqa: E402
+
+STYLES = {
+    "bald": (),
+    "crop": ("--hair", "crop", "--hair-colour", "black"),
+    "short": ("--hair", "short", "--hair-colour", "dark"),
+    "voluminous": ("--hair", "voluminous", "--hair-colour", "fair"),
+    "bun": ("--hair", "bun", "--hair-colour", "dark"),
+}
+
+
+def hair_figures(work: Path, video: Path) -> dict:
+    import pycolmap
+
+    from headfit.core.atomic import read_json
+    from headfit.core.meshio import read_mesh
+    from headfit.evaluate.distances import point_to_surface
+    from headfit.evaluate.qc import g_scale
+    from headfit.models.model import load_model
+    from headfit.recon.truth import reconstruction_poses, truth_similarity
+
+    model = load_model("open")
+    rec = pycolmap.Reconstruction(str(work / "sfm" / "model"))
+    sim = truth_similarity(reconstruction_poses(rec), read_json(work / "frames.json"), video)
+    skin, faces = read_mesh(video / "truth" / "mesh.ply")
+    outer_path = video / "truth" / "outer.ply"
+    outer = read_mesh(outer_path)[0] if outer_path.is_file() else skin
+    gv, gf = read_mesh(work / "mesh" / "G.ply")
+    g_true = sim.apply(gv)
+    near = point_to_surface(g_true, outer, faces) < 20.0
+    s_final, _ = read_mesh(work / "fit" / "S_final_sfm.ply")
+    s_true = sim.apply(s_final)
+    scalp = model.regions["scalp_top"]
+    face = model.regions["face"]
+    head = scalp | face
+    gs = g_scale(s_final[head], s_final.mean(axis=0), gv, gf)
+    metrics = read_json(work / "fit" / "metrics.json")["meshes"]["S_final"]
+    out = {
+        "g_to_outer_mm": round(float(point_to_surface(g_true[near], outer, faces).mean()), 4),
+        "g_to_skin_mm": round(float(point_to_surface(g_true[near], skin, faces).mean()), 4),
+        "s_final_scalp_to_skin_mm": round(
+            float(point_to_surface(s_true[scalp], skin, faces).mean()), 4
+        ),
+        "s_final_scalp_to_outer_mm": round(
+            float(point_to_surface(s_true[scalp], outer, faces).mean()), 4
+        ),
+        "s_final_face_to_skin_mm": round(
+            float(point_to_surface(s_true[face], skin, faces).mean()), 4
+        ),
+        "g_scale": None if gs is None else round(gs, 4),
+        "chamfer_G_mm": round(float(metrics["chamfer_G_mm"]), 3),
+    }
+    hair = video / "truth" / "hair.npz"
+    if hair.is_file():
+        h = np.load(hair)
+        t = h["thickness_mm"][h["covered"]]
+        out["thickness_mean_mm"] = round(float(t.mean()), 3)
+        out["thickness_max_mm"] = round(float(t.max()), 3)
+    return out
+
+
+def case(cache: Path, name: str, synth_args: tuple[str, ...]) -> dict:
+    folder = cache / f"hair_{name}"
+    work, video = reconstruct(folder, 1, 1, synth_args)
+    fit = fit_subject(work, video, [])
+    ratios = fit["ratio_error_pct"]["S_final"]
+    return {
+        **hair_figures(work, video),
+        "height_width_error_pct": ratios["portrait_height_width"],
+        "height_length_error_pct": ratios["lateral_height_length"],
+        "seconds": fit["seconds"],
+    }
+
+
+def main() -> None:
+    p = parser(__doc__.splitlines()[0])
+    args = p.parse_args()
+    rec: dict = {}
+    for name, synth_args in STYLES.items():
+        rec[name] = case(args.cache, name, synth_args)
+        print(f"{name}: {json.dumps(rec[name])}")
+    write(args.out, "hair", rec)
+
+
+if __name__ == "__main__":
+    main()
