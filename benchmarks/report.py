@@ -31,6 +31,8 @@ ORDER = (
     "ablation",
     "texture",
     "crown",
+    "sway",
+    "hair",
     "pipeline",
     "pipeline_500",
     "bald",
@@ -58,6 +60,8 @@ WHAT = {
     "real_jpeg_q95": "both Livia photo passes re-encoded as JPEG (quality 95): a noise control",
     "crown": "an eye-level orbit against the same orbit and a pass over the top of the head",
     "compare": "today's code against a baseline commit's, on the same inputs",
+    "sway": "a sitter who sways 3, 5 and 15 mm against the still twin (seed 1)",
+    "hair": "the same subject with four hair styles against its bald twin (seed 1)",
 }
 SCRIPT = {  # records written by another stage's script
     "pipeline_500": "pipeline",

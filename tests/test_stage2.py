@@ -119,3 +119,8 @@ def test_stage2_brings_the_scalp_to_the_truth_and_converges(known_head):
     sf, _ = read_mesh(root / "fit" / "S_front.ply")
     sfin, _ = read_mesh(root / "fit" / "S_final.ply")
     assert np.abs(sfin - sf).max() > 1.0
+    # a bald head (G is the true skin): its hair layer S_outer is S_final within 1 mm
+    hair = rec["hair_layer"]
+    assert hair["layer"] and hair["thickness_mean_mm"] < 0.5 and hair["share_over_1mm"] < 0.2, hair
+    so, _ = read_mesh(root / "fit" / "S_outer.ply")
+    assert np.linalg.norm(so - sfin, axis=1).mean() < 1.0

@@ -320,6 +320,10 @@ def evaluate(
     }
     if truth is not None:
         record["truth_ratios"] = true_ratios or None
+    if (fit_dir / "S_outer.ply").is_file():
+        record["hair_layer"] = hair_layer_metrics(
+            fit_dir, stage2, model, T_final, gv, norm, scalp, sim if truth else None, ground_truth
+        )
     if masks:
         record["masks"] = {
             "folder": str(masks),
@@ -330,6 +334,47 @@ def evaluate(
         }
     atomic.write_json(out_path, record)
     return record
+
+
+def hair_layer_metrics(
+    fit_dir: Path,
+    stage2: dict,
+    model: MorphableModel,
+    T: Similarity,
+    gv: np.ndarray,
+    norm: float,
+    scalp: np.ndarray,
+    sim: Similarity | None,
+    ground_truth: Path | str | None,
+) -> dict[str, Any]:
+    """The hair layer S_outer against G (its scalp's Chamfer, as Table 3 measures
+    S_final's) with the thickness stage 2 recorded; against a synthetic truth with
+    hair: S_outer's scalp to the true outer surface, and the thickness error per
+    vertex over the hair the truth has."""
+    from headfit.recon.truth import truth_dir
+
+    outer = fitted_mesh(fit_dir, "S_outer", model)
+    s_final = fitted_mesh(fit_dir, "S_final", model)
+    rec: dict[str, Any] = {
+        **{k: v for k, v in (stage2.get("hair_layer") or {}).items() if k != "reason"},
+        "chamfer_G_mm": chamfer_to_vertices(T.apply(outer)[scalp], gv) * norm,
+    }
+    if sim is None:
+        return rec
+    tdir = truth_dir(ground_truth)
+    if not (tdir / "outer.ply").is_file():
+        return rec
+    tv, tf = read_mesh(tdir / "outer.ply")
+    true_outer = sim.apply(T.apply(outer))
+    rec["truth"] = {"outer_surface_mm": float(point_to_surface(true_outer[scalp], tv, tf).mean())}
+    hair = np.load(tdir / "hair.npz")
+    on = hair["covered"]
+    if len(on) == model.n_vertices and on.any():
+        thickness = np.linalg.norm(outer - s_final, axis=1)
+        rec["truth"]["thickness_error_mm"] = float(
+            np.abs(thickness[on] - hair["thickness_mm"][on]).mean()
+        )
+    return rec
 
 
 def _reference_masks(

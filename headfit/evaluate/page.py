@@ -1,6 +1,7 @@
 """`headfit page`: one video's page of the report, a single HTML file that opens
 offline: the QC verdict and its reasons first, the key figures, an interactive 3D
-view of S_final (with its texture) and G, the plots and the overlays.
+view of S_final (with its texture), G and, over a head with hair, the hair layer
+S_outer, the plots and the overlays.
 
 The 3D view is three.js (npm package `three`, bundled with esbuild into
 `headfit/data/viewer/viewer.js` by `make viewer`, see viewer/); the page inlines that
@@ -30,6 +31,7 @@ log = get_logger()
 VIEWER_JS = Path(__file__).parents[1] / "data" / "viewer" / "viewer.js"
 PAGE_TEMPLATE = Path(__file__).parents[1] / "data" / "page.html.j2"
 SKIN = (205, 170, 150, 255)
+HAIR = (92, 70, 55, 255)
 VERDICT_COLOURS = {"ok": "#1b7f3b", "check": "#b36b00", "failed": "#b00020"}
 # The Snakemake report shows a page in an iframe from a base64 data URL, and Chromium
 # refuses URLs over 2 MiB: the page must stay under about 1.5 MB.
@@ -77,6 +79,24 @@ def s_final_mesh(fit_dir: Path, texture_dir: Path | None, texture_max_side: int 
     v, f = read_mesh(fit_dir / "S_final.ply")
     mesh = trimesh.Trimesh(v, f, process=False)
     mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.tile(SKIN, (len(v), 1)))
+    return mesh
+
+
+def s_outer_mesh(fit_dir: Path, stage2: dict[str, Any]):
+    """The hair layer S_outer (model space, mm) as a trimesh in a hair colour, where
+    stage 2 found hair over more than 5% of the scalp; else None."""
+    import trimesh
+
+    from headfit.core.meshio import read_mesh
+
+    layer = stage2.get("hair_layer") or {}
+    if not layer.get("layer") or layer.get("share_over_1mm", 0) <= 0.05:
+        return None
+    if not (fit_dir / "S_outer.ply").is_file():
+        return None
+    v, f = read_mesh(fit_dir / "S_outer.ply")
+    mesh = trimesh.Trimesh(v, f, process=False)
+    mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.tile(HAIR, (len(v), 1)))
     return mesh
 
 
@@ -231,9 +251,12 @@ def run(
     head_glb = glb_bytes(head)
     plots = sorted((d / "plots").glob("*.png")) if (d / "plots").is_dir() else []
     all_overlays = sorted((d / "overlays").glob("*.jpg")) if (d / "overlays").is_dir() else []
+    outer = s_outer_mesh(d / "fit", stage2)
     for _ in range(4):
         g = g_in_model_space(d / "mesh" / "G.ply", stage2, head, g_max_faces)
         glbs = {"S_final": head_glb, "G": glb_bytes(g)}
+        if outer is not None:
+            glbs["S_outer"] = glb_bytes(outer)
         overlays = all_overlays
         if len(overlays) > max_overlays:
             idx = np.linspace(0, len(overlays) - 1, max_overlays).round().astype(int)

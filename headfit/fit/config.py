@@ -47,6 +47,12 @@ class FitConfig:
     surface_max_dist: float = 0.14
     surface_region: str = "cranium"  # cranium | head (all but the neck)
     surface_ear_margin_mm: float = 15.0
+    # The hair layer S_outer over S_final (headfit.fit.hair_layer): offsets along
+    # S_final's normals out to G over the scalp, at most hair_max_mm, spikes above
+    # hair_spike x their ring's median (+2 mm) cut, hair_smooth rounds of smoothing
+    hair_max_mm: float = 120.0
+    hair_spike: float = 2.0
+    hair_smooth: int = 2
     lam: float = 100.0  # the prior's weight (lambda), residuals in model mm
     n_components: int = 0  # 0: all of the model's components
     jawline: str = "frontal"  # none | frontal (|yaw| <= jaw_max_yaw_deg) | contour
@@ -133,6 +139,13 @@ class FitConfig:
             raise HeadfitError("fit: scalp_points must be odd and at least 3")
         if min(self.iterations, self.stage2_iterations) < 1 or self.lam < 0:
             raise HeadfitError("fit: iterations and stage2_iterations >= 1, lam >= 0")
+        if not 0 < self.hair_max_mm <= 300:
+            raise HeadfitError(f"fit: hair_max_mm must be in (0, 300] mm, not {self.hair_max_mm}")
+        if self.hair_spike < 1 or not 0 <= self.hair_smooth <= 100:
+            raise HeadfitError(
+                f"fit: hair_spike must be at least 1 and hair_smooth in 0..100, not "
+                f"{self.hair_spike} and {self.hair_smooth}"
+            )
         if self.stage2_face_weight < 0 or self.stage2_surface_weight < 0:
             raise HeadfitError("fit: stage2_face_weight and stage2_surface_weight must be >= 0")
         if self.surface_max_dist <= 0 or self.surface_ear_margin_mm < 0:

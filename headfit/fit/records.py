@@ -13,8 +13,8 @@ import numpy as np
 
 from headfit.core.cameras import Camera
 from headfit.core.geometry import Similarity
-from headfit.core.meshio import write_ply
-from headfit.fit.config import SCHEMA_VERSION
+from headfit.core.meshio import read_mesh, write_ply
+from headfit.fit.config import SCHEMA_VERSION, FitConfig
 from headfit.models.model import MorphableModel
 
 
@@ -69,7 +69,26 @@ def poses_record(
     }
 
 
-def write_final(out_dir: Path, model: MorphableModel, alpha: np.ndarray, T: Similarity) -> None:
+def write_final(
+    out_dir: Path,
+    model: MorphableModel,
+    alpha: np.ndarray,
+    T: Similarity,
+    g_path: Path | str,
+    cfg: FitConfig,
+) -> dict[str, Any]:
+    """S_final and the hair layer S_outer over it (`headfit.fit.hair_layer`), each in
+    model space (mm) and SfM space; returns the hair layer's record."""
+    from headfit.fit.hair_layer import hair_offsets, outer_surface
+
     S = model.shape(alpha)
     write_ply(out_dir / "S_final.ply", S, model.faces)
     write_ply(out_dir / "S_final_sfm.ply", T.apply(S), model.faces)
+    gv, gf = read_mesh(g_path)
+    offsets, record = hair_offsets(
+        model, S, T, gv, gf, cfg.hair_max_mm, cfg.hair_smooth, cfg.hair_spike
+    )
+    outer = outer_surface(S, model.faces, offsets)
+    write_ply(out_dir / "S_outer.ply", outer, model.faces)
+    write_ply(out_dir / "S_outer_sfm.ply", T.apply(outer), model.faces)
+    return record

@@ -227,7 +227,7 @@ def stage2(
         model, cfg2, g_lm, build, alpha0, anchor=anchor, keep_best=True, surface=surface
     )
     T = res["T"]
-    write_final(out_dir, model, res["alpha"], T)
+    hair = write_final(out_dir, model, res["alpha"], T, g_path, cfg)
     angles = camera_angles(T, views)
     atomic.write_json(out_dir / "poses.json", poses_record(T, views, angles, set(names)))
     obs = res["observations"]
@@ -245,6 +245,7 @@ def stage2(
         "stopped": stop_reason(res["history"], cfg.stage2_iterations),
         "frames": names,
         "n_scalp_features": int((obs.kind == 1).sum()),
+        "hair_layer": hair,
         "config": dataclasses.asdict(cfg),
         "seconds": round(time.perf_counter() - t0, 3),
     }
@@ -312,7 +313,7 @@ def reuse(
     )
     T = res["T"]
     out_dir.mkdir(parents=True, exist_ok=True)
-    write_final(out_dir, model, alpha, T)
+    hair = write_final(out_dir, model, alpha, T, g_path, cfg)
     angles = camera_angles(T, views)
     sampled = sample_frames(angles, cfg.azimuth_step_deg, cfg.max_elevation_deg)
     names = {s["file"] for s in sampled}
@@ -329,6 +330,7 @@ def reuse(
         "residuals": res["history"],
         "frames": [f.view.name for f in frames],
         "sampled": sampled,
+        "hair_layer": hair,
         "config": dataclasses.asdict(cfg),
         "seconds": round(time.perf_counter() - t0, 3),
     }

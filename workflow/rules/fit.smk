@@ -70,6 +70,8 @@ rule stage2:
         json=f"{VIDEO_DIR}/fit/stage2.json",
         S_final=f"{VIDEO_DIR}/fit/S_final.ply",
         S_final_sfm=f"{VIDEO_DIR}/fit/S_final_sfm.ply",
+        S_outer=f"{VIDEO_DIR}/fit/S_outer.ply",
+        S_outer_sfm=f"{VIDEO_DIR}/fit/S_outer_sfm.ply",
         poses=f"{VIDEO_DIR}/fit/poses.json",
     log:
         f"{VIDEO_DIR}/logs/stage2.log",
@@ -98,6 +100,8 @@ rule overlays:
     """The fitted mesh drawn over the sampled frames."""
     input:
         S_final_sfm=f"{VIDEO_DIR}/fit/S_final_sfm.ply",
+        S_outer=f"{VIDEO_DIR}/fit/S_outer.ply",
+        S_outer_sfm=f"{VIDEO_DIR}/fit/S_outer_sfm.ply",
         poses=f"{VIDEO_DIR}/fit/poses.json",
         sfm=f"{VIDEO_DIR}/sfm/summary.json",
         frames=f"{VIDEO_DIR}/frames",

@@ -629,6 +629,23 @@ properties:
         minimum: 0
         default: 15.0
         description: vertices this near an ear (mean shape, mm) are left out of the surface term
+      hair_max_mm:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 300
+        default: 120.0
+        description: the hair layer S_outer reaches at most this far out of S_final along its normals (mm; docs/outputs.md)
+      hair_spike:
+        type: number
+        minimum: 1
+        default: 2.0
+        description: a hair offset above this many times its ring's median (plus 2 mm) is cut back to it
+      hair_smooth:
+        type: integer
+        minimum: 0
+        maximum: 100
+        default: 2
+        description: rounds of smoothing of the hair layer's offsets over the mesh
       lam:
         type: number
         minimum: 0

@@ -1,0 +1,118 @@
+"""The hair layer: S_outer, the head's outer surface over S_final.
+
+S_final is the model's skin head. Where hair covers the scalp, G (what the cameras
+saw) lies outside it by the hair's thickness. S_outer is S_final pushed out along
+its own normals by smooth, non-negative offsets over the scalp (zero on the face,
+the ears and the neck), on the same fixed topology, so that texture and visit
+comparison can work on it:
+
+1. from each scalp vertex of S_final a ray goes out along its normal; the first
+   crossing of G within `hair_max_mm` is that vertex's raw offset (none: 0);
+2. isolated offsets that disagree with their neighbours are cut back (each offset
+   at most `hair_spike` times the median of its ring, plus 2 mm): a ray that
+   slipped past the hair's edge onto the shoulders is not hair;
+3. the offsets are smoothed over the scalp (`hair_smooth` rounds of averaging with
+   the scalp's neighbours; the face, ears and neck stay at zero).
+
+Model space, mm. A G with no scalp (fewer than `MIN_SCALP_SHARE` of the scalp's
+vertices see G at all) gets no layer, and the record says so.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from headfit.core.geometry import Similarity, vertex_normals
+from headfit.core.render import make_scene
+from headfit.models.model import MorphableModel
+
+MIN_SCALP_SHARE = 0.2  # of the scalp's vertices whose ray meets G (bald heads included)
+START_MM = 1.0  # rays start this far inside S_final: G a little inside the skin still counts
+
+
+def neighbours(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """Directed edges (i, j) of the mesh, both ways, each once."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e = np.unique(np.sort(e, axis=1), axis=0)
+    return np.concatenate([e[:, 0], e[:, 1]]), np.concatenate([e[:, 1], e[:, 0]])
+
+
+def scalp_vertices(model: MorphableModel) -> np.ndarray:
+    """(V,) bool: where the layer may leave S_final (not the face, ears or neck)."""
+    r = model.regions
+    return ~(r["face"] | r["ears"] | r["neck"])
+
+
+def hair_offsets(
+    model: MorphableModel,
+    s_final_mm: np.ndarray,
+    T: Similarity,
+    g_sfm: np.ndarray,
+    g_faces: np.ndarray,
+    max_mm: float,
+    smooth: int,
+    spike: float,
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Offsets (V,) mm of S_outer over S_final (model space) and the record of how
+    they were found; all zero where G has no scalp."""
+    n = vertex_normals(s_final_mm, model.faces)
+    scalp = scalp_vertices(model)
+    g_model = (np.asarray(g_sfm, np.float64) - T.t) @ T.R / T.s  # SfM -> model mm
+    scene = make_scene(g_model, g_faces, threads=1)
+    idx = np.flatnonzero(scalp)
+    rays = np.concatenate([s_final_mm[idx] - START_MM * n[idx], n[idx]], axis=1)
+    t = scene.cast(rays)["t_hit"].astype(np.float64) - START_MM
+    hit = np.isfinite(t) & (t <= max_mm)
+    record: dict[str, Any] = {
+        "scalp_vertices": int(len(idx)),
+        "scalp_share_meeting_G": round(float(hit.mean()), 4),
+        "max_mm": max_mm,
+        "smooth": smooth,
+    }
+    offsets = np.zeros(len(s_final_mm))
+    if hit.mean() < MIN_SCALP_SHARE:
+        record["layer"] = False
+        record["reason"] = (
+            f"G has no scalp over S_final: {hit.mean():.0%} of the scalp's normals meet it "
+            f"within {max_mm:g} mm (a fragment of the head?): no hair layer"
+        )
+        return offsets, record
+    offsets[idx[hit]] = np.maximum(t[hit], 0.0)
+    i, j = neighbours(model.faces, len(offsets))
+    # 2: spikes, against the median of each vertex's ring
+    ring = [[] for _ in range(len(offsets))]
+    for a, b in zip(i, j, strict=True):
+        ring[a].append(b)
+    med = np.array([np.median(offsets[r]) if r else 0.0 for r in ring])
+    cap = spike * med + 2.0
+    record["spikes_cut"] = int((offsets > cap).sum())
+    offsets = np.minimum(offsets, cap)
+    # 3: smooth over the scalp's own vertices (the face's zeros do not leak in: hair
+    # may end thick at the hairline, as a fringe does), the face, ears and neck at zero
+    on = scalp[j]
+    deg = np.bincount(i[on], minlength=len(offsets)).astype(float)
+    for _ in range(smooth):
+        acc = np.bincount(i[on], weights=offsets[j[on]], minlength=len(offsets))
+        mean = np.where(deg > 0, acc / np.maximum(deg, 1), offsets)
+        offsets = np.where(scalp, 0.5 * offsets + 0.5 * mean, 0.0)
+    offsets = np.clip(offsets, 0.0, max_mm)
+    covered = offsets[idx] > 1.0
+    record.update(
+        {
+            "layer": True,
+            "thickness_mean_mm": round(float(offsets[idx].mean()), 3),
+            "thickness_max_mm": round(float(offsets.max()), 3),
+            "thickness_covered_mean_mm": round(float(offsets[idx][covered].mean()), 3)
+            if covered.any()
+            else 0.0,
+            "share_over_1mm": round(float(covered.mean()), 4),
+        }
+    )
+    return offsets, record
+
+
+def outer_surface(s_final_mm: np.ndarray, faces: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """S_outer (V, 3) model mm: S_final out along its normals by `offsets`."""
+    return s_final_mm + vertex_normals(s_final_mm, faces) * offsets[:, None]

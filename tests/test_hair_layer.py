@@ -1,0 +1,72 @@
+"""The hair layer S_outer: S_final pushed out to G over the scalp."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from headfit.core.errors import HeadfitError
+from headfit.core.geometry import Similarity, vertex_normals
+from headfit.fit.config import FitConfig
+from headfit.fit.hair_layer import hair_offsets, outer_surface, scalp_vertices
+from headfit.models.model import load_model
+from headfit.synth.hair import make_hair
+
+# model mm -> an SfM space of another scale, turned and shifted
+T = Similarity(0.01, np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]]), np.array([0.3, -0.2, 4.0]))
+
+
+def _offsets(model, skin, g_mm):
+    return hair_offsets(model, skin, T, T.apply(g_mm), model.faces, 120.0, 8, 2.0)
+
+
+def test_the_layer_finds_the_hair_over_the_skin_and_none_on_the_face():
+    model = load_model("open")
+    skin = model.mean
+    scalp = scalp_vertices(model)
+    for style, within in (("short", 1.0), ("bun", 1.5)):
+        # G: the true outer surface of synthetic hair over this skin
+        hair = make_hair(model, skin, style, "dark", np.random.default_rng(1))
+        offsets, record = hair_offsets(
+            model, skin, T, T.apply(hair.outer), model.faces, 120.0, 2, 2.0
+        )
+        assert record["layer"] and (offsets[~scalp] == 0).all() and (offsets >= 0).all()
+        err = offsets[hair.covered] - hair.thickness[hair.covered]
+        assert np.abs(err).mean() < within, style
+        assert record["thickness_max_mm"] == pytest.approx(hair.thickness.max(), rel=0.2)
+    # S_outer is S_final along its normals
+    out = outer_surface(skin, model.faces, offsets)
+    assert np.allclose(out - skin, vertex_normals(skin, model.faces) * offsets[:, None])
+
+
+def test_a_bald_head_gets_a_layer_of_nothing_and_a_fragment_no_layer():
+    model = load_model("open")
+    skin = model.mean
+    offsets, record = _offsets(model, skin, skin)
+    assert record["layer"] and offsets.mean() < 0.3 and record["share_over_1mm"] < 0.05
+    # G of the face alone: the scalp's normals meet nothing
+    face = model.faces[model.regions["face"][model.faces].all(axis=1)]
+    offsets, record = hair_offsets(model, skin, T, T.apply(skin), face, 120.0, 8, 2.0)
+    assert not record["layer"] and (offsets == 0).all()
+    assert "G has no scalp over S_final" in record["reason"]
+
+
+def test_the_layers_bounds_are_refused_out_of_range():
+    with pytest.raises(HeadfitError, match="hair_max_mm must be in"):
+        FitConfig(hair_max_mm=0)
+    with pytest.raises(HeadfitError, match="hair_spike must be at least 1"):
+        FitConfig(hair_smooth=-1)
+
+
+def test_the_page_shows_the_hair_layer_only_where_there_is_hair(tmp_path):
+    from headfit.core.meshio import write_ply
+    from headfit.evaluate.page import s_outer_mesh
+
+    model = load_model("open")
+    write_ply(tmp_path / "S_outer.ply", model.mean, model.faces)
+    hair = {"hair_layer": {"layer": True, "share_over_1mm": 0.6}}
+    mesh = s_outer_mesh(tmp_path, hair)
+    assert mesh is not None and len(mesh.vertices) == model.n_vertices
+    assert s_outer_mesh(tmp_path, {"hair_layer": {"layer": True, "share_over_1mm": 0.02}}) is None
+    assert s_outer_mesh(tmp_path, {"hair_layer": {"layer": False}}) is None
+    assert s_outer_mesh(tmp_path, {}) is None  # an older stage 2 record
