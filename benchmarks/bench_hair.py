@@ -9,8 +9,9 @@ to the true outer surface (skin where no hair grows, hair elsewhere) and to the
 true skin, over G's points within 20 mm of the outer surface; S_final's mean
 distance over the scalp to the true skin and to the true outer surface, and over
 the face to the true skin; Table 1's ratio errors on S_final against the true
-head's; QC's g_scale and S_final's scalp Chamfer to G. headfit fits one surface: these
-figures measure what hair costs it today.
+head's; QC's g_scale and S_final's scalp Chamfer to G; the hair layer S_outer's
+scalp against the true outer surface and its thickness error per vertex. S_final
+is still pulled onto G, hair included: these figures measure what hair costs it.
 """
 
 from __future__ import annotations
@@ -75,6 +76,15 @@ def hair_figures(work: Path, video: Path) -> dict:
         "g_scale": None if gs is None else round(gs, 4),
         "chamfer_G_mm": round(float(metrics["chamfer_G_mm"]), 3),
     }
+    layer = read_json(work / "fit" / "metrics.json").get("hair_layer") or {}
+    if layer:
+        out["s_outer_chamfer_G_mm"] = round(float(layer["chamfer_G_mm"]), 3)
+        out["s_outer_thickness_mean_mm"] = layer.get("thickness_mean_mm")
+        truth = layer.get("truth") or {}
+        if "outer_surface_mm" in truth:
+            out["s_outer_to_outer_mm"] = round(truth["outer_surface_mm"], 4)
+        if "thickness_error_mm" in truth:
+            out["thickness_error_mm"] = round(truth["thickness_error_mm"], 4)
     hair = video / "truth" / "hair.npz"
     if hair.is_file():
         h = np.load(hair)

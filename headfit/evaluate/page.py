@@ -83,8 +83,9 @@ def s_final_mesh(fit_dir: Path, texture_dir: Path | None, texture_max_side: int 
 
 
 def s_outer_mesh(fit_dir: Path, stage2: dict[str, Any]):
-    """The hair layer S_outer (model space, mm) as a trimesh in a hair colour, where
-    stage 2 found hair over more than 5% of the scalp; else None."""
+    """The hair layer S_outer (model space, mm) as a trimesh in a hair colour, its
+    faces where it stands more than 1 mm off S_final, where stage 2 found hair over
+    more than 5% of the scalp; else None."""
     import trimesh
 
     from headfit.core.meshio import read_mesh
@@ -95,7 +96,13 @@ def s_outer_mesh(fit_dir: Path, stage2: dict[str, Any]):
     if not (fit_dir / "S_outer.ply").is_file():
         return None
     v, f = read_mesh(fit_dir / "S_outer.ply")
+    if (fit_dir / "S_final.ply").is_file():  # the hair alone: where S_outer leaves S_final
+        off = np.linalg.norm(v - read_mesh(fit_dir / "S_final.ply")[0], axis=1)
+        f = f[off[f].min(axis=1) > 1.0]
+        if not len(f):
+            return None
     mesh = trimesh.Trimesh(v, f, process=False)
+    mesh.remove_unreferenced_vertices()
     mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.tile(HAIR, (len(v), 1)))
     return mesh
 

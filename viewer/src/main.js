@@ -40,6 +40,12 @@ async function show(el) {
           color: 0x8fa8c8, transparent: true, opacity: 0.45, depthWrite: false, side: THREE.DoubleSide,
         });
       }
+      if (o.isMesh && m.name === "S_outer") {
+        // the hair layer over S_final: see-through, so the skin head shows under it
+        o.material = new THREE.MeshStandardMaterial({
+          color: 0x5c4637, transparent: true, opacity: 0.55, depthWrite: false, side: THREE.DoubleSide,
+        });
+      }
     });
     groups[m.name] = gltf.scene;
     scene.add(gltf.scene);
