@@ -135,6 +135,16 @@ def fit_subject(work: Path, video: Path, options: list[str], fit_name: str = "fi
     }
 
 
+def ratio_figures(fit: dict) -> dict:
+    """S_final's Table 1 ratio errors and the fit's seconds of a `fit_subject` result."""
+    ratios = fit["ratio_error_pct"]["S_final"]
+    return {
+        "height_width_error_pct": ratios["portrait_height_width"],
+        "height_length_error_pct": ratios["lateral_height_length"],
+        "seconds": fit["seconds"],
+    }
+
+
 def main() -> None:
     p = parser(__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5])

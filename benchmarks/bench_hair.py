@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from bench_fit import fit_subject, reconstruct  # noqa: E402
+from bench_fit import fit_subject, ratio_figures, reconstruct  # noqa: E402
 from common import parser, write  # noqa: E402
 
 STYLES = {
@@ -98,13 +98,7 @@ def case(cache: Path, name: str, synth_args: tuple[str, ...]) -> dict:
     folder = cache / f"hair_{name}"
     work, video = reconstruct(folder, 1, 1, synth_args)
     fit = fit_subject(work, video, [])
-    ratios = fit["ratio_error_pct"]["S_final"]
-    return {
-        **hair_figures(work, video),
-        "height_width_error_pct": ratios["portrait_height_width"],
-        "height_length_error_pct": ratios["lateral_height_length"],
-        "seconds": fit["seconds"],
-    }
+    return {**hair_figures(work, video), **ratio_figures(fit)}
 
 
 def main() -> None:

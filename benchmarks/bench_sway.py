@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from bench_fit import fit_subject, reconstruct  # noqa: E402
+from bench_fit import fit_subject, ratio_figures, reconstruct  # noqa: E402
 from common import parser, write  # noqa: E402
 
 CASES = {
@@ -64,15 +64,12 @@ def case(cache: Path, mm: float, deg: float) -> dict:
     fit = fit_subject(work, video, [])
     truth = json.loads((video / "truth" / "truth.json").read_text())
     sway = truth.get("sway") or {"p95_mm": 0.0, "p95_deg": 0.0}
-    ratios = fit["ratio_error_pct"]["S_final"]
     return {
         "sway_p95_mm": round(sway["p95_mm"], 3),
         "sway_p95_deg": round(sway["p95_deg"], 3),
         **recon_figures(work, video),
         "scalp_surface_mm": fit["scalp_surface_mm"]["S_final"],
-        "height_width_error_pct": ratios["portrait_height_width"],
-        "height_length_error_pct": ratios["lateral_height_length"],
-        "seconds": fit["seconds"],
+        **ratio_figures(fit),
     }
 
 

@@ -79,12 +79,7 @@ class Renderer:
         col = np.zeros((len(dirs), 3), np.float32)
         head = np.nonzero(gid == self.world.head_id)[0]
         if len(head):
-            f = self.head_faces[hit["primitive_ids"][head].astype(np.int64)]
-            uv = hit["primitive_uvs"][head]
-            bary = np.c_[1 - uv.sum(1), uv].astype(np.float32)
-            vn = np.einsum("ik,ikc->ic", bary, self.head_vn[f])
-            vn /= np.linalg.norm(vn, axis=1, keepdims=True) + 1e-9
-            vn[np.einsum("ij,ij->i", vn, d_rest[head]) > 0] *= -1
+            f, bary, vn = _smooth_normals(hit, head, self.head_faces, self.head_vn, d_rest)
             n[head] = vn if pose is None else vn @ R.T
             # the rest frame is model space for the subject
             hw = np.einsum("ik,ik->i", bary, self.hair_w[f])
@@ -96,12 +91,7 @@ class Renderer:
         hair = self.subject.hair_layer
         layer = np.nonzero(gid == self.world.hair_id)[0] if hair is not None else []
         if len(layer):
-            f = hair.faces[hit["primitive_ids"][layer].astype(np.int64)]
-            uv = hit["primitive_uvs"][layer]
-            bary = np.c_[1 - uv.sum(1), uv].astype(np.float32)
-            vn = np.einsum("ik,ikc->ic", bary, self.hair_vn[f])
-            vn /= np.linalg.norm(vn, axis=1, keepdims=True) + 1e-9
-            vn[np.einsum("ij,ij->i", vn, d_rest[layer]) > 0] *= -1
+            _, _, vn = _smooth_normals(hit, layer, hair.faces, self.hair_vn, d_rest)
             n[layer] = vn if pose is None else vn @ R.T
         hairs = np.nonzero(np.isin(gid, self.world.sitter_ids[2:]))[0]
         if len(hairs):
@@ -187,3 +177,16 @@ class Renderer:
             head[idx] = hacc / 5
         img = np.clip(col_flat.reshape(self.h, self.w, 3) * exposure * 255.0 + 0.5, 0, 255)
         return img.astype(np.uint8), head.reshape(self.h, self.w) >= 0.5
+
+
+def _smooth_normals(hit, idx, faces, vertex_normals_, d_rest):
+    """For the hits `idx` of a mesh of `faces`: the faces hit, their barycentric
+    weights and the interpolated unit vertex normals facing the viewer (the mesh's
+    rest frame)."""
+    f = faces[hit["primitive_ids"][idx].astype(np.int64)]
+    uv = hit["primitive_uvs"][idx]
+    bary = np.c_[1 - uv.sum(1), uv].astype(np.float32)
+    vn = np.einsum("ik,ikc->ic", bary, vertex_normals_[f])
+    vn /= np.linalg.norm(vn, axis=1, keepdims=True) + 1e-9
+    vn[np.einsum("ij,ij->i", vn, d_rest[idx]) > 0] *= -1
+    return f, bary, vn
