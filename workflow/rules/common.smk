@@ -54,6 +54,16 @@ def synth_spec(wildcards):
     }
 
 
+def synth_options(wildcards):
+    """`headfit synth`'s options of a `synth` row: its spec, the config's defaults."""
+    s = synth_spec(wildcards)
+    return (
+        f"--seed {s['seed']} --session {s['session']} --scalp {s['scalp']}"
+        f" --hair {s['hair']} --hair-colour {s['hair_colour']}"
+        f" --sway-mm {s['sway_mm']} --sway-deg {s['sway_deg']}"
+    )
+
+
 # A synth row's video is rendered by the `synth` rule, so its path must be where
 # that rule writes.
 for _s, _v, _path, _lidar, _spec in zip(

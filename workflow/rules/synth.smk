@@ -17,7 +17,7 @@ rule synth:
         runtime=30,
     params:
         out_dir=f"{RESULTS}/synth/{{subject}}/{{video}}",
-        spec=lambda wc: synth_spec(wc),
+        spec=synth_options,
         n_frames=config["synth"]["n_frames"],
         width=config["synth"]["width"],
         height=config["synth"]["height"],
@@ -29,12 +29,9 @@ rule synth:
     message:
         "synth: {wildcards.subject}/{wildcards.video}"
     shell:
-        "headfit synth --seed {params.spec[seed]} --session {params.spec[session]}"
-        " --out {params.out_dir:q} --frames {params.n_frames} --width {params.width}"
+        "headfit synth {params.spec} --out {params.out_dir:q}"
+        " --frames {params.n_frames} --width {params.width}"
         " --height {params.height} --fps {params.fps} --azimuth-span {params.span}"
-        " --out-of-span {params.out_of_span} --hair {params.spec[hair]}"
-        " --hair-colour {params.spec[hair_colour]} --scalp {params.spec[scalp]}"
-        " --top-pass {params.top_pass} {params.lidar}"
-        " --sway-mm {params.spec[sway_mm]} --sway-deg {params.spec[sway_deg]}"
+        " --out-of-span {params.out_of_span} --top-pass {params.top_pass} {params.lidar}"
         " --workers {threads}"
         " > {log:q} 2>&1"
