@@ -56,19 +56,19 @@ def hair_figures(work: Path, video: Path) -> dict:
     near = point_to_surface(g_true, outer, faces) < 20.0
     s_final, _ = read_mesh(work / "fit" / "S_final_sfm.ply")
     s_true = sim.apply(s_final)
-    scalp = model.regions["scalp_top"]
+    top = model.regions["scalp_top"]
     face = model.regions["face"]
-    head = scalp | face
+    head = top | face
     gs = g_scale(s_final[head], s_final.mean(axis=0), gv, gf)
     metrics = read_json(work / "fit" / "metrics.json")["meshes"]["S_final"]
     out = {
         "g_to_outer_mm": round(float(point_to_surface(g_true[near], outer, faces).mean()), 4),
         "g_to_skin_mm": round(float(point_to_surface(g_true[near], skin, faces).mean()), 4),
         "s_final_scalp_to_skin_mm": round(
-            float(point_to_surface(s_true[scalp], skin, faces).mean()), 4
+            float(point_to_surface(s_true[top], skin, faces).mean()), 4
         ),
         "s_final_scalp_to_outer_mm": round(
-            float(point_to_surface(s_true[scalp], outer, faces).mean()), 4
+            float(point_to_surface(s_true[top], outer, faces).mean()), 4
         ),
         "s_final_face_to_skin_mm": round(
             float(point_to_surface(s_true[face], skin, faces).mean()), 4
