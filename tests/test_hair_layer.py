@@ -69,10 +69,10 @@ def test_the_page_shows_the_hair_layer_only_where_there_is_hair(tmp_path):
     write_ply(
         tmp_path / "S_outer.ply", outer_surface(model.mean, model.faces, offsets), model.faces
     )
-    hair = {"hair_layer": {"layer": True, "share_over_1mm": 0.6}}
+    hair = {"hair_layer": {"layer": True, "thickness_mean_mm": 6.0}}
     mesh = s_outer_mesh(tmp_path, hair)
     # the hair alone: the faces standing off S_final, none of the face's
     assert mesh is not None and len(mesh.faces) == scalp[model.faces].all(axis=1).sum()
-    assert s_outer_mesh(tmp_path, {"hair_layer": {"layer": True, "share_over_1mm": 0.02}}) is None
+    assert s_outer_mesh(tmp_path, {"hair_layer": {"layer": True, "thickness_mean_mm": 1.1}}) is None
     assert s_outer_mesh(tmp_path, {"hair_layer": {"layer": False}}) is None
     assert s_outer_mesh(tmp_path, {}) is None  # an older stage 2 record

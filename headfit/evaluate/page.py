@@ -32,6 +32,9 @@ VIEWER_JS = Path(__file__).parents[1] / "data" / "viewer" / "viewer.js"
 PAGE_TEMPLATE = Path(__file__).parents[1] / "data" / "page.html.j2"
 SKIN = (205, 170, 150, 255)
 HAIR = (92, 70, 55, 255)
+# The page shows the hair layer from this mean thickness over the scalp (mm): the
+# demo's bald heads get 0.9-1.2 mm of G's own bumps, Livia's hair 3.9-4.1 mm
+SHOW_HAIR_MM = 2.0
 VERDICT_COLOURS = {"ok": "#1b7f3b", "check": "#b36b00", "failed": "#b00020"}
 # The Snakemake report shows a page in an iframe from a base64 data URL, and Chromium
 # refuses URLs over 2 MiB: the page must stay under about 1.5 MB.
@@ -84,14 +87,14 @@ def s_final_mesh(fit_dir: Path, texture_dir: Path | None, texture_max_side: int 
 
 def s_outer_mesh(fit_dir: Path, stage2: dict[str, Any]):
     """The hair layer S_outer (model space, mm) as a trimesh in a hair colour, its
-    faces where it stands more than 1 mm off S_final, where stage 2 found hair over
-    more than 5% of the scalp; else None."""
+    faces where it stands more than 1 mm off S_final, where the layer is on average
+    `SHOW_HAIR_MM` thick over the scalp; else None."""
     import trimesh
 
     from headfit.core.meshio import read_mesh
 
     layer = stage2.get("hair_layer") or {}
-    if not layer.get("layer") or layer.get("share_over_1mm", 0) <= 0.05:
+    if not layer.get("layer") or layer.get("thickness_mean_mm", 0) < SHOW_HAIR_MM:
         return None
     if not (fit_dir / "S_outer.ply").is_file():
         return None
