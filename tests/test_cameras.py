@@ -60,3 +60,34 @@ def test_pinhole_cameras_and_the_dense_working_views_share_the_model():
     assert grid.shape == (480, 640, 6)
     p = grid[10, 20, :3] + grid[10, 20, 3:] * 3.0
     assert project(p[None].astype(float), cam)[0][0] == pytest.approx([20.5, 10.5], abs=1e-3)
+
+
+def test_one_camera_type_one_projection_one_scene_builder_one_vertex_normals():
+    """headfit holds each of these once: a second copy is a defect this test names."""
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).parents[1] / "headfit"
+    where: dict[str, list[str]] = {}
+    patterns = {
+        # a single pose's rotation (batched poses of the solvers are arrays of them)
+        "a pose's fields": r"^    R: np\.ndarray  # \(3, 3\) cam_from_world",
+        "RaycastingScene": r"RaycastingScene\(",
+        "img_from_cam": r"\.img_from_cam\(",
+        "vertex_normals": r"^def vertex_normals\(",
+        "K @ points": r"@ K\.T|@ \w+\.K\.T",
+    }
+    for path in sorted(root.rglob("*.py")):
+        text = path.read_text()
+        for name, pat in patterns.items():
+            if re.search(pat, text, re.M):
+                where.setdefault(name, []).append(path.relative_to(root).as_posix())
+    # the dense views are Cameras (a subclass), the hull's frames hold one;
+    # undistort_maps builds the working image's remap from the lens model itself
+    assert where["a pose's fields"] == ["core/cameras.py"], where
+    assert "class View(Camera)" in (root / "recon/views.py").read_text()
+    assert "    camera: Camera" in (root / "recon/hull.py").read_text()
+    assert where["RaycastingScene"] == ["core/render.py"], where
+    assert where["img_from_cam"] == ["core/cameras.py", "recon/views.py"], where
+    assert where["vertex_normals"] == ["core/geometry.py"], where
+    assert "K @ points" not in where, where

@@ -12,6 +12,7 @@ import pytest
 from conftest import run_cli
 
 from headfit.core.cameras import Camera
+from headfit.core.errors import ConfigError
 from headfit.core.meshio import read_mesh
 from headfit.models.annotations import ratios, read_annotations
 from headfit.synth import synth
@@ -138,6 +139,14 @@ def test_cli_rejects_bad_options(tmp_path):
     proc = run_cli("synth", "--out", str(tmp_path / "y"), "--hair", "short", "--scalp", "bald_skin")
     assert proc.returncode == 2 and "scalp 'bald_skin' needs hair 'bald'" in proc.stderr
     assert not (tmp_path / "y").exists()
+    proc = run_cli("synth", "--out", str(tmp_path / "z"), "--sway-mm", "80")
+    assert proc.returncode == 2 and "sway_mm must be in [0, 50]" in proc.stderr
+    assert not (tmp_path / "z").exists()
+    # a sample sheet's hair name reaches the synthesiser, which names the styles
+    with pytest.raises(ConfigError, match="hair must be one of bald, crop, short"):
+        synth.SynthConfig(hair="mohawk")
+    with pytest.raises(ConfigError, match="hair_colour must be one of dark, fair"):
+        synth.SynthConfig(hair="short", hair_colour="green")
 
 
 def test_bald_skin_lowers_the_scalp_contrast_only():

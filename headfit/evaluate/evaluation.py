@@ -107,20 +107,15 @@ def truth_ratios(
 ) -> dict[str, float]:
     """The ratios measured the same way on the true head (truth frame, mm) with the true
     cameras of the annotated frames: the reference the fitted ratios are held to."""
-    K = np.asarray(truth["intrinsics"]["K"], dtype=float)
+    intr = truth["intrinsics"]
+    K = np.asarray(intr["K"], dtype=float)
     by_index = {int(f["index"]): np.asarray(f["cam_from_world"]) for f in truth["frames"]}
     ms = []
     for m in measurements:
         cw = by_index[int(m["source_index"])]
-
-        def project(p: np.ndarray, cw: np.ndarray = cw) -> np.ndarray:
-            pc = p @ cw[:3, :3].T + cw[:3, 3]
-            uv = pc @ K.T
-            return uv[:, :2] / uv[:, 2:3]
-
-        ms.append(
-            {"view": m["view"], "points": image_points(model, true_vertices, project, m["view"])}
-        )
+        cam = Camera.pinhole(K, intr["width"], intr["height"], cw[:3, :3], cw[:3, 3])
+        pts = image_points(model, true_vertices, lambda p, c=cam: c.project(p)[0], m["view"])
+        ms.append({"view": m["view"], "points": pts})
     return ratios(ms)
 
 

@@ -82,7 +82,7 @@ def keypoint_basis(model: MorphableModel, obs: Observations, k: int) -> tuple:
     return mean, B
 
 
-def project(T: Similarity, X: np.ndarray, obs: Observations) -> np.ndarray:
+def camera_frame(T: Similarity, X: np.ndarray, obs: Observations) -> np.ndarray:
     """(O, 3) camera-frame points of model points X (mm) under model-to-SfM T."""
     Z = T.apply(X)
     return np.einsum("oij,oj->oi", obs.R, Z) + obs.t
@@ -90,7 +90,7 @@ def project(T: Similarity, X: np.ndarray, obs: Observations) -> np.ndarray:
 
 def reprojection_px(T: Similarity, X: np.ndarray, obs: Observations) -> np.ndarray:
     """(O,) reprojection errors in pixels (inf for points behind the camera)."""
-    P = project(T, X, obs)
+    P = camera_frame(T, X, obs)
     z = P[:, 2]
     err = np.full(len(P), np.inf)
     ok = z > 1e-12
@@ -130,7 +130,7 @@ def solve_pose(
 
     def residuals(p: np.ndarray, keep: np.ndarray) -> np.ndarray:
         T = _compose(T0, c, p)
-        P = project(T, X[keep], obs.subset(keep))
+        P = camera_frame(T, X[keep], obs.subset(keep))
         z = np.maximum(P[:, 2], 1e-9)  # a point behind the camera: large, finite error
         r = (P[:, :2] / z[:, None] - obs.xy[keep]) * obs.focal[keep, None]
         return (r * np.sqrt(obs.w[keep])[:, None]).ravel()
@@ -185,7 +185,7 @@ def solve_shape(
     o = obs.subset(keep)
     mean, B = keypoint_basis(model, o, k)
     X = mean + np.einsum("ock,k->oc", B, alpha[:k])
-    P = project(T, X, o)
+    P = camera_frame(T, X, o)
     z = P[:, 2:3]
     if np.any(z <= 0):
         raise HeadfitError("shape fit: a keypoint lies behind its camera")
