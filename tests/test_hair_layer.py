@@ -49,6 +49,10 @@ def test_a_bald_head_gets_a_layer_of_nothing_and_a_fragment_no_layer():
     offsets, record = hair_offsets(model, skin, T, T.apply(skin), face, 120.0, 8, 2.0)
     assert not record["layer"] and (offsets == 0).all()
     assert "G has no scalp over S_final" in record["reason"]
+    offsets, record = hair_offsets(
+        model, skin, T, T.apply(skin), np.zeros((0, 3), np.int64), 120.0, 8, 2.0
+    )
+    assert not record["layer"] and "G has no faces" in record["reason"] and not offsets.any()
 
 
 def test_the_layers_bounds_are_refused_out_of_range():

@@ -415,3 +415,21 @@ def test_the_outline_that_weighs_views_is_s_final_shrunk():
     assert np.isfinite(Projector(v, f, TextureConfig(depth_scale=1.0)).depth(fp)).sum() == (
         pytest.approx(np.pi * expect(80.0) ** 2, rel=0.01)
     )
+
+
+def test_poses_that_are_not_poses_are_refused_naming_the_frame(tmp_path):
+    import json
+
+    from headfit.core.errors import InputError
+    from headfit.texture.views import load_poses
+
+    cam = {"model": "PINHOLE", "width": 64, "height": 48, "params": [50, 50, 32, 24]}
+    good = (np.diag([0.01, 0.01, 0.01, 1.0])).tolist()
+    frames = {"0000.jpg": {"model_to_camera": good, "camera": cam}}
+    (tmp_path / "poses.json").write_text(json.dumps({"frames": frames}))
+    (fp,) = load_poses(tmp_path / "poses.json")
+    assert np.allclose(fp.R, np.eye(3)) and fp.name == "0000.jpg"  # the scale divided out
+    frames["0001.jpg"] = {"model_to_camera": np.zeros((4, 4)).tolist(), "camera": cam}
+    (tmp_path / "poses.json").write_text(json.dumps({"frames": frames}))
+    with pytest.raises(InputError, match="frame 0001.jpg: model_to_camera is not a pose"):
+        load_poses(tmp_path / "poses.json")

@@ -57,8 +57,13 @@ def hair_offsets(
 ) -> tuple[np.ndarray, dict[str, Any]]:
     """Offsets (V,) mm of S_outer over S_final (model space) and the record of how
     they were found; all zero where G has no scalp."""
-    n = vertex_normals(s_final_mm, model.faces)
     scalp = scalp_vertices(model)
+    if not len(g_faces):
+        return np.zeros(len(s_final_mm)), {
+            "layer": False,
+            "reason": "G has no faces (a point set): no hair layer",
+        }
+    n = vertex_normals(s_final_mm, model.faces)
     g_model = (np.asarray(g_sfm, np.float64) - T.t) @ T.R / T.s  # SfM -> model mm
     scene = make_scene(g_model, g_faces, threads=1)
     idx = np.flatnonzero(scalp)

@@ -51,6 +51,8 @@ def load_poses(poses_json: Path | str) -> list[Camera]:
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(poses_json, f"frame {name}: bad pose or camera ({exc})") from exc
         s = float(np.cbrt(abs(np.linalg.det(M[:3, :3]))))
+        if not np.isfinite(M).all() or not s > 0:
+            raise InputError(poses_json, f"frame {name}: model_to_camera is not a pose")
         out.append(Camera(name, cams[key], M[:3, :3] / s, M[:3, 3] / s))
     return out
 
@@ -128,7 +130,6 @@ class Projector:
     """Visibility and pixel positions of surface points (model mm) in one frame."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, cfg: TextureConfig):
-
         from headfit.core.geometry import vertex_normals
 
         self.cfg = cfg
@@ -168,7 +169,6 @@ class Projector:
         return self.depth(fp) if self.inset_scene is None else self._cast(self.inset_scene, fp)
 
     def _cast(self, scene, fp: Camera) -> np.ndarray:
-
         d_cam, h, w = self._grid_dirs(fp.intrinsics)
         d = d_cam @ fp.R  # R^T applied to rows: model-space directions
         d /= np.linalg.norm(d, axis=1, keepdims=True)
