@@ -35,7 +35,7 @@ STYLES = {
 }
 
 
-def hair_figures(work: Path, video: Path) -> dict:
+def hair_figures(work: Path, video: Path, fit_name: str = "fit") -> dict:
     import pycolmap
 
     from headfit.core.atomic import read_json
@@ -54,13 +54,13 @@ def hair_figures(work: Path, video: Path) -> dict:
     gv, gf = read_mesh(work / "mesh" / "G.ply")
     g_true = sim.apply(gv)
     near = point_to_surface(g_true, outer, faces) < 20.0
-    s_final, _ = read_mesh(work / "fit" / "S_final_sfm.ply")
+    s_final, _ = read_mesh(work / fit_name / "S_final_sfm.ply")
     s_true = sim.apply(s_final)
     top = model.regions["scalp_top"]
     face = model.regions["face"]
     head = top | face
     gs = g_scale(s_final[head], s_final.mean(axis=0), gv, gf)
-    metrics = read_json(work / "fit" / "metrics.json")["meshes"]["S_final"]
+    metrics = read_json(work / fit_name / "metrics.json")["meshes"]["S_final"]
     out = {
         "g_to_outer_mm": round(float(point_to_surface(g_true[near], outer, faces).mean()), 4),
         "g_to_skin_mm": round(float(point_to_surface(g_true[near], skin, faces).mean()), 4),
@@ -76,7 +76,7 @@ def hair_figures(work: Path, video: Path) -> dict:
         "g_scale": None if gs is None else round(gs, 4),
         "chamfer_G_mm": round(float(metrics["chamfer_G_mm"]), 3),
     }
-    layer = read_json(work / "fit" / "metrics.json").get("hair_layer") or {}
+    layer = read_json(work / fit_name / "metrics.json").get("hair_layer") or {}
     if layer:
         out["s_outer_chamfer_G_mm"] = round(float(layer["chamfer_G_mm"]), 3)
         out["s_outer_thickness_mean_mm"] = layer.get("thickness_mean_mm")

@@ -28,7 +28,12 @@ class FitConfig:
     # Stage 2: with features matched across the outline it keeps converging past 9
     # (benchmark scalp error, mean of six videos: 9 / 15 / 25 iterations 0.947 /
     # 0.886 / 0.862 mm, docs/limits.md)
-    stage2_iterations: int = 15
+    stage2_iterations: int = 60
+    # Stage 2 solves the head's pose in its first `stage2_pose_iterations` only, then
+    # holds it: the shape solves alone converge, and stop once one moves the head by
+    # less than `stage2_tol_mm` (RMS over the vertices); `stage2_iterations` bounds them
+    stage2_pose_iterations: int = 3
+    stage2_tol_mm: float = 0.05
     # Stage 2 holds S_front's face (model space) with this weight, counted in
     # landmarks. On Livia 1600 made the passes agree better (head 2.19 -> 1.69% of
     # the head's width) and S_final's scalp further from G (Table 3 2.3 / 4.1 ->
@@ -51,6 +56,10 @@ class FitConfig:
     # S_final's normals out to G over the scalp, at most hair_max_mm, spikes above
     # hair_spike x their ring's median (+2 mm) cut, hair_smooth rounds of smoothing
     hair_max_mm: float = 120.0
+    # Stage 2 treats the scalp as hair-covered where G lies further than this
+    # outside S_front (smoothed, headfit.fit.hair_cover): there it only pulls the
+    # skin head in (0: the whole scalp pulls both ways, onto the hair too)
+    hair_min_mm: float = 8.0
     hair_spike: float = 2.0
     hair_smooth: int = 2
     lam: float = 100.0  # the prior's weight (lambda), residuals in model mm
@@ -141,6 +150,10 @@ class FitConfig:
             raise HeadfitError("fit: iterations and stage2_iterations >= 1, lam >= 0")
         if not 0 < self.hair_max_mm <= 300:
             raise HeadfitError(f"fit: hair_max_mm must be in (0, 300] mm, not {self.hair_max_mm}")
+        if self.stage2_pose_iterations < 0 or self.stage2_tol_mm < 0:
+            raise HeadfitError("fit: stage2_pose_iterations and stage2_tol_mm must be >= 0")
+        if not 0 <= self.hair_min_mm <= 100:
+            raise HeadfitError(f"fit: hair_min_mm must be in [0, 100] mm, not {self.hair_min_mm}")
         if self.hair_spike < 1 or not 0 <= self.hair_smooth <= 100:
             raise HeadfitError(
                 f"fit: hair_spike must be at least 1 and hair_smooth in 0..100, not "

@@ -106,6 +106,30 @@ def _compose(T0: Similarity, c: np.ndarray, p: np.ndarray) -> Similarity:
     return Similarity(T0.s * k, dR @ T0.R, k * dR @ (T0.t - c) + c + p[3:6])
 
 
+def inliers_of(
+    err: np.ndarray,
+    obs: Observations,
+    inlier: np.ndarray,
+    outlier_factor: float | dict[int, float] = 3.0,
+) -> np.ndarray:
+    """(N,) bool: rows whose error (px) is at most `outlier_factor` times the median
+    of their kind's current inliers, the limit never below 2 px: landmarks and scalp
+    features have errors of different sizes."""
+    new = obs.w > 0
+    for kind in np.unique(obs.kind):
+        of_kind = obs.kind == kind
+        base = err[inlier & of_kind]
+        if len(base):
+            f = (
+                outlier_factor.get(int(kind), 3.0)
+                if isinstance(outlier_factor, dict)
+                else outlier_factor
+            )
+            limit = max(f * float(np.median(base)), 2.0)
+            new &= ~of_kind | (err <= limit)
+    return new
+
+
 def solve_pose(
     T0: Similarity,
     X: np.ndarray,
@@ -140,19 +164,7 @@ def solve_pose(
         res = least_squares(residuals, p, args=(inlier,), method="lm", x_scale="jac")
         p = res.x
         err = reprojection_px(_compose(T0, c, p), X, obs)
-        # Per kind: landmarks and scalp features have errors of different sizes.
-        new = obs.w > 0
-        for kind in np.unique(obs.kind):
-            of_kind = obs.kind == kind
-            base = err[inlier & of_kind]
-            if len(base):
-                f = (
-                    outlier_factor.get(int(kind), 3.0)
-                    if isinstance(outlier_factor, dict)
-                    else outlier_factor
-                )
-                limit = max(f * float(np.median(base)), 2.0)
-                new &= ~of_kind | (err <= limit)
+        new = inliers_of(err, obs, inlier, outlier_factor)
         if new.sum() < 4 or np.array_equal(new, inlier):
             break
         inlier = new

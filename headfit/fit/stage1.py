@@ -37,6 +37,7 @@ from headfit.fit.records import (
 )
 from headfit.fit.solve import (
     Observations,
+    inliers_of,
     keypoints,
     reprojection_px,
     solve_pose,
@@ -59,6 +60,8 @@ def align_and_fit(
     anchor: tuple[np.ndarray, np.ndarray, float] | None = None,
     keep_best: bool = False,
     surface: SurfaceTerm | None = None,
+    pose_iterations: int | None = None,
+    tol_mm: float = 0.0,
 ) -> dict[str, Any]:
     """Alternate Umeyama (T_sim), LM (T_opt) and the linear shape fit, `cfg.iterations`
     times, then align the final shape once more. Returns alpha, the transforms of the
@@ -66,7 +69,13 @@ def align_and_fit(
 
     With `keep_best`, the result is the iterate whose reprojection RMS (inliers) was
     the lowest, not the last: where the observations cannot pin the head down (a
-    partial orbit, a coarse G) the alternation can drift away after converging."""
+    partial orbit, a coarse G) the alternation can drift away after converging.
+
+    With `pose_iterations`, T is solved in the first that many iterations only and
+    then held: the shape solves alone then minimise one objective, with their
+    matches recomputed each time (as ICP does), and converge; with `tol_mm` > 0 the
+    loop stops once a shape solve moves the head by less than that (RMS over the
+    vertices, mm)."""
     k = cfg.components(model)
     ok = np.isfinite(g_landmarks).all(axis=1) & model.landmark_valid
     ok[JAWLINE] = False  # contour points do not lie on fixed vertices, nor on G
@@ -77,6 +86,7 @@ def align_and_fit(
     T_prev: Similarity | None = None
     first: dict[str, Any] | None = None
     best: dict[str, Any] | None = None
+    converged = False
     n_iter = cfg.iterations if fit_shape else 1
     for i in range(n_iter + 1):
         verts = model.shape(alpha)
@@ -84,7 +94,11 @@ def align_and_fit(
         obs = build(alpha, T_prev or T_sim)
         X = keypoints(verts, obs)
         factors = {0: cfg.outlier_factor, 1: cfg.scalp_outlier_factor}
-        T, inlier = solve_pose(T_sim, X, obs, factors, cfg.pose_scale)
+        if pose_iterations is not None and i > pose_iterations and T_prev is not None:
+            T = T_prev
+            inlier = inliers_of(reprojection_px(T, X, obs), obs, obs.w > 0, factors)
+        else:
+            T, inlier = solve_pose(T_sim, X, obs, factors, cfg.pose_scale)
         err = reprojection_px(T, X, obs)
         row = {
             "iteration": i,
@@ -104,12 +118,16 @@ def align_and_fit(
             best = {"rms": rms_i, "i": i, "alpha": alpha, "T": T, "T_sim": T_sim}
             best.update(obs=obs, inlier=inlier)
         T_prev = T
-        if i == n_iter or not fit_shape:
+        if i == n_iter or not fit_shape or converged:
             history.append(row)
             break
         extra = surface.anchors(alpha, T) if surface is not None else None
         before = alpha
         alpha, rms_mm = solve_shape(model, T, alpha, obs, cfg.lam, k, inlier, anchor, extra)
+        if pose_iterations is not None and i >= pose_iterations:
+            # half steps once the pose is held: a match or inlier that flips between
+            # two shapes would otherwise keep the loop in a cycle between them
+            alpha = 0.5 * (before + alpha)
         row["shape_rms_mm"] = rms_mm
         # how far this shape solve moved the head: RMS over vertices (mm; U's columns
         # are orthonormal, so it is |d alpha| / sqrt(V)), the alternation's step
@@ -118,14 +136,19 @@ def align_and_fit(
         )
         history.append(row)
         log.debug("iteration %d: %s", i, row)
+        # the next pass evaluates this shape and ends the loop
+        converged = tol_mm > 0 and row["shape_step_mm"] < tol_mm
+        if pose_iterations is not None:
+            converged &= i >= pose_iterations
     chosen = len(history) - 1
-    if keep_best and best is not None:
+    if keep_best and best is not None and not converged:
         alpha, T, T_sim = best["alpha"], best["T"], best["T_sim"]
         obs, inlier, chosen = best["obs"], best["inlier"], best["i"]
     for arr in (alpha, T.R, T.t):
         if not np.isfinite(arr).all():
             raise HeadfitError("fit: non-finite result")
     return {
+        "converged": converged,
         "chosen_iteration": chosen,
         "alpha": alpha,
         "T_sim": T_sim,

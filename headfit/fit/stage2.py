@@ -21,6 +21,7 @@ from headfit.core.geometry import Similarity, vertex_normals
 from headfit.core.log import get_logger
 from headfit.core.meshio import read_mesh
 from headfit.fit.config import SCHEMA_VERSION, FitConfig
+from headfit.fit.hair_cover import covered_vertices
 from headfit.fit.observations import (
     landmark_vertices,
     observations_of,
@@ -64,11 +65,14 @@ def stage2_observations(
     mask_paths: list[Path],
     S_front: np.ndarray,
     T_front: Similarity,
+    covered: np.ndarray | None = None,
 ) -> Callable[[np.ndarray, Similarity], Observations]:
     """Builder of stage 2's observations: S_front's projected landmarks (fixed) and the
     scalp features, recomputed from the current (alpha, T). The masks (G's silhouettes
     in `views`, `mask_paths`) are read one at a time and only what the features read
-    is kept: a photo set's 60 full-size masks would otherwise be held twice."""
+    is kept: a photo set's 60 full-size masks would otherwise be held twice. On the
+    vertices hair covers (`covered`, V bool) a feature whose silhouette lies outside
+    the model's outline is the hair's and is left out; one inside it is kept."""
     valid = np.nonzero(model.landmark_valid)[0]
     vids, bary = landmark_vertices(model, valid)
     X_front = model.landmarks(S_front)[valid]
@@ -138,6 +142,15 @@ def stage2_observations(
                 sf = normal_features(*args, skip_rims=skip, solid=mask)
             else:
                 sf = scalp_features(*args, skip_rims=skip)
+            if len(sf.vertex) and covered is not None:
+                off_px = ((sf.image_px - sf.model_px) * sf.direction).sum(1)
+                # the offset in model mm at the vertex's depth: beyond hair_min_mm
+                # outside the outline it is hair wherever it is
+                z = v.to_camera(T.apply(verts[sf.vertex]))[:, 2]
+                off_mm = off_px * z / (v.K[0, 0] * T.s)
+                keep = ~(covered[sf.vertex] & (off_px > 0)) & (off_mm <= cfg.hair_min_mm)
+                sf.vertex, sf.model_px = sf.vertex[keep], sf.model_px[keep]
+                sf.image_px, sf.direction = sf.image_px[keep], sf.direction[keep]
             if len(sf.vertex) and cfg.scalp_residual == "normal":
                 # An extreme point is only defined across the contour: keep the
                 # silhouette's offset along the direction, none along the tangent.
@@ -165,14 +178,22 @@ def silhouette_covers(mask: np.ndarray, px: np.ndarray, margin: int = 5) -> floa
     return float((inside & (grown[v, u] > 0)).mean())
 
 
-def stop_reason(history: list[dict[str, Any]], iterations: int) -> dict[str, Any]:
+def stop_reason(history: list[dict[str, Any]], converged: bool, cfg: FitConfig) -> dict[str, Any]:
     """Why the alternation stopped and how far its last shape solve still moved the
-    head (RMS over vertices, mm): it runs its iterations and keeps the iterate with
-    the lowest reprojection RMS, so a last step well above zero says that iterate
+    head (RMS over vertices, mm). Unconverged, it keeps the iterate with the lowest
+    reprojection RMS, and a last step well above the tolerance says that iterate
     depends on where it stopped."""
     steps = [r["shape_step_mm"] for r in history if "shape_step_mm" in r]
+    if converged:
+        reason = (
+            f"converged: a shape solve moved the head by < fit.stage2_tol_mm={cfg.stage2_tol_mm}"
+        )
+    else:
+        reason = f"the iteration limit (fit.stage2_iterations={cfg.stage2_iterations})"
     return {
-        "reason": f"the iteration limit (fit.stage2_iterations={iterations})",
+        "converged": converged,
+        "tol_mm": cfg.stage2_tol_mm,
+        "reason": reason,
         "last_shape_step_mm": steps[-1] if steps else None,
         "max_shape_step_mm": max(steps) if steps else None,
     }
@@ -207,14 +228,18 @@ def stage2(
     sil = Path(silhouettes_dir)
     masks = [sil / (Path(n).stem + ".png") for n in names]
     S_front = model.shape(alpha_front)
-    build = stage2_observations(model, cfg, [views[n] for n in names], masks, S_front, T_front)
+    g_sfm, g_faces = read_mesh(g_path)
+    covered, cover = covered_vertices(model, S_front, T_front, g_sfm, g_faces, cfg.hair_min_mm)
+    hair = covered if covered.any() else None
+    build = stage2_observations(
+        model, cfg, [views[n] for n in names], masks, S_front, T_front, hair
+    )
     alpha0 = alpha_front if cfg.stage2_start == "front" else np.zeros(model.n_components)
     cfg2 = dataclasses.replace(cfg, iterations=cfg.stage2_iterations)
     face = np.nonzero(model.regions["face"])[0]
     anchor = (face, S_front[face], cfg.stage2_face_weight)
     surface = None
     if cfg.stage2_surface_weight > 0:
-        g_sfm, _ = read_mesh(g_path)
         surface = SurfaceTerm(
             model,
             g_sfm,
@@ -222,12 +247,23 @@ def stage2(
             cfg.surface_max_dist,
             region=cfg.surface_region,
             ear_margin_mm=cfg.surface_ear_margin_mm,
+            covered=hair,
+            hair_min_mm=cfg.hair_min_mm,
         )
     res = align_and_fit(
-        model, cfg2, g_lm, build, alpha0, anchor=anchor, keep_best=True, surface=surface
+        model,
+        cfg2,
+        g_lm,
+        build,
+        alpha0,
+        anchor=anchor,
+        keep_best=True,
+        surface=surface,
+        pose_iterations=cfg.stage2_pose_iterations,
+        tol_mm=cfg.stage2_tol_mm,
     )
     T = res["T"]
-    hair = write_final(out_dir, model, res["alpha"], T, g_path, cfg)
+    layer = write_final(out_dir, model, res["alpha"], T, g_path, cfg)
     angles = camera_angles(T, views)
     atomic.write_json(out_dir / "poses.json", poses_record(T, views, angles, set(names)))
     obs = res["observations"]
@@ -242,10 +278,11 @@ def stage2(
         "T": sim_record(T),
         "residuals": res["history"],
         "chosen_iteration": res["chosen_iteration"],
-        "stopped": stop_reason(res["history"], cfg.stage2_iterations),
+        "stopped": stop_reason(res["history"], res["converged"], cfg),
         "frames": names,
         "n_scalp_features": int((obs.kind == 1).sum()),
-        "hair_layer": hair,
+        "hair_cover": cover,
+        "hair_layer": layer,
         "config": dataclasses.asdict(cfg),
         "seconds": round(time.perf_counter() - t0, 3),
     }

@@ -16,6 +16,10 @@ near an ear; or, with `region="head"`, all but the neck and the ears' margin):
 Pairs further apart than `max_dist` (a share of the model's head width) are left
 out: G's rod, shoulders, background fragments and holes' rims say nothing of the
 head. G points below the model's chin are left out for the same reason.
+
+On the vertices hair covers (`covered`, from `headfit.fit.hair_cover`) G is the
+hair, not the skin: a pair is kept there only where the model lies outside G, so
+it pulls the skin head in, never out to the hair.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from headfit.core.geometry import Similarity
+from headfit.core.geometry import Similarity, vertex_normals
 from headfit.models.model import MorphableModel
 
 SURFACE_REGIONS = ("cranium", "head")
@@ -45,6 +49,8 @@ class SurfaceTerm:
     # Vertices this near an ear (mean shape) are left out too: G cannot tell the
     # ear's root from the skull, and pulled onto it the cranium narrowed there.
     ear_margin_mm: float = 15.0
+    covered: np.ndarray | None = None  # (V,) bool: hair covers these (one-sided pairs)
+    hair_min_mm: float = 8.0  # with `covered`: G further outside than this is hair anywhere
 
     def __post_init__(self) -> None:
         g = np.asarray(self.g_sfm, dtype=np.float64)
@@ -80,6 +86,12 @@ class SurfaceTerm:
         d, j = self._tree.query(T.apply(verts[body]))
         d = d / T.s
         near = d < reach
+        hair = self.covered
+        normals = vertex_normals(verts, self.model.faces) if hair is not None else None
+        if hair is not None:
+            # under hair, only a model vertex outside G (G behind its normal) pulls
+            gap, behind = _gap(g[j] - verts[body], normals[body])
+            near &= (~hair[body] | behind) & (gap < self.hair_min_mm)
         out: list[Anchor] = []
         if near.any():
             out.append((body[near], g[j[near]], 0.5 * self.weight))
@@ -88,6 +100,19 @@ class SurfaceTerm:
         # is theirs, and says nothing of the region's shape
         d2, i2 = cKDTree(verts).query(g[keep])
         near2 = (d2 < reach) & self._in[i2]
+        if hair is not None:
+            gap2, behind2 = _gap(g[keep] - verts[i2], normals[i2])
+            near2 &= (~hair[i2] | behind2) & (gap2 < self.hair_min_mm)
         if near2.any():
             out.append((i2[near2], g[keep][near2], 0.5 * self.weight))
         return out
+
+
+def _gap(d: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For offsets d (N, 3) from vertices with normals n (N, 3): the offset along the
+    normal (mm, > 0: G outside) and whether G lies behind the vertex, within 45
+    degrees of its inward normal: a nearest point off to the side (the hairline's
+    skin seen from under the hair) says nothing of whether the vertex is outside G."""
+    along = (d * n).sum(axis=1)
+    across = np.linalg.norm(d - along[:, None] * n, axis=1)
+    return along, (along < 0) & (across < -along)

@@ -602,8 +602,18 @@ properties:
       stage2_iterations:
         type: integer
         minimum: 1
-        default: 15
-        description: align-and-fit iterations of stage 2
+        default: 60
+        description: the most align-and-fit iterations of stage 2 (it stops earlier once converged)
+      stage2_pose_iterations:
+        type: integer
+        minimum: 0
+        default: 3
+        description: stage 2 solves the head's pose in this many first iterations, then holds it while the shape converges
+      stage2_tol_mm:
+        type: number
+        minimum: 0
+        default: 0.05
+        description: stage 2 stops once a shape solve moves the head by less than this (RMS over the vertices, mm; 0 runs every iteration)
       stage2_face_weight:
         type: number
         minimum: 0
@@ -635,6 +645,12 @@ properties:
         maximum: 300
         default: 120.0
         description: the hair layer S_outer reaches at most this far out of S_final along its normals (mm; docs/outputs.md)
+      hair_min_mm:
+        type: number
+        minimum: 0
+        maximum: 100
+        default: 8.0
+        description: stage 2 takes the scalp as covered by hair where G lies further than this outside stage 1's head, and only pulls the skin head in there (mm; 0 turns it off; docs/method.md)
       hair_spike:
         type: number
         minimum: 1
