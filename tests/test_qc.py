@@ -69,7 +69,12 @@ GOOD = {
     "stage2_rms_iod": 0.02,
     "g_coverage": 0.95,
     "g_scale": 1.01,
+    "outer_g_scale": 0.99,
+    "face_to_G_mm": 1.2,
     "chamfer_G_mm": 3.0,
+    "outer_chamfer_G_mm": 1.5,
+    "hair_thickness_mean_mm": 12.0,
+    "hair_spike_share": 0.01,
     "scalp_features": 200,
     "sharpness": 15.0,
     "badly_exposed_share": 0.0,
@@ -79,9 +84,26 @@ GOOD = {
 def test_judge_levels_and_reasons():
     cfg = qc.QcConfig()
     assert qc.judge(GOOD, cfg) == ("ok", [])
-    verdict, reasons = qc.judge(dict(GOOD, chamfer_G_mm=9.0), cfg)
-    assert verdict == "check" and reasons[0]["figure"] == "chamfer_G_mm"
-    assert "chamfer_G_mm 9, above qc.max_chamfer_g_mm=8" in reasons[0]["reason"]
+    # S_final's scalp far from G is the hair over it: not judged; S_outer's is
+    assert qc.judge(dict(GOOD, chamfer_G_mm=25.0), cfg) == ("ok", [])
+    verdict, reasons = qc.judge(dict(GOOD, outer_chamfer_G_mm=9.0), cfg)
+    assert verdict == "check" and reasons[0]["figure"] == "outer_chamfer_G_mm"
+    assert (
+        "S_outer's scalp far from G: outer_chamfer_G_mm 9, above qc.max_chamfer_g_mm=8"
+        in (reasons[0]["reason"])
+    )
+    # the hair layer: too thick, spikes, a face off G, S_outer at the wrong size
+    for figure, value, words in (
+        ("hair_thickness_mean_mm", 55.0, "thicker than hair"),
+        ("hair_spike_share", 0.2, "made of spikes"),
+        ("face_to_G_mm", 7.0, "S_final's face far from G"),
+        ("outer_g_scale", 0.9, "outer_g_scale 0.900, off by 0.1"),
+    ):
+        verdict, reasons = qc.judge(dict(GOOD, **{figure: value}), cfg)
+        assert verdict == "check" and len(reasons) == 1 and words in reasons[0]["reason"], (
+            figure,
+            reasons,
+        )
     verdict, reasons = qc.judge(dict(GOOD, g_scale=1.3, sharpness=1.0), cfg)
     assert verdict == "failed"
     assert [(r["figure"], r["level"]) for r in reasons] == [
@@ -281,8 +303,8 @@ def test_livia_as_fitted_before_the_robust_stage_1_is_not_ok():
         GOOD,
         registered_fraction=26 / 38,
         stage1_rms_iod=233.0 / 290.0,  # IOD about 290 px in those frames
-        chamfer_G_mm=32.0,
+        outer_chamfer_G_mm=32.0,
     )
     verdict, reasons = qc.judge(figures, qc.QcConfig())
     assert verdict == "failed"
-    assert {r["figure"] for r in reasons} >= {"stage1_rms_iod", "chamfer_G_mm"}
+    assert {r["figure"] for r in reasons} >= {"stage1_rms_iod", "outer_chamfer_G_mm"}

@@ -10,10 +10,21 @@ few measured here from the stage outputs:
 - `g_coverage`: the share of S_final's scalp and face vertices within
   `g_coverage_mm` of G (point to surface, mm at head width 160 mm): a G that is a
   fragment of the head leaves most of S_final far from it.
-- `g_scale`: the median, over S_final's scalp and face vertices, of G's distance
-  from S_final's centre along the ray through the vertex over the vertex's own
+- `g_scale`: the median, over S_final's face vertices, of G's distance from
+  S_final's centre along the ray through the vertex over the vertex's own
   distance. A head fitted at the wrong size sits inside or outside G everywhere,
-  which this names directly; a partial G still measures the part it has.
+  which this names directly; a partial G still measures the part it has. The face
+  only: over the scalp S_final is the skin head, and G is the hair where there is
+  hair. `outer_g_scale` is the same figure for the hair layer S_outer over its
+  scalp and face, where G is what the cameras saw.
+- `face_to_G_mm`: the mean distance from S_final's face vertices to G: a face
+  fitted off G, or hair over the face (a fringe, a beard), lies far from it.
+- `outer_chamfer_G_mm`: S_outer's scalp to G (the evaluation's Chamfer), S_final's
+  own (`chamfer_G_mm`, Table 3's figure) where there is no hair layer record.
+- `hair_thickness_mean_mm` and `hair_spike_share`: the hair layer's mean thickness
+  over the scalp and the share of its scalp vertices whose offset was cut back as a
+  spike (stage 2's record): a layer far thicker than hair, or made of spikes, is
+  not the head's outer surface.
 - `crown_seen_share`: the share of the crown (the top of the head within 30 degrees
   of its vertex) that at least two registered frames see within 45 degrees of its
   normal (`headfit.evaluate.crown`): an orbit at eye level films it edge on, and
@@ -69,8 +80,11 @@ class QcConfig:
     fail_g_coverage: float = 0.4  # failed below
     max_g_scale_error: float = 0.06  # check when |g_scale - 1| is above
     fail_g_scale_error: float = 0.15  # failed above
-    max_chamfer_g_mm: float = 8.0  # check above: S_final's scalp to G
+    max_chamfer_g_mm: float = 8.0  # check above: S_outer's scalp to G
     fail_chamfer_g_mm: float = 20.0  # failed above
+    max_face_to_g_mm: float = 5.0  # check above: S_final's face to G
+    max_hair_mean_mm: float = 40.0  # check above: the hair layer's mean thickness
+    max_hair_spike_share: float = 0.05  # check above: its scalp vertices cut as spikes
     min_scalp_features: int = 20  # check below
     min_crown_seen: float = 0.5  # check below: the crown's share seen from above
     min_sharpness: float = 4.0  # check below
@@ -271,6 +285,20 @@ def measure(video_dir: Path | str, model_spec: str = "open", cfg: QcConfig | Non
         chamfer = (metrics.get("meshes", {}).get("S_final") or {}).get("chamfer_G_mm")
         norm = (metrics.get("normalisation") or {}).get("sfm_to_mm")
     put("chamfer_G_mm", chamfer, "eval/metrics.json")
+    layer_m = (metrics or {}).get("hair_layer") or {}
+    outer_chamfer = layer_m.get("chamfer_G_mm", chamfer if metrics is not None else None)
+    put("outer_chamfer_G_mm", outer_chamfer, "eval/metrics.json")
+    layer = (stage2 or {}).get("hair_layer") or {}
+    if stage2 is not None and layer.get("layer"):
+        put("hair_thickness_mean_mm", layer.get("thickness_mean_mm"), "fit/stage2.json")
+        n = layer.get("scalp_vertices") or 0
+        share = round(layer.get("spikes_cut", 0) / n, 4) if n else None
+        put("hair_spike_share", share, "fit/stage2.json")
+    elif stage2 is not None and "hair_layer" in stage2:
+        pass  # no layer (G without a scalp, its record says so): g_coverage judges that
+    else:
+        put("hair_thickness_mean_mm", None, "fit/stage2.json")
+        put("hair_spike_share", None, "fit/stage2.json")
     g_path = d / "mesh" / "G.ply"
     views = load_cameras(d / "sfm") if (d / "sfm").is_dir() else {}
     if stage2 is not None and g_path.is_file() and norm:
@@ -281,14 +309,29 @@ def measure(video_dir: Path | str, model_spec: str = "open", cfg: QcConfig | Non
         gv, gf = read_mesh(g_path)
         centre = verts.mean(axis=0)
         scalp = model.regions["scalp_top"]
-        head = scalp | model.regions["face"]
+        face = model.regions["face"]
+        head = scalp | face
         put(
             "g_coverage",
             round(g_coverage(verts[head] * norm, gv * norm, gf, cfg.g_coverage_mm), 4),
             "mesh/G.ply, fit/stage2.json",
         )
-        gs = g_scale(verts[head], centre, gv, gf)
+        gs = g_scale(verts[face], centre, gv, gf)
         put("g_scale", None if gs is None else round(gs, 4), "mesh/G.ply, fit/stage2.json")
+        from headfit.evaluate.distances import point_to_surface
+
+        put(
+            "face_to_G_mm",
+            round(float(point_to_surface(verts[face] * norm, gv * norm, gf).mean()), 3),
+            "mesh/G.ply, fit/S_final_sfm.ply",
+        )
+        outer_path = d / "fit" / "S_outer_sfm.ply"
+        if outer_path.is_file():
+            outer = fitted_mesh(d / "fit", "S_outer_sfm", model)
+            og = g_scale(outer[head], centre, gv, gf)
+            put("outer_g_scale", None if og is None else round(og, 4), "fit/S_outer_sfm.ply")
+        else:
+            put("outer_g_scale", None, "fit/S_outer_sfm.ply")
         if views:
             from headfit.evaluate.crown import crown_seen_share
 
@@ -307,7 +350,14 @@ def measure(video_dir: Path | str, model_spec: str = "open", cfg: QcConfig | Non
             put("azimuth_coverage_deg", None, "sfm/model")
             put("crown_seen_share", None, "sfm/model")
     else:
-        for name in ("g_coverage", "g_scale", "azimuth_coverage_deg", "crown_seen_share"):
+        for name in (
+            "g_coverage",
+            "g_scale",
+            "face_to_G_mm",
+            "outer_g_scale",
+            "azimuth_coverage_deg",
+            "crown_seen_share",
+        ):
             put(name, None, "mesh/G.ply, fit/stage2.json, eval/metrics.json")
     if meta is not None and (d / "frames").is_dir():
         q = frame_quality(d / "frames", [f["file"] for f in meta["frames"]])
@@ -357,14 +407,36 @@ RULES: tuple[tuple[str, str, str, str | None, str], ...] = (
         "max",
         "max_g_scale_error",
         "fail_g_scale_error",
-        "S_final has the wrong scale against G",
+        "S_final's face has the wrong scale against G",
     ),
     (
-        "chamfer_G_mm",
+        "outer_g_scale_error",
+        "max",
+        "max_g_scale_error",
+        "fail_g_scale_error",
+        "the hair layer S_outer has the wrong size against G",
+    ),
+    ("face_to_G_mm", "max", "max_face_to_g_mm", None, "S_final's face far from G"),
+    (
+        "outer_chamfer_G_mm",
         "max",
         "max_chamfer_g_mm",
         "fail_chamfer_g_mm",
-        "S_final's scalp far from G",
+        "S_outer's scalp far from G",
+    ),
+    (
+        "hair_thickness_mean_mm",
+        "max",
+        "max_hair_mean_mm",
+        None,
+        "the hair layer is thicker than hair (mean over the scalp)",
+    ),
+    (
+        "hair_spike_share",
+        "max",
+        "max_hair_spike_share",
+        None,
+        "the hair layer is made of spikes (share of its scalp vertices cut back)",
     ),
     ("scalp_features", "min", "min_scalp_features", None, "few scalp features for stage 2"),
     (
@@ -388,17 +460,18 @@ RULES: tuple[tuple[str, str, str, str | None, str], ...] = (
 def judge(figures: dict[str, Any], cfg: QcConfig) -> tuple[str, list[dict[str, Any]]]:
     """The verdict and its reasons from the figures (see `RULES`)."""
     figures = dict(figures)
-    if figures.get("g_scale") is not None:
-        figures["g_scale_error"] = abs(float(figures["g_scale"]) - 1.0)
-    elif "g_scale" in figures:
-        figures["g_scale_error"] = None
+    for scale in ("g_scale", "outer_g_scale"):
+        if figures.get(scale) is not None:
+            figures[f"{scale}_error"] = abs(float(figures[scale]) - 1.0)
+        elif scale in figures:
+            figures[f"{scale}_error"] = None
     reasons: list[dict[str, Any]] = []
     for name, kind, check_f, fail_f, what in RULES:
         if name not in figures:
             continue
         v = figures[name]
         if v is None:
-            src = "g_scale" if name == "g_scale_error" else name
+            src = name.removesuffix("_error") if name.endswith("g_scale_error") else name
             reasons.append(
                 {
                     "figure": src,
@@ -421,8 +494,9 @@ def judge(figures: dict[str, Any], cfg: QcConfig) -> tuple[str, list[dict[str, A
         if level:
             op = "below" if kind == "min" else "above"
             shown = f"{name} {float(v):.3g}"
-            if name == "g_scale_error":
-                shown = f"g_scale {float(figures['g_scale']):.3f}, off by {float(v):.3g}"
+            if name.endswith("g_scale_error"):
+                scale = name.removesuffix("_error")
+                shown = f"{scale} {float(figures[scale]):.3f}, off by {float(v):.3g}"
             reasons.append(
                 {
                     "figure": name,

@@ -1009,12 +1009,27 @@ properties:
         type: number
         minimum: 0
         default: 8.0
-        description: "check above: S_final's scalp to G"
+        description: "check above: S_outer's scalp to G (mm)"
       fail_chamfer_g_mm:
         type: number
         minimum: 0
         default: 20.0
         description: "failed above"
+      max_face_to_g_mm:
+        type: number
+        minimum: 0
+        default: 5.0
+        description: "check above: S_final's face to G (mean, mm)"
+      max_hair_mean_mm:
+        type: number
+        minimum: 0
+        default: 40.0
+        description: "check above: the hair layer's mean thickness over the scalp (mm)"
+      max_hair_spike_share:
+        type: number
+        minimum: 0
+        default: 0.05
+        description: "check above: the share of the hair layer's scalp vertices cut back as spikes"
       min_scalp_features:
         type: integer
         minimum: 0
