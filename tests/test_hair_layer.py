@@ -39,6 +39,32 @@ def test_the_layer_finds_the_hair_over_the_skin_and_none_on_the_face():
     assert np.allclose(out - skin, vertex_normals(skin, model.faces) * offsets[:, None])
 
 
+def test_the_layer_reaches_past_g_inside_the_hair_and_fills_g_s_holes():
+    model = load_model("open")
+    skin = model.mean
+    hair = make_hair(model, skin, "short", "dark", np.random.default_rng(1))
+    n = vertex_normals(skin, model.faces)
+    faces = model.faces
+    # G: the hair's outer surface, plus a patch of depth noise halfway inside the
+    # hair over the top, and a hole in the outer surface at the crown
+    top = hair.covered & (skin[:, 1] > np.percentile(skin[:, 1], 85))
+    inner = skin + n * (0.5 * hair.thickness)[:, None]
+    back = np.argmin(skin[:, 2] - 0.2 * skin[:, 1])  # the back of the crown
+    hole = hair.covered & (np.linalg.norm(skin - skin[back], axis=1) < 25.0)
+    patch = faces[(top & ~hole)[faces].all(axis=1)]
+    outer_faces = faces[~hole[faces].any(axis=1)]
+    g = np.concatenate([hair.outer, inner])
+    g_faces = np.concatenate([outer_faces, patch + len(skin)])
+    offsets, record = hair_offsets(model, skin, T, T.apply(g), g_faces, 120.0, 2, 2.0)
+    # the noise inside the hair is passed: over the top the layer is the outer surface
+    on = top & ~hole
+    assert np.abs(offsets[on] - hair.thickness[on]).mean() < 1.5
+    # the hole is filled from its neighbours, not taken for bald skin
+    assert hole.sum() >= 3 and record["filled"] >= hole.sum()
+    assert np.abs(offsets[hole] - hair.thickness[hole]).mean() < 3.0, offsets[hole]
+    assert offsets[hole].min() > 0.5 * hair.thickness[hole].min()
+
+
 def test_a_bald_head_gets_a_layer_of_nothing_and_a_fragment_no_layer():
     model = load_model("open")
     skin = model.mean

@@ -6,11 +6,13 @@ its own normals by smooth, non-negative offsets over the scalp (zero on the face
 the ears and the neck), on the same fixed topology, so that texture and visit
 comparison can work on it:
 
-1. from each scalp vertex of S_final a ray goes out along its normal; the first
-   crossing of G within `hair_max_mm` is that vertex's raw offset (none: 0);
+1. from each scalp vertex of S_final a ray goes out along its normal; the last
+   crossing of G within `hair_max_mm` is that vertex's raw offset (none: unknown;
+   near an ear, the first: the ear lies along the normal there);
 2. isolated offsets that disagree with their neighbours are cut back (each offset
    at most `hair_spike` times the median of its ring, plus 2 mm): a ray that
-   slipped past the hair's edge onto the shoulders is not hair;
+   slipped past the hair's edge onto the shoulders is not hair; a vertex whose ray
+   met no G (a hole in G) takes the mean of its neighbours, ring by ring;
 3. the offsets are smoothed over the scalp (`hair_smooth` rounds of averaging with
    the scalp's neighbours; the face, ears and neck stay at zero).
 
@@ -29,6 +31,8 @@ from headfit.core.render import make_scene
 from headfit.models.model import MorphableModel
 
 MIN_SCALP_SHARE = 0.2  # of the scalp's vertices whose ray meets G (bald heads included)
+EAR_MARGIN_MM = 15.0  # no last crossing this near an ear: the ear lies along the normal
+FILL_ROUNDS = 10  # rings over which a vertex without a crossing is filled
 START_MM = 1.0  # rays start this far inside S_final: G a little inside the skin still counts
 
 
@@ -37,6 +41,15 @@ def neighbours(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarr
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     e = np.unique(np.sort(e, axis=1), axis=0)
     return np.concatenate([e[:, 0], e[:, 1]]), np.concatenate([e[:, 1], e[:, 0]])
+
+
+def near_ear(model: MorphableModel, margin_mm: float = EAR_MARGIN_MM) -> np.ndarray:
+    """(V,) bool: vertices within `margin_mm` of an ear (mean shape): along their
+    normals the ear itself lies outside the skull."""
+    from scipy.spatial import cKDTree
+
+    ears = cKDTree(model.mean[model.regions["ears"]])
+    return ears.query(model.mean)[0] < margin_mm
 
 
 def scalp_vertices(model: MorphableModel) -> np.ndarray:
@@ -70,6 +83,13 @@ def hair_offsets(
     rays = np.concatenate([s_final_mm[idx] - START_MM * n[idx], n[idx]], axis=1)
     t = scene.cast(rays)["t_hit"].astype(np.float64) - START_MM
     hit = np.isfinite(t) & (t <= max_mm)
+    # the outermost crossing within reach, cast back from max_mm out: G may hold
+    # surfaces inside a hair volume (depth noise in thick, fair hair), and the
+    # first crossing would stop there
+    back = np.concatenate([s_final_mm[idx] + max_mm * n[idx], -n[idx]], axis=1)
+    t_out = max_mm - scene.cast(back)["t_hit"].astype(np.float64)
+    outer = hit & np.isfinite(t_out) & (t_out > t) & ~near_ear(model)[idx]
+    t = np.where(outer, t_out, t)
     record: dict[str, Any] = {
         "scalp_vertices": int(len(idx)),
         "scalp_share_meeting_G": round(float(hit.mean()), 4),
@@ -84,16 +104,32 @@ def hair_offsets(
             f"within {max_mm:g} mm (a fragment of the head?): no hair layer"
         )
         return offsets, record
+    # a scalp vertex whose ray met no G (a hole in G, thin fair hair) is unknown,
+    # not bald: it is filled from its neighbours below, never left at zero
+    offsets[idx] = np.nan
     offsets[idx[hit]] = np.maximum(t[hit], 0.0)
     i, j = neighbours(model.faces, len(offsets))
     # 2: spikes, against the median of each vertex's ring
     ring = [[] for _ in range(len(offsets))]
     for a, b in zip(i, j, strict=True):
         ring[a].append(b)
-    med = np.array([np.median(offsets[r]) if r else 0.0 for r in ring])
-    cap = spike * med + 2.0
-    record["spikes_cut"] = int((offsets > cap).sum())
-    offsets = np.minimum(offsets, cap)
+    known = np.isfinite(offsets)
+    med = np.array([np.median(offsets[r][known[r]]) if known[r].any() else np.nan for r in ring])
+    cap = spike * np.nan_to_num(med, nan=0.0) + 2.0
+    record["spikes_cut"] = int((known & (offsets > cap)).sum())
+    offsets = np.where(known, np.minimum(offsets, cap), np.nan)
+    # the unknowns, from their known neighbours, a ring at a time
+    on_scalp = scalp[i] & scalp[j]
+    for _ in range(FILL_ROUNDS):
+        unknown = ~np.isfinite(offsets)
+        if not unknown[idx].any():
+            break
+        fin = np.isfinite(offsets[j]) & on_scalp
+        acc = np.bincount(i[fin], weights=offsets[j[fin]], minlength=len(offsets))
+        cnt = np.bincount(i[fin], minlength=len(offsets))
+        offsets = np.where(unknown & (cnt > 0), acc / np.maximum(cnt, 1), offsets)
+    record["filled"] = int((~hit).sum() - (~np.isfinite(offsets[idx])).sum())
+    offsets = np.nan_to_num(offsets, nan=0.0)
     # 3: smooth over the scalp's own vertices (the face's zeros do not leak in: hair
     # may end thick at the hairline, as a fringe does), the face, ears and neck at zero
     on = scalp[j]
