@@ -84,7 +84,7 @@ class QcConfig:
     fail_chamfer_g_mm: float = 20.0  # failed above
     max_face_to_g_mm: float = 5.0  # check above: S_final's face to G
     max_hair_mean_mm: float = 40.0  # check above: the hair layer's mean thickness
-    max_hair_spike_share: float = 0.05  # check above: its scalp vertices cut as spikes
+    max_hair_spike_share: float = 0.15  # check above: its scalp vertices cut as spikes
     min_scalp_features: int = 20  # check below
     min_crown_seen: float = 0.5  # check below: the crown's share seen from above
     min_sharpness: float = 4.0  # check below

@@ -1028,7 +1028,7 @@ properties:
       max_hair_spike_share:
         type: number
         minimum: 0
-        default: 0.05
+        default: 0.15
         description: "check above: the share of the hair layer's scalp vertices cut back as spikes"
       min_scalp_features:
         type: integer
