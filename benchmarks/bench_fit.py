@@ -102,7 +102,7 @@ def fit_subject(work: Path, video: Path, options: list[str], fit_name: str = "fi
             "stage2",
             *g,
             *paths(fit_dir, out_dir=".", stage1="stage1.json", allpose="allpose.json"),
-            *paths(work, silhouettes="silhouettes"),
+            *paths(work, silhouettes="silhouettes", frames="frames"),
             *common,
         )
     )

@@ -10,8 +10,12 @@ true skin, over G's points within 20 mm of the outer surface; S_final's mean
 distance over the scalp to the true skin and to the true outer surface, and over
 the face to the true skin; Table 1's ratio errors on S_final against the true
 head's; QC's g_scale and S_final's scalp Chamfer to G; the hair layer S_outer's
-scalp against the true outer surface and its thickness error per vertex. S_final
-is still pulled onto G, hair included: these figures measure what hair costs it.
+scalp against the true outer surface and its thickness error per vertex; S_final's
+skin head where hair covers it against the true skin (the skin under the hair, which
+only the face and the model's prior decide); the share of the scalp stage 2 took as
+covered by hair, and whether stage 2 converged and in how many iterations. Each
+haired style is also compared with the bald twin: its face error over the twin's,
+and its ratio errors minus the twin's (points).
 """
 
 from __future__ import annotations
@@ -85,6 +89,13 @@ def hair_figures(work: Path, video: Path, fit_name: str = "fit") -> dict:
             out["s_outer_to_outer_mm"] = round(truth["outer_surface_mm"], 4)
         if "thickness_error_mm" in truth:
             out["thickness_error_mm"] = round(truth["thickness_error_mm"], 4)
+        if "skin_under_hair_mm" in truth:
+            out["skin_under_hair_mm"] = round(truth["skin_under_hair_mm"], 4)
+    s2 = read_json(work / fit_name / "stage2.json")
+    out["hair_cover_share"] = (s2.get("hair_cover") or {}).get("share_covered")
+    out["stage2_converged"] = bool((s2.get("stopped") or {}).get("converged"))
+    out["stage2_iterations"] = len(s2["residuals"]) - 1
+    out["stage2_last_step_mm"] = (s2.get("stopped") or {}).get("last_shape_step_mm")
     hair = video / "truth" / "hair.npz"
     if hair.is_file():
         h = np.load(hair)
@@ -108,6 +119,16 @@ def main() -> None:
     for name, synth_args in STYLES.items():
         rec[name] = case(args.cache, name, synth_args)
         print(f"{name}: {json.dumps(rec[name])}")
+    bald = rec["bald"]
+    for name in STYLES:
+        if name == "bald":
+            continue
+        r = rec[name]
+        r["face_error_over_bald"] = round(
+            r["s_final_face_to_skin_mm"] / bald["s_final_face_to_skin_mm"], 3
+        )
+        for k in ("height_width_error_pct", "height_length_error_pct"):
+            r[f"{k.removesuffix('_pct')}_minus_bald_points"] = round(r[k] - bald[k], 3)
     write(args.out, "hair", rec)
 
 

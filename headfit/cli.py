@@ -307,6 +307,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--stage1", type=Path, default=None, help="fit/stage1.json")
     p.add_argument("--allpose", type=Path, default=None, help="fit/allpose.json")
     p.add_argument("--silhouettes", type=Path, default=None, help="the silhouettes/ folder")
+    p.add_argument(
+        "--frames", type=Path, default=None, help="the frames/ folder (hair told by its colour)"
+    )
     p.add_argument("--reference", default="", help="a fitted head (fit/ or stage2.json) to reuse")
     p.add_argument("--landmarks", type=Path, default=None, help="landmarks.json (--reference)")
     p.set_defaults(func=commands.cmd_stage2)

@@ -296,6 +296,7 @@ def cmd_stage2(args: argparse.Namespace) -> None:
             fit_config_of(args),
             args.video,
             args.threads,
+            frames_dir=args.frames,
         )
 
 

@@ -208,6 +208,7 @@ def evaluate(
     else:
         fitted = _fitted(model, stage1, stage2, fit_dir)
     scalp = model.regions["scalp_top"]
+    face = model.regions["face"]
     # One normalisation per video: S_final's breadth scaled to 160 mm.
     v_final, T_final = fitted["S_final"]
     norm = HEAD_WIDTH_MM / (T_final.s * head_measures(model, v_final)["breadth_mm"])
@@ -271,6 +272,7 @@ def evaluate(
             d_surf = point_to_surface(true_v[scalp], tv, tf)
             tr: dict[str, Any] = {
                 "scalp_surface_mm": float(d_surf.mean()),
+                "face_surface_mm": float(point_to_surface(true_v[face], tv, tf).mean()),
                 "scalp_chamfer_vertices_mm": chamfer_to_vertices(true_v[scalp], tv),
             }
             if len(tv) == model.n_vertices:
@@ -319,6 +321,9 @@ def evaluate(
         record["hair_layer"] = hair_layer_metrics(
             fit_dir, stage2, model, T_final, gv, norm, scalp, sim if truth else None, ground_truth
         )
+        if chin_up is not None:
+            outer = T_final.apply(fitted_mesh(fit_dir, "S_outer", model))
+            record["hair_layer"]["mask_iou"] = mask_iou(outer, model.faces, mask_frames, chin_up)
     if masks:
         record["masks"] = {
             "folder": str(masks),
@@ -369,6 +374,10 @@ def hair_layer_metrics(
         rec["truth"]["thickness_error_mm"] = float(
             np.abs(thickness[on] - hair["thickness_mm"][on]).mean()
         )
+        # S_final's skin head where hair covers it, against the true skin
+        sv, sf = read_mesh(tdir / "mesh.ply")
+        true_final = sim.apply(T.apply(s_final))
+        rec["truth"]["skin_under_hair_mm"] = float(point_to_surface(true_final[on], sv, sf).mean())
     return rec
 
 

@@ -60,6 +60,10 @@ class FitConfig:
     # outside S_front (smoothed, headfit.fit.hair_cover): there it only pulls the
     # skin head in (0: the whole scalp pulls both ways, onto the hair too)
     hair_min_mm: float = 8.0
+    # ... and where its colour is hair's against the face's skin (darker, or another
+    # hue, by more than this many of the face's spreads; headfit.fit.hair_colour),
+    # read from the frames; 0: by geometry alone
+    hair_colour_k: float = 4.0
     hair_spike: float = 2.0
     hair_smooth: int = 2
     lam: float = 100.0  # the prior's weight (lambda), residuals in model mm
@@ -152,6 +156,8 @@ class FitConfig:
             raise HeadfitError(f"fit: hair_max_mm must be in (0, 300] mm, not {self.hair_max_mm}")
         if self.stage2_pose_iterations < 0 or self.stage2_tol_mm < 0:
             raise HeadfitError("fit: stage2_pose_iterations and stage2_tol_mm must be >= 0")
+        if self.hair_colour_k < 0:
+            raise HeadfitError(f"fit: hair_colour_k must be >= 0, not {self.hair_colour_k}")
         if not 0 <= self.hair_min_mm <= 100:
             raise HeadfitError(f"fit: hair_min_mm must be in [0, 100] mm, not {self.hair_min_mm}")
         if self.hair_spike < 1 or not 0 <= self.hair_smooth <= 100:

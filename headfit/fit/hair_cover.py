@@ -21,12 +21,16 @@ Model space, mm. `min_mm` = 0 turns this off (every vertex pulls both ways).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from headfit.core.cameras import Camera
 from headfit.core.geometry import Similarity, vertex_normals
 from headfit.core.render import make_scene
+from headfit.fit.hair_colour import hair_by_colour, point_colours
 from headfit.fit.hair_layer import neighbours, scalp_vertices
 from headfit.models.model import MorphableModel
 
@@ -42,8 +46,13 @@ def covered_vertices(
     g_sfm: np.ndarray,
     g_faces: np.ndarray,
     min_mm: float,
+    frames: tuple[Sequence[Camera], Sequence[Path]] | None = None,
+    colour_k: float = 0.0,
 ) -> tuple[np.ndarray, dict[str, Any]]:
-    """(V,) bool, the vertices hair covers (see module doc), and its record."""
+    """(V,) bool, the vertices hair covers (see module doc), and its record. With
+    `frames` (views and their images) and `colour_k` > 0, a scalp vertex whose G
+    point has hair's colour against the face's skin is covered too, however thin
+    the hair (`headfit.fit.hair_colour`)."""
     covered = np.zeros(len(s_front_mm), bool)
     record: dict[str, Any] = {"min_mm": min_mm}
     if min_mm <= 0:
@@ -64,14 +73,15 @@ def covered_vertices(
     offset[idx[hit]] = t[hit]
     i, j = neighbours(model.faces, len(offset))
     on = scalp[i] & scalp[j]
-    i, j = i[on], j[on]
-    for _ in range(SMOOTH):
-        known = np.isfinite(offset)
-        acc = np.bincount(i, weights=np.where(known[j], offset[j], 0.0), minlength=len(offset))
-        cnt = np.bincount(i, weights=known[j].astype(float), minlength=len(offset))
-        mean = np.where(cnt > 0, acc / np.maximum(cnt, 1), np.nan)
-        offset = np.where(known & np.isfinite(mean), 0.5 * offset + 0.5 * mean, offset)
+    offset = _smooth(offset, i[on], j[on], SMOOTH)
     covered = scalp & np.isfinite(offset) & (offset > min_mm)
+    if frames is not None and colour_k > 0:
+        by_colour, colour_record = _colour_cover(
+            model, s_front_mm, T, g_sfm, g_faces, scene, idx, n, frames, colour_k
+        )
+        record["colour"] = colour_record
+        record["share_covered_by_geometry"] = round(float(covered[idx].mean()), 4)
+        covered |= by_colour
     known = np.isfinite(offset[idx])
     record.update(
         {
@@ -84,3 +94,54 @@ def covered_vertices(
         }
     )
     return covered, record
+
+
+def _colour_cover(
+    model: MorphableModel,
+    s_front_mm: np.ndarray,
+    T: Similarity,
+    g_sfm: np.ndarray,
+    g_faces: np.ndarray,
+    scene_mm,
+    idx: np.ndarray,
+    n: np.ndarray,
+    frames: tuple[Sequence[Camera], Sequence[Path]],
+    k: float,
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """(V,) bool: scalp vertices whose G point (the outermost crossing of G along
+    the normal: what the cameras see) has hair's colour, smoothed over the scalp."""
+    face = np.flatnonzero(model.regions["face"])
+    ids = np.concatenate([idx, face])
+    # the outermost crossing along each normal, from MAX_MM out back in
+    back = np.concatenate([s_front_mm[ids] + MAX_MM * n[ids], -n[ids]], axis=1)
+    t = MAX_MM - scene_mm.cast(back)["t_hit"].astype(np.float64)
+    ok = np.isfinite(t) & (t > -START_MM)
+    p_mm = s_front_mm[ids] + t[:, None] * n[ids]
+    scene = make_scene(np.asarray(g_sfm, np.float64), g_faces, threads=1)
+    rgb = np.full((len(ids), 3), np.nan)
+    colour, _ = point_colours(T.apply(p_mm[ok]), n[ids][ok] @ T.R.T, *frames, scene)
+    rgb[ok] = colour
+    hair, record = hair_by_colour(rgb[: len(idx)], rgb[len(idx) :], k)
+    # a patch, not a speck: the share of hair among each vertex's seen neighbours
+    value = np.full(len(s_front_mm), np.nan)
+    seen = np.isfinite(rgb[: len(idx)]).all(axis=1)
+    value[idx[seen]] = hair[seen].astype(float)
+    scalp = scalp_vertices(model)
+    i, j = neighbours(model.faces, len(value))
+    on = scalp[i] & scalp[j]
+    value = _smooth(value, i[on], j[on], SMOOTH)
+    out = np.zeros(len(s_front_mm), bool)
+    out[idx] = np.nan_to_num(value[idx], nan=0.0) > 0.5
+    record["share_covered"] = round(float(out[idx].mean()), 4)
+    return out, record
+
+
+def _smooth(value: np.ndarray, i: np.ndarray, j: np.ndarray, rounds: int) -> np.ndarray:
+    """Averaging with the neighbours (edges i -> j), unknowns (NaN) left out."""
+    for _ in range(rounds):
+        known = np.isfinite(value)
+        acc = np.bincount(i, weights=np.where(known[j], value[j], 0.0), minlength=len(value))
+        cnt = np.bincount(i, weights=known[j].astype(float), minlength=len(value))
+        mean = np.where(cnt > 0, acc / np.maximum(cnt, 1), np.nan)
+        value = np.where(known & np.isfinite(mean), 0.5 * value + 0.5 * mean, value)
+    return value

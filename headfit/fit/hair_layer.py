@@ -52,6 +52,16 @@ def near_ear(model: MorphableModel, margin_mm: float = EAR_MARGIN_MM) -> np.ndar
     return ears.query(model.mean)[0] < margin_mm
 
 
+def scalp_parts(model: MorphableModel) -> dict[str, np.ndarray]:
+    """(V,) bool masks of the scalp's parts, on the mean shape: `top` (the model's
+    scalp_top region), `back` (the rest behind the ears) and `sides` (the rest)."""
+    scalp = scalp_vertices(model)
+    top = model.regions["scalp_top"] & scalp
+    ear_z = float(model.landmarks(model.mean)[[0, 16], 2].mean())
+    back = scalp & ~top & (model.mean[:, 2] < ear_z - 20.0)
+    return {"top": top, "sides": scalp & ~top & ~back, "back": back}
+
+
 def scalp_vertices(model: MorphableModel) -> np.ndarray:
     """(V,) bool: where the layer may leave S_final (not the face, ears or neck)."""
     r = model.regions
@@ -140,6 +150,14 @@ def hair_offsets(
         offsets = np.where(scalp, 0.5 * offsets + 0.5 * mean, 0.0)
     offsets = np.clip(offsets, 0.0, max_mm)
     covered = offsets[idx] > 1.0
+    record["by_part"] = {
+        part: {
+            "thickness_mean_mm": round(float(offsets[on].mean()), 3),
+            "thickness_max_mm": round(float(offsets[on].max()), 3),
+        }
+        for part, on in scalp_parts(model).items()
+        if on.any()
+    }
     record.update(
         {
             "layer": True,

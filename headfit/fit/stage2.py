@@ -209,9 +209,11 @@ def stage2(
     cfg: FitConfig | None = None,
     video: str = "",
     threads: int = 1,
+    frames_dir: Path | str | None = None,
 ) -> dict[str, Any]:
     """All-pose fit with adaptive scalp features: `fit/stage2.json`, `fit/S_final.ply`
-    (model space, mm), `fit/S_final_sfm.ply` and `fit/poses.json`."""
+    (model space, mm), `fit/S_final_sfm.ply` and `fit/poses.json`. With `frames_dir`
+    (the frames the cameras took) hair is also told from skin by its colour."""
     cfg = cfg or FitConfig()
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
@@ -229,7 +231,15 @@ def stage2(
     masks = [sil / (Path(n).stem + ".png") for n in names]
     S_front = model.shape(alpha_front)
     g_sfm, g_faces = read_mesh(g_path)
-    covered, cover = covered_vertices(model, S_front, T_front, g_sfm, g_faces, cfg.hair_min_mm)
+    frames = None
+    if frames_dir is not None:
+        frames = ([views[n] for n in names], [Path(frames_dir) / n for n in names])
+        missing = [p for p in frames[1] if not p.is_file()]
+        if missing:
+            raise InputError(missing[0], "frame missing: stage 2 reads the hair's colour there")
+    covered, cover = covered_vertices(
+        model, S_front, T_front, g_sfm, g_faces, cfg.hair_min_mm, frames, cfg.hair_colour_k
+    )
     hair = covered if covered.any() else None
     build = stage2_observations(
         model, cfg, [views[n] for n in names], masks, S_front, T_front, hair

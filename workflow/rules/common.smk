@@ -163,13 +163,17 @@ def stage2_inputs(wildcards):
         base["stage1"] = f"{d}/fit/stage1.json"
         base["allpose"] = f"{d}/fit/allpose.json"
         base["silhouettes"] = f"{d}/silhouettes"
+        base["frames"] = f"{d}/frames"
     return base
 
 
 def stage2_sources(wildcards, input):
     if reference(wildcards):
         return f"--reference {input.reference[0]} --landmarks {input.landmarks}"
-    return f"--stage1 {input.stage1} --allpose {input.allpose} --silhouettes {input.silhouettes}"
+    return (
+        f"--stage1 {input.stage1} --allpose {input.allpose} --silhouettes {input.silhouettes}"
+        f" --frames {input.frames}"
+    )
 
 
 def annotations(wildcards):

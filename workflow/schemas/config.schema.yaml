@@ -651,6 +651,11 @@ properties:
         maximum: 100
         default: 8.0
         description: stage 2 takes the scalp as covered by hair where G lies further than this outside stage 1's head, and only pulls the skin head in there (mm; 0 turns it off; docs/method.md)
+      hair_colour_k:
+        type: number
+        minimum: 0
+        default: 4.0
+        description: stage 2 also takes the scalp as covered where its colour in the frames is hair's against the face's skin, by this many of the face's spreads (0 - by G's geometry alone)
       hair_spike:
         type: number
         minimum: 1

@@ -1,0 +1,114 @@
+"""Hair told from skin by colour: the subject's own skin, learnt from their face.
+
+G's geometry alone cannot tell hair a few millimetres thick from the model's error
+on a bald head (stage 1's S_front is that far off the skull); colour can, where the
+hair is darker than the skin or of another hue. Each point (SfM space, on G) takes
+the median colour over the frames that see it (in the frame, facing the camera
+within `MAX_ANGLE_DEG`, not hidden behind G); the skin's colour is the median over
+the face's points, its spread their median absolute deviation (floored: a face of
+one even tone still varies with the light). In the features
+
+    log(R + G + B) (brightness), log(R / G), log(B / G) (hue),
+
+a scalp point is hair where it is darker than the skin by more than `k` spreads, or
+its hue departs from the skin's by more than `k` spreads other than by paling
+towards grey. Brighter or paler than the skin is never hair: a bald scalp's sheen
+mixes white light in. Grey or white hair on fair skin pales the same way and reads
+as skin: colour cannot decide it, and G's thickness is then the only evidence.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from headfit.core.cameras import Camera, in_frame, project
+from headfit.core.render import Scene
+
+MAX_ANGLE_DEG = 70.0
+MAX_VIEWS = 24  # views sampled for colour (evenly over those given)
+FLOOR = np.array([0.25, 0.04, 0.04])  # least spread of (brightness, hue, hue)
+
+
+def point_colours(
+    points_sfm: np.ndarray,
+    normals_sfm: np.ndarray,
+    views: Sequence[Camera],
+    images: Sequence[Path],
+    scene: Scene,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Median RGB (N, 3) in [0, 1] of each point over the views that see it (NaN
+    where none does) and how many did. `scene` holds G in SfM space."""
+    n = len(points_sfm)
+    pick = np.unique(np.linspace(0, len(views) - 1, min(MAX_VIEWS, len(views))).astype(int))
+    samples = np.full((len(pick), n, 3), np.nan, np.float32)
+    cos_max = np.cos(np.radians(MAX_ANGLE_DEG))
+    for k, i in enumerate(pick):
+        image = cv2.imread(str(images[i]), cv2.IMREAD_COLOR)
+        if image is None:
+            continue
+        v = views[i]
+        to_cam = v.centre - points_sfm
+        dist = np.linalg.norm(to_cam, axis=1)
+        facing = (normals_sfm * to_cam).sum(axis=1) > cos_max * dist
+        uv, _ = project(points_sfm, v)
+        ok = facing & in_frame(uv, v)
+        if not ok.any():
+            continue
+        ok[ok] = scene.visible(points_sfm[ok], v, 0.01 * float(np.median(dist)))
+        h, w = image.shape[:2]
+        # a frame read at another size than the camera's (scaled pixel grid)
+        uv = uv * np.array([w / v.width, h / v.height])
+        px = np.clip(np.round(uv[ok]).astype(int), 0, [w - 1, h - 1])
+        samples[k, ok] = image[px[:, 1], px[:, 0], ::-1] / 255.0  # BGR -> RGB
+    seen = np.isfinite(samples[..., 0]).sum(axis=0)
+    with warnings.catch_warnings():  # a point no view sees: NaN, as meant
+        warnings.simplefilter("ignore", RuntimeWarning)
+        colour = np.nanmedian(samples, axis=0) if len(pick) else np.full((n, 3), np.nan)
+    return colour, seen
+
+
+def features(rgb: np.ndarray) -> np.ndarray:
+    """(N, 3): log brightness and the two log hue ratios of RGB (N, 3)."""
+    c = np.maximum(rgb, 1.0 / 255.0)
+    return np.stack(
+        [np.log(c.sum(axis=1)), np.log(c[:, 0] / c[:, 1]), np.log(c[:, 2] / c[:, 1])], axis=1
+    )
+
+
+def hair_by_colour(
+    scalp_rgb: np.ndarray, face_rgb: np.ndarray, k: float
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """(N,) bool, scalp points whose colour is hair's against the face's skin (see
+    module doc; unseen points are not hair), and the skin model's record."""
+    face = features(face_rgb[np.isfinite(face_rgb).all(axis=1)])
+    seen = np.isfinite(scalp_rgb).all(axis=1)
+    hair = np.zeros(len(scalp_rgb), bool)
+    if len(face) < 20:
+        return hair, {"reason": f"the face is seen in too few points ({len(face)}) for its skin"}
+    centre = np.median(face, axis=0)
+    spread = np.maximum(1.4826 * np.median(np.abs(face - centre), axis=0), FLOOR)
+    f = features(scalp_rgb[seen])
+    darker = (centre[0] - f[:, 0]) / spread[0] > k
+    # the hue's departure from the skin's, split into a paling towards grey (along
+    # the skin's hue, negative: white light mixed in) and the rest
+    dev = f[:, 1:] - centre[1:]
+    u = centre[1:] / max(float(np.linalg.norm(centre[1:])), 1e-6)
+    along = dev @ u
+    across = np.linalg.norm(dev - along[:, None] * u, axis=1)
+    s_hue = float(spread[1:].max())
+    hue = (across > k * s_hue) | (along > k * s_hue)
+    hair[seen] = darker | hue
+    skin = np.median(face_rgb[np.isfinite(face_rgb).all(axis=1)], axis=0)
+    return hair, {
+        "skin_rgb": [round(float(x), 4) for x in skin],
+        "skin_spread": [round(float(x), 4) for x in spread],
+        "k": k,
+        "scalp_seen_share": round(float(seen.mean()), 4),
+        "scalp_hair_share": round(float(hair[seen].mean()), 4) if seen.any() else 0.0,
+    }
