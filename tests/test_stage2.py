@@ -16,6 +16,7 @@ from headfit.core.cameras import Camera
 from headfit.core.geometry import Similarity, vertex_normals
 from headfit.core.meshio import read_mesh, write_ply
 from headfit.core.render import look_at, make_scene, silhouette
+from headfit.evaluate.distances import point_to_surface
 from headfit.fit.config import FitConfig
 from headfit.fit.sampling import allpose
 from headfit.fit.stage1 import stage1
@@ -131,7 +132,7 @@ def test_stage2_brings_the_scalp_to_the_truth_and_converges(known_head):
     assert front > 2.0, front
     assert final < 0.35 * front and final < 1.5, (front, final)
     assert len(rec["frames"]) >= 20 and rec["n_scalp_features"] >= 100
-    # the alternation converges: the pose is held after its first iterations and the
+    # the alternation converges: the scale is held after its first iterations and the
     # shape steps (RMS vertex motion per iteration) fall below the tolerance, where
     # the loop stops, well before its iteration limit, and says so
     cfg = FitConfig()
@@ -141,7 +142,7 @@ def test_stage2_brings_the_scalp_to_the_truth_and_converges(known_head):
     assert steps[-1] < cfg.stage2_tol_mm <= rec["stopped"]["max_shape_step_mm"], steps
     assert all(s >= cfg.stage2_tol_mm for s in steps[: cfg.stage2_pose_iterations]), steps
     assert rec["stopped"]["last_shape_step_mm"] == steps[-1]
-    # the last iterate is the result once converged: the pose stays from there on
+    # the last iterate is the result once converged
     assert rec["chosen_iteration"] == len(rec["residuals"]) - 1
     # a bald head: hair covers none of its scalp
     assert rec["hair_cover"]["share_covered"] < 0.05, rec["hair_cover"]
@@ -171,13 +172,15 @@ def test_stage2_keeps_the_skin_head_under_hair_and_the_hair_in_s_outer(haired_he
     front = _scalp_error_mm(model, root, "S_front_sfm.ply", truth)
     final = _scalp_error_mm(model, root, "S_final_sfm.ply", truth)
     # under the hair G says only that the skin is not outside it: S_final stays the
-    # skin head the face and the prior give, not the hair 20 mm out
-    assert final < max(front, 3.0), (front, final)
+    # skin head the face and the prior give (S_front's, within 1 mm), not the hair
+    # 20 mm out
+    assert final < front + 1.0, (front, final)
     # the hair is in S_outer: over the scalp's top it lies on the true outer surface
     top = model.regions["scalp_top"]
     outer = truth + vertex_normals(truth, model.faces) * hair_of(model, truth)[:, None]
     so, _ = read_mesh(root / "fit" / "S_outer_sfm.ply")
-    err = np.linalg.norm(so[top] - T_TRUE.apply(outer)[top], axis=1).mean() / T_TRUE.s
+    so_mm = (so - T_TRUE.t) @ T_TRUE.R / T_TRUE.s  # SfM -> the truth's model mm
+    err = float(point_to_surface(so_mm[top], outer, model.faces).mean())
     scalp = ~(model.regions["face"] | model.regions["ears"] | model.regions["neck"])
     true_mean = float(hair_of(model, truth)[scalp].mean())
     assert err < 3.0, err

@@ -29,10 +29,11 @@ class FitConfig:
     # (benchmark scalp error, mean of six videos: 9 / 15 / 25 iterations 0.947 /
     # 0.886 / 0.862 mm, docs/limits.md)
     stage2_iterations: int = 60
-    # Stage 2 solves the head's pose in its first `stage2_pose_iterations` only, then
-    # holds it: the shape solves alone converge, and stop once one moves the head by
-    # less than `stage2_tol_mm` (RMS over the vertices); `stage2_iterations` bounds them
-    stage2_pose_iterations: int = 3
+    # Stage 2 solves the head's scale in its first `stage2_pose_iterations` only, then
+    # holds it (the rigid pose still follows): the alternation converges, and stops
+    # once a shape solve moves the head by less than `stage2_tol_mm` (RMS over the
+    # vertices); `stage2_iterations` bounds it
+    stage2_pose_iterations: int = 15
     stage2_tol_mm: float = 0.05
     # Stage 2 holds S_front's face (model space) with this weight, counted in
     # landmarks. On Livia 1600 made the passes agree better (head 2.19 -> 1.69% of

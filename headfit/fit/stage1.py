@@ -37,7 +37,6 @@ from headfit.fit.records import (
 )
 from headfit.fit.solve import (
     Observations,
-    inliers_of,
     keypoints,
     reprojection_px,
     solve_pose,
@@ -71,11 +70,13 @@ def align_and_fit(
     the lowest, not the last: where the observations cannot pin the head down (a
     partial orbit, a coarse G) the alternation can drift away after converging.
 
-    With `pose_iterations`, T is solved in the first that many iterations only and
-    then held: the shape solves alone then minimise one objective, with their
-    matches recomputed each time (as ICP does), and converge; with `tol_mm` > 0 the
-    loop stops once a shape solve moves the head by less than that (RMS over the
-    vertices, mm)."""
+    With `pose_iterations`, T's scale is solved in the first that many iterations
+    only and then held, the rigid pose still solved each time from the last, and
+    the shape steps halved: with the scale free, the pose's scale and the shape's
+    size trade off without end (a gauge only the prior holds), and a match that
+    flips between two shapes would keep the loop cycling. With `tol_mm` > 0 the loop
+    stops once a shape solve moves the head by less than that (RMS over the
+    vertices, mm) and returns that last iterate."""
     k = cfg.components(model)
     ok = np.isfinite(g_landmarks).all(axis=1) & model.landmark_valid
     ok[JAWLINE] = False  # contour points do not lie on fixed vertices, nor on G
@@ -95,8 +96,10 @@ def align_and_fit(
         X = keypoints(verts, obs)
         factors = {0: cfg.outlier_factor, 1: cfg.scalp_outlier_factor}
         if pose_iterations is not None and i > pose_iterations and T_prev is not None:
-            T = T_prev
-            inlier = inliers_of(reprojection_px(T, X, obs), obs, obs.w > 0, factors)
+            # the scale held from here on: with it free, the pose's scale and the
+            # shape's size trade off against each other without end (a gauge only
+            # the prior holds); the rigid pose still follows the shape
+            T, inlier = solve_pose(T_prev, X, obs, factors, False)
         else:
             T, inlier = solve_pose(T_sim, X, obs, factors, cfg.pose_scale)
         err = reprojection_px(T, X, obs)

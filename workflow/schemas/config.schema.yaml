@@ -607,8 +607,8 @@ properties:
       stage2_pose_iterations:
         type: integer
         minimum: 0
-        default: 3
-        description: stage 2 solves the head's pose in this many first iterations, then holds it while the shape converges
+        default: 15
+        description: stage 2 solves the head's scale in this many first iterations, then holds it (the rigid pose still follows) while the shape converges
       stage2_tol_mm:
         type: number
         minimum: 0
