@@ -7,10 +7,13 @@ Figures per pass: photos registered; stage 1's landmark RMS on its fit frames (%
 the inter-ocular distance); Table 2 without the jawline on the withheld frames (% of
 the IOD); S_final's silhouette IoU against the photographer's masks (both cut below
 S_final's chin); Table 3 (scalp Chamfer to G, vertex to vertex, head width 160 mm)
-for S_mean, S_front and S_final; and the reproducibility of S_final between the two
-passes (whole head, % of head width). Targets: >= 90% registered,
-<= 6% and <= 8% IOD, IoU >= 0.90, Table 3 <= 4.8 mm and S_final best, reproducibility
-<= 1.3%.
+for S_mean, S_front and S_final; the hair layer S_outer's silhouette IoU and scalp
+Chamfer to G; and the reproducibility of S_final and of S_outer between the two
+passes (whole head, face, scalp, % of head width). S_final is the skin head, and
+this head's sculpted hair lies outside it, so the targets on the outer surface are
+S_outer's: >= 90% registered, <= 6% and <= 8% IOD, S_outer's IoU >= 0.90, its
+Chamfer to G <= 4.8 mm, S_final's Table 3 best of the three, S_outer's
+reproducibility <= 1.3%.
 
 The workflow runs from nothing into `<cache>/livia` (its results are reused with
 `--reuse`); the per-rule wall seconds come from Snakemake's benchmark files.
@@ -121,6 +124,8 @@ def pass_figures(video_dir: Path) -> dict:
             k: v["landmarks_withheld_rms_px"]["no_jawline_iod"] for k, v in meshes.items()
         },
         "mask_iou": {k: round(v["mask_iou"], 4) for k, v in meshes.items()},
+        "mask_iou_outer": round(m["hair_layer"]["mask_iou"], 4),
+        "outer_chamfer_G_mm": round(m["hair_layer"]["chamfer_G_mm"], 3),
         "g_mask_iou": round(m["masks"]["G_iou"], 4),
         "table3_chamfer_G_mm": t3,
         "final_best_table3": t3["S_final"] < min(t3["S_mean"], t3["S_front"]),
@@ -141,14 +146,14 @@ def qc_figures(path: Path) -> dict:
     }
 
 
-def reproducibility(results: Path) -> dict[str, float]:
-    """S_final of pass 1 against pass 2 (% of head width: head, face, scalp), computed
-    here: the cohort's tables leave out videos whose QC verdict is not `ok`."""
+def reproducibility(results: Path, mesh: str = "S_final") -> dict[str, float]:
+    """A fitted mesh of pass 1 against pass 2 (% of head width: head, face, scalp),
+    computed here: the cohort's tables leave out videos whose QC verdict is not `ok`."""
     from headfit.core.meshio import read_mesh
     from headfit.evaluate.tables import reproducibility as repro
     from headfit.models.model import load_model
 
-    plys = {p: results / "livia" / p / "fit" / "S_final.ply" for p in PASSES}
+    plys = {p: results / "livia" / p / "fit" / f"{mesh}.ply" for p in PASSES}
     if not all(ply.is_file() for ply in plys.values()):
         return {}
     return repro(load_model("open"), {p: read_mesh(ply)[0] for p, ply in plys.items()})
@@ -199,6 +204,7 @@ def main() -> None:
             continue
         passes[name] = pass_figures(results / "livia" / name)
     repro = reproducibility(results)
+    repro_outer = reproducibility(results, "S_outer")
     ok = [v for v in passes.values() if "failed" not in v]
     if args.from_run:
         timing["stage_seconds_sum"] = round(
@@ -216,7 +222,12 @@ def main() -> None:
         "table2_withheld_no_jawline_iod": max(
             (v["table2_withheld_no_jawline_iod"]["S_final"] for v in ok), default=None
         ),
+        "reproducibility_outer_pct": {
+            k: round(v, 3) for k, v in repro_outer.items() if isinstance(v, (int, float))
+        },
         "mask_iou_final": min((v["mask_iou"]["S_final"] for v in ok), default=None),
+        "mask_iou_outer": min((v["mask_iou_outer"] for v in ok), default=None),
+        "outer_chamfer_G_mm": max((v["outer_chamfer_G_mm"] for v in ok), default=None),
         "chamfer_final_mm": max((v["table3_chamfer_G_mm"]["S_final"] for v in ok), default=None),
     }
     rec["meets_target"] = bool(
@@ -224,11 +235,11 @@ def main() -> None:
         and rec["registered_fraction"] >= 0.9
         and rec["stage1_landmarks_rms_iod"] <= 0.06
         and rec["table2_withheld_no_jawline_iod"] <= 0.08
-        and rec["mask_iou_final"] >= 0.90
-        and rec["chamfer_final_mm"] <= 4.8
+        and rec["mask_iou_outer"] >= 0.90
+        and rec["outer_chamfer_G_mm"] <= 4.8
         and all(v["final_best_table3"] for v in ok)
-        and rec["reproducibility_head_pct"] is not None
-        and rec["reproducibility_head_pct"] <= 1.3
+        and rec["reproducibility_outer_pct"].get("head") is not None
+        and rec["reproducibility_outer_pct"]["head"] <= 1.3
     )
     rec["format"] = args.format
     stage = "real"
