@@ -14,9 +14,14 @@ and scalp features where the model is outside G), and the prior decides the rest
 2. The offsets are smoothed over the scalp (`SMOOTH` rounds, unknowns left out):
    a hair volume is a patch, a bump of G or a hole's rim is not.
 3. A vertex is covered where the smoothed offset exceeds `min_mm`, a bound above
-   the spread of S_front's own error on bald heads (docs/limits.md).
+   the spread of S_front's own error on bald heads (docs/limits.md);
+4. or, given the frames, where the colour of its G point (the outermost crossing:
+   what the cameras see) is hair's against the face's skin
+   (`headfit.fit.hair_colour`), the share of hair among its neighbours smoothed
+   the same way: hair too thin for the geometry to tell from S_front's error.
 
-Model space, mm. `min_mm` = 0 turns this off (every vertex pulls both ways).
+Model space, mm. `min_mm` = 0 turns this off, colour included (every vertex pulls
+both ways).
 """
 
 from __future__ import annotations
