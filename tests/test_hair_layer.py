@@ -86,6 +86,12 @@ def test_the_layers_bounds_are_refused_out_of_range():
         FitConfig(hair_max_mm=0)
     with pytest.raises(HeadfitError, match="hair_spike must be at least 1"):
         FitConfig(hair_smooth=-1)
+    with pytest.raises(HeadfitError, match=r"hair_min_mm must be in \[0, 100\] mm, not 150"):
+        FitConfig(hair_min_mm=150)
+    with pytest.raises(HeadfitError, match="hair_colour_k must be >= 0, not -1"):
+        FitConfig(hair_colour_k=-1)
+    with pytest.raises(HeadfitError, match="stage2_pose_iterations and stage2_tol_mm"):
+        FitConfig(stage2_tol_mm=-0.1)
 
 
 def test_the_page_shows_the_hair_layer_only_where_there_is_hair(tmp_path):
