@@ -34,9 +34,9 @@ import numpy as np
 
 from headfit.core.cameras import Camera
 from headfit.core.geometry import Similarity, vertex_normals
-from headfit.core.render import make_scene
+from headfit.core.render import Scene, make_scene
 from headfit.fit.hair_colour import hair_by_colour, point_colours
-from headfit.fit.hair_layer import neighbours, scalp_vertices
+from headfit.fit.hair_layer import neighbours, normal_crossings, scalp_vertices
 from headfit.models.model import MorphableModel
 
 START_MM = 30.0  # rays start this far inside S_front: G inside it is found too
@@ -71,8 +71,7 @@ def covered_vertices(
     n = vertex_normals(s_front_mm, model.faces)
     g_model = (np.asarray(g_sfm, np.float64) - T.t) @ T.R / T.s  # SfM -> model mm
     scene = make_scene(g_model, g_faces, threads=1)
-    rays = np.concatenate([s_front_mm[idx] - START_MM * n[idx], n[idx]], axis=1)
-    t = scene.cast(rays)["t_hit"].astype(np.float64) - START_MM
+    t, t_last = normal_crossings(scene, s_front_mm[idx], n[idx], START_MM, MAX_MM)
     offset = np.full(len(s_front_mm), np.nan)
     hit = np.isfinite(t) & (t <= MAX_MM)
     offset[idx[hit]] = t[hit]
@@ -82,7 +81,7 @@ def covered_vertices(
     covered = scalp & np.isfinite(offset) & (offset > min_mm)
     if frames is not None and colour_k > 0:
         by_colour, colour_record = _colour_cover(
-            model, s_front_mm, T, g_sfm, g_faces, scene, idx, n, frames, colour_k
+            model, s_front_mm, T, g_sfm, g_faces, scene, idx, t_last, n, frames, colour_k
         )
         record["colour"] = colour_record
         record["share_covered_by_geometry"] = round(float(covered[idx].mean()), 4)
@@ -107,19 +106,20 @@ def _colour_cover(
     T: Similarity,
     g_sfm: np.ndarray,
     g_faces: np.ndarray,
-    scene_mm,
+    scene_mm: Scene,
     idx: np.ndarray,
+    t_last: np.ndarray,
     n: np.ndarray,
     frames: tuple[Sequence[Camera], Sequence[Path]],
     k: float,
 ) -> tuple[np.ndarray, dict[str, Any]]:
-    """(V,) bool: scalp vertices whose G point (the outermost crossing of G along
-    the normal: what the cameras see) has hair's colour, smoothed over the scalp."""
+    """(V,) bool: scalp vertices (`idx`, their last crossings of G `t_last`) whose G
+    point (the outermost crossing along the normal: what the cameras see) has hair's
+    colour, smoothed over the scalp."""
     face = np.flatnonzero(model.regions["face"])
     ids = np.concatenate([idx, face])
-    # the outermost crossing along each normal, from MAX_MM out back in
-    back = np.concatenate([s_front_mm[ids] + MAX_MM * n[ids], -n[ids]], axis=1)
-    t = MAX_MM - scene_mm.cast(back)["t_hit"].astype(np.float64)
+    _, t_face = normal_crossings(scene_mm, s_front_mm[face], n[face], START_MM, MAX_MM)
+    t = np.concatenate([t_last, t_face])
     ok = np.isfinite(t) & (t > -START_MM)
     p_mm = s_front_mm[ids] + t[:, None] * n[ids]
     scene = make_scene(np.asarray(g_sfm, np.float64), g_faces, threads=1)

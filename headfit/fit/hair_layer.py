@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from headfit.core.geometry import Similarity, vertex_normals
-from headfit.core.render import make_scene
+from headfit.core.render import Scene, make_scene
 from headfit.models.model import MorphableModel
 
 MIN_SCALP_SHARE = 0.2  # of the scalp's vertices whose ray meets G (bald heads included)
@@ -41,6 +41,20 @@ def neighbours(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarr
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     e = np.unique(np.sort(e, axis=1), axis=0)
     return np.concatenate([e[:, 0], e[:, 1]]), np.concatenate([e[:, 1], e[:, 0]])
+
+
+def normal_crossings(
+    scene: Scene, points: np.ndarray, normals: np.ndarray, start_mm: float, max_mm: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Along each normal line through points (N, 3) with unit normals (N, 3), the
+    offsets (N,) of G's first crossing out from `start_mm` inside the point, and of
+    its last crossing within `max_mm` out (cast back from there); inf / -inf where
+    the line meets no G. One frame and unit, the scene's."""
+    out = np.concatenate([points - start_mm * normals, normals], axis=1)
+    first = scene.cast(out)["t_hit"].astype(np.float64) - start_mm
+    back = np.concatenate([points + max_mm * normals, -normals], axis=1)
+    last = max_mm - scene.cast(back)["t_hit"].astype(np.float64)
+    return first, last
 
 
 def near_ear(model: MorphableModel, margin_mm: float = EAR_MARGIN_MM) -> np.ndarray:
@@ -90,14 +104,10 @@ def hair_offsets(
     g_model = (np.asarray(g_sfm, np.float64) - T.t) @ T.R / T.s  # SfM -> model mm
     scene = make_scene(g_model, g_faces, threads=1)
     idx = np.flatnonzero(scalp)
-    rays = np.concatenate([s_final_mm[idx] - START_MM * n[idx], n[idx]], axis=1)
-    t = scene.cast(rays)["t_hit"].astype(np.float64) - START_MM
+    # G may hold surfaces inside a hair volume (depth noise in thick, fair hair),
+    # where the first crossing would stop: the last within reach is the outer one
+    t, t_out = normal_crossings(scene, s_final_mm[idx], n[idx], START_MM, max_mm)
     hit = np.isfinite(t) & (t <= max_mm)
-    # the outermost crossing within reach, cast back from max_mm out: G may hold
-    # surfaces inside a hair volume (depth noise in thick, fair hair), and the
-    # first crossing would stop there
-    back = np.concatenate([s_final_mm[idx] + max_mm * n[idx], -n[idx]], axis=1)
-    t_out = max_mm - scene.cast(back)["t_hit"].astype(np.float64)
     outer = hit & np.isfinite(t_out) & (t_out > t) & ~near_ear(model)[idx]
     t = np.where(outer, t_out, t)
     record: dict[str, Any] = {
