@@ -22,7 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_fit import fit_subject, reconstruct  # noqa: E402
 from bench_texture import texture  # noqa: E402
-from common import parser, write  # noqa: E402
+from common import parser, run_cases, write  # noqa: E402
 
 CASES = {"orbit": (), "orbit_and_top_pass": ("--top-pass", "0.2")}
 
@@ -68,10 +68,7 @@ def case(cache: Path, name: str, synth_args: tuple[str, ...]) -> dict:
 def main() -> None:
     p = parser(__doc__.splitlines()[0])
     args = p.parse_args()
-    rec: dict = {}
-    for name, synth_args in CASES.items():
-        rec[name] = case(args.cache, name, synth_args)
-        print(f"{name}: {json.dumps(rec[name])}")
+    rec: dict = run_cases(CASES, lambda name, synth_args: case(args.cache, name, synth_args))
     top = rec["orbit_and_top_pass"]
     room = (top.get("scalp_map_crown") or {}).get("room_coloured_fraction")
     rec["meets_target"] = bool(

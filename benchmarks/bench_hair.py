@@ -20,7 +20,6 @@ and its ratio errors minus the twin's (points).
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -28,7 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_fit import fit_subject, ratio_figures, reconstruct  # noqa: E402
-from common import parser, write  # noqa: E402
+from common import parser, run_cases, write  # noqa: E402
 
 STYLES = {
     "bald": (),
@@ -115,10 +114,7 @@ def case(cache: Path, name: str, synth_args: tuple[str, ...]) -> dict:
 def main() -> None:
     p = parser(__doc__.splitlines()[0])
     args = p.parse_args()
-    rec: dict = {}
-    for name, synth_args in STYLES.items():
-        rec[name] = case(args.cache, name, synth_args)
-        print(f"{name}: {json.dumps(rec[name])}")
+    rec = run_cases(STYLES, lambda name, synth_args: case(args.cache, name, synth_args))
     bald = rec["bald"]
     for name in STYLES:
         if name == "bald":

@@ -20,7 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_fit import fit_subject, ratio_figures, reconstruct  # noqa: E402
-from common import parser, write  # noqa: E402
+from common import parser, run_cases, write  # noqa: E402
 
 CASES = {
     "still": (0.0, 0.0),
@@ -76,10 +76,7 @@ def case(cache: Path, mm: float, deg: float) -> dict:
 def main() -> None:
     p = parser(__doc__.splitlines()[0])
     args = p.parse_args()
-    rec: dict = {}
-    for name, (mm, deg) in CASES.items():
-        rec[name] = case(args.cache, mm, deg)
-        print(f"{name}: {json.dumps(rec[name])}")
+    rec = run_cases(CASES, lambda name, motion: case(args.cache, *motion))
     still = rec["still"]
     for name in CASES:
         if name == "still":

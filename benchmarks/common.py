@@ -9,6 +9,7 @@ import platform
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -115,6 +116,16 @@ def write(out_dir: Path, stage: str, record: dict[str, Any]) -> Path:
     print(f"{stage}: {json.dumps({k: v for k, v in record.items() if k != 'machine'})}")
     print(f"{stage}: {verdict} -> {path}")
     return path
+
+
+def run_cases(cases: dict[str, Any], run: Callable[[str, Any], dict]) -> dict[str, dict]:
+    """`run(name, spec)` for each named case, in order, each result printed as it
+    comes (a benchmark of several captures takes minutes a case)."""
+    rec: dict[str, dict] = {}
+    for name, spec in cases.items():
+        rec[name] = run(name, spec)
+        print(f"{name}: {json.dumps(rec[name])}", flush=True)
+    return rec
 
 
 def headfit(*args: str) -> list[str]:
