@@ -191,3 +191,22 @@ def test_stage2_keeps_the_skin_head_under_hair_and_the_hair_in_s_outer(haired_he
     assert off["hair_cover"]["reason"].startswith("off")
     pulled = _scalp_error_mm(model, root, "S_final_sfm.ply", truth, "fit_off")
     assert pulled > final + 3.0, (final, pulled)
+
+
+def test_stage2_names_a_missing_frame_and_writes_nothing(known_head, tmp_path):
+    from headfit.core.errors import InputError
+
+    model, root, truth = known_head
+    out = tmp_path / "fit"
+    with pytest.raises(InputError, match=r"no_frames/\d+\.jpg: frame missing: stage 2 reads"):
+        stage2(
+            root / "fit" / "stage1.json",
+            root / "fit" / "allpose.json",
+            root / "silhouettes",
+            root / "G.ply",
+            root / "sfm",
+            out,
+            FitConfig(),
+            frames_dir=tmp_path / "no_frames",
+        )
+    assert not out.exists() or not any(out.iterdir())
