@@ -26,7 +26,7 @@ from common import headfit, parser, paths, run_timed, write  # noqa: E402
 def texture(work: Path, video: Path) -> dict:
     if not (work / "fit" / "poses.json").exists():
         fit_subject(work, video, [])
-    fit = paths(work, mesh="fit/S_final.ply", poses="fit/poses.json")
+    fit = paths(work, mesh="fit/S_outer.ply", poses="fit/poses.json")
     t = run_timed(
         headfit(
             "texture",
@@ -68,7 +68,7 @@ def compare_visits(cache: Path, works: list[Path], videos: list[Path]) -> dict:
     out = cache / "compare_seed1"
     args = []
     for w, label in zip(works, ("s1", "s2"), strict=True):
-        args += ["--texture", str(w / "texture"), "--mesh", str(w / "fit" / "S_final.ply")]
+        args += ["--texture", str(w / "texture"), "--mesh", str(w / "fit" / "S_outer.ply")]
         args += ["--metrics", str(w / "fit" / "metrics.json"), "--label", label]
     t = run_timed(headfit("compare", *args, "--out-dir", str(out)))
     rec = json.loads((out / "summary.json").read_text())["visits"][0]
@@ -84,7 +84,7 @@ def compare_visits(cache: Path, works: list[Path], videos: list[Path]) -> dict:
     d = np.load(out / "diff_s2.npz")
     model = load_model("open")
     grid = scalpmap.map_grid(model, d["valid"].shape[0], 90.0)
-    v, f = read_mesh(w2 / "fit" / "S_final.ply")
+    v, f = read_mesh(w2 / "fit" / "S_outer.ply")
     pts = sim.apply(scalpmap.points(grid, v, f).reshape(-1, 3)).reshape(d["valid"].shape + (3,))
     far = np.linalg.norm(pts - centre, axis=2) > lesion["radius_mm"] + 8
     sel = d["valid"] & far

@@ -406,6 +406,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--video-dir", type=Path, required=True, help="results/SUBJECT/VIDEO")
     p.add_argument("--out", type=Path, required=True, help="page/index.html")
     p.add_argument("--glb", type=Path, required=True, help="page/S_final.glb")
+    p.add_argument(
+        "--outer-glb", type=Path, default=None, help="page/S_outer.glb (default: beside --glb)"
+    )
     p.add_argument("--video", default="")
     p.set_defaults(func=commands.cmd_page)
 

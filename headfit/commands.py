@@ -376,7 +376,7 @@ def cmd_qc(args: argparse.Namespace) -> None:
 def cmd_page(args: argparse.Namespace) -> None:
     from headfit.evaluate.page import run
 
-    run(args.video_dir, args.out, args.glb, video=args.video)
+    run(args.video_dir, args.out, args.glb, args.outer_glb, video=args.video)
 
 
 def cmd_plots(args: argparse.Namespace) -> None:

@@ -62,9 +62,9 @@ def report(synth_chain: Path) -> Path:
     return synth_chain / "results/browser_report.html"
 
 
-# S_final's pixels in the view: how many lie in front of G's translucent surface
+# S_outer's pixels in the view: how many lie in front of G's translucent surface
 # moves with the fit (0.079 of the view on this capture),
-# so the bound only says that the textured head is drawn; hiding S_final must take
+# so the bound only says that the textured head is drawn; hiding S_outer must take
 # most of them away (test below).
 MIN_SKIN = 0.05
 
@@ -117,10 +117,14 @@ def test_the_page_opens_on_its_own_and_draws_the_head(browser, video_page: Path,
     page.locator(".headfit-view").screenshot(path=str(shot))
     skin = skin_share(shot)
     assert skin > MIN_SKIN, skin
-    # S_final hidden: the head's pixels go (G alone is drawn in translucent blue)
-    page.locator("input[data-toggle=S_final]").uncheck()
+    # S_outer hidden: the head's pixels go (S_final is hidden until ticked, G is drawn
+    # in translucent blue); S_final ticked: the skin head under it shows
+    page.locator("input[data-toggle=S_outer]").uncheck()
     page.locator(".headfit-view").screenshot(path=str(shot))
     assert skin_share(shot) < skin / 4
+    page.locator("input[data-toggle=S_final]").check()
+    page.locator(".headfit-view").screenshot(path=str(shot))
+    assert skin_share(shot) > MIN_SKIN
     assert pg.errors == []
     assert video_page.stat().st_size < 1_500_000  # the report's iframe takes it
 
@@ -134,13 +138,15 @@ def test_console_errors_are_seen(browser, tmp_path: Path):
     assert any("boom" in e for e in pg.errors)
 
 
-def test_the_glb_beside_the_page_is_s_final(video_page: Path):
+def test_the_glbs_beside_the_page_are_s_outer_textured_and_s_final(video_page: Path):
     import trimesh
 
     from headfit.core.meshio import read_mesh
 
-    glb = trimesh.load(video_page.parent / "S_final.glb", force="mesh")
-    v, _ = read_mesh(video_page.parents[1] / "fit/S_final.ply")
-    lo, hi = glb.bounds
-    assert np.allclose(lo, v.min(axis=0), atol=0.5) and np.allclose(hi, v.max(axis=0), atol=0.5)
-    assert glb.visual.kind == "texture"
+    for name, kind in (("S_outer", "texture"), ("S_final", "vertex")):
+        glb = trimesh.load(video_page.parent / f"{name}.glb", force="mesh")
+        v, _ = read_mesh(video_page.parents[1] / f"fit/{name}.ply")
+        lo, hi = glb.bounds
+        assert np.allclose(lo, v.min(axis=0), atol=0.5), name
+        assert np.allclose(hi, v.max(axis=0), atol=0.5), name
+        assert glb.visual.kind == kind, name

@@ -94,21 +94,23 @@ def test_the_layers_bounds_are_refused_out_of_range():
         FitConfig(stage2_tol_mm=-0.1)
 
 
-def test_the_page_shows_the_hair_layer_only_where_there_is_hair(tmp_path):
+def test_the_page_shows_s_outer_textured_and_s_final_a_tick_away(tmp_path):
     from headfit.core.meshio import write_ply
-    from headfit.evaluate.page import s_outer_mesh
+    from headfit.evaluate import page
 
     model = load_model("open")
     scalp = scalp_vertices(model)
-    offsets = np.where(scalp, 10.0, 0.0)
+    outer = outer_surface(model.mean, model.faces, np.where(scalp, 10.0, 0.0))
     write_ply(tmp_path / "S_final.ply", model.mean, model.faces)
-    write_ply(
-        tmp_path / "S_outer.ply", outer_surface(model.mean, model.faces, offsets), model.faces
-    )
-    hair = {"hair_layer": {"layer": True, "thickness_mean_mm": 6.0}}
-    mesh = s_outer_mesh(tmp_path, hair)
-    # the hair alone: the faces standing off S_final, none of the face's
-    assert mesh is not None and len(mesh.faces) == scalp[model.faces].all(axis=1).sum()
-    assert s_outer_mesh(tmp_path, {"hair_layer": {"layer": True, "thickness_mean_mm": 1.1}}) is None
-    assert s_outer_mesh(tmp_path, {"hair_layer": {"layer": False}}) is None
-    assert s_outer_mesh(tmp_path, {}) is None  # an older stage 2 record
+    write_ply(tmp_path / "S_outer.ply", outer, model.faces)
+    # without a texture: S_outer itself, whole (the face where it is S_final)
+    mesh = page.outer_mesh(tmp_path, None)
+    assert len(mesh.faces) == len(model.faces)
+    assert np.allclose(mesh.vertices.max(axis=0), outer.max(axis=0))
+    skin = page.skin_mesh(tmp_path, "S_final")
+    assert mesh.vertices[:, 1].max() > skin.vertices[:, 1].max() + 5  # the hair's 10 mm on top
+    glbs = {"S_outer": b"a", "S_final": b"b", "G": b"c"}
+    qc = {"verdict": "ok", "reasons": [], "figures": {}}
+    html = page.render_html("v", qc, {}, glbs, [], [], "")
+    assert 'data-toggle="S_outer" checked' in html and 'data-toggle="G" checked' in html
+    assert 'data-toggle="S_final">' in html  # under S_outer: shown when ticked

@@ -319,7 +319,15 @@ def evaluate(
         record["truth_ratios"] = true_ratios or None
     if (fit_dir / "S_outer.ply").is_file():
         record["hair_layer"] = hair_layer_metrics(
-            fit_dir, stage2, model, T_final, gv, norm, scalp, sim if truth else None, ground_truth
+            fit_dir,
+            stage2,
+            model,
+            T_final,
+            (gv, gf),
+            norm,
+            scalp,
+            sim if truth else None,
+            ground_truth,
         )
         if chin_up is not None:
             outer = T_final.apply(fitted_mesh(fit_dir, "S_outer", model))
@@ -341,23 +349,28 @@ def hair_layer_metrics(
     stage2: dict,
     model: MorphableModel,
     T: Similarity,
-    gv: np.ndarray,
+    g: tuple[np.ndarray, np.ndarray],
     norm: float,
     scalp: np.ndarray,
     sim: Similarity | None,
     ground_truth: Path | str | None,
 ) -> dict[str, Any]:
-    """The hair layer S_outer against G (its scalp's Chamfer, as Table 3 measures
-    S_final's) with the thickness stage 2 recorded; against a synthetic truth with
+    """The hair layer S_outer against G (`g`: vertices and faces, SfM space; its
+    scalp's Chamfer and point-to-surface distance, as Table 3 measures S_final's: the
+    latter is how well the textured surface is registered, which the visit comparison
+    reads) with the thickness stage 2 recorded; against a synthetic truth with
     hair: S_outer's scalp to the true outer surface, and the thickness error per
     vertex over the hair the truth has."""
     from headfit.recon.truth import truth_dir
 
+    gv, gf = g
     outer = fitted_mesh(fit_dir, "S_outer", model)
     s_final = fitted_mesh(fit_dir, "S_final", model)
+    outer_scalp = T.apply(outer)[scalp]
     rec: dict[str, Any] = {
         **{k: v for k, v in (stage2.get("hair_layer") or {}).items() if k != "reason"},
-        "chamfer_G_mm": chamfer_to_vertices(T.apply(outer)[scalp], gv) * norm,
+        "chamfer_G_mm": chamfer_to_vertices(outer_scalp, gv) * norm,
+        "chamfer_G_surface_mm": float(point_to_surface(outer_scalp, gv, gf).mean()) * norm,
     }
     if sim is None:
         return rec

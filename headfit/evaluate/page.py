@@ -1,13 +1,14 @@
 """`headfit page`: one video's page of the report, a single HTML file that opens
 offline: the QC verdict and its reasons first, the key figures, an interactive 3D
-view of S_final (with its texture), G and, over a head with hair, the hair layer
-S_outer, the plots and the overlays.
+view of the head's outer surface S_outer (with its texture: hair where there is
+hair), the skin head S_final under it (hidden at first: tick it to see it) and G,
+the plots and the overlays.
 
 The 3D view is three.js (npm package `three`, bundled with esbuild into
 `headfit/data/viewer/viewer.js` by `make viewer`, see viewer/); the page inlines that
-script and the meshes as GLB, so nothing is fetched when it opens. S_final is also
-written as `S_final.glb` (model space, mm, y up; with the texture when the texture
-stage made one) for any glTF viewer.
+script and the meshes as GLB, so nothing is fetched when it opens. Both surfaces are
+also written for any glTF viewer (model space, mm, y up): `S_outer.glb`, with the
+texture when the texture stage made one, and `S_final.glb` in one skin colour.
 
 G is shown in model space (mapped by the inverse of stage 2's T), cut to the
 neighbourhood of the head and simplified to at most `g_max_faces` triangles.
@@ -31,10 +32,9 @@ log = get_logger()
 VIEWER_JS = Path(__file__).parents[1] / "data" / "viewer" / "viewer.js"
 PAGE_TEMPLATE = Path(__file__).parents[1] / "data" / "page.html.j2"
 SKIN = (205, 170, 150, 255)
-HAIR = (92, 70, 55, 255)
-# The page shows the hair layer from this mean thickness over the scalp (mm): the
-# demo's bald heads get 0.9-1.2 mm of G's own bumps, Livia's hair 3.9-4.1 mm
-SHOW_HAIR_MM = 2.0
+# shown at first; the others are a tick away (S_final lies under S_outer, and on the
+# face they coincide)
+SHOWN = ("S_outer", "G")
 VERDICT_COLOURS = {"ok": "#1b7f3b", "check": "#b36b00", "failed": "#b00020"}
 # The Snakemake report shows a page in an iframe from a base64 data URL, and Chromium
 # refuses URLs over 2 MiB: the page must stay under about 1.5 MB.
@@ -50,69 +50,51 @@ def viewer_script() -> str:
     return VIEWER_JS.read_text()
 
 
-def s_final_mesh(fit_dir: Path, texture_dir: Path | None, texture_max_side: int = 512):
-    """S_final (model space, mm) as a trimesh, textured when `texture_dir` holds the
-    texture stage's head.obj, else in one skin colour."""
+def skin_mesh(fit_dir: Path, name: str):
+    """A fitted surface (`fit/<name>.ply`, model space, mm) in one skin colour."""
     import trimesh
-    from PIL import Image
 
-    obj = texture_dir / "head.obj" if texture_dir else None
-    if obj is not None and obj.is_file():
-        mesh = trimesh.load(obj, process=False, force="mesh")
-        img = mesh.visual.material.image
-        if img is not None:
-            if max(img.size) > texture_max_side:
-                f = texture_max_side / max(img.size)
-                img = img.resize((round(img.size[0] * f), round(img.size[1] * f)), Image.LANCZOS)
-            # as JPEG inside the GLB (trimesh keeps a JPEG's encoding): a tenth of a PNG
-            buf = io.BytesIO()
-            img.convert("RGB").save(buf, format="JPEG", quality=88)
-            img = Image.open(io.BytesIO(buf.getvalue()))
-        mesh.visual = trimesh.visual.TextureVisuals(
-            uv=mesh.visual.uv,
-            material=trimesh.visual.material.PBRMaterial(
-                baseColorTexture=img,
-                metallicFactor=0.0,
-                roughnessFactor=0.9,
-            ),
-        )
-        return mesh
     from headfit.core.meshio import read_mesh
 
-    v, f = read_mesh(fit_dir / "S_final.ply")
+    v, f = read_mesh(fit_dir / f"{name}.ply")
     mesh = trimesh.Trimesh(v, f, process=False)
     mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.tile(SKIN, (len(v), 1)))
     return mesh
 
 
-def s_outer_mesh(fit_dir: Path, stage2: dict[str, Any]):
-    """The hair layer S_outer (model space, mm) as a trimesh in a hair colour, its
-    faces where it stands more than 1 mm off S_final, where the layer is on average
-    `SHOW_HAIR_MM` thick over the scalp; else None."""
+def outer_mesh(fit_dir: Path, texture_dir: Path | None, texture_max_side: int = 512):
+    """S_outer (model space, mm) as a trimesh, textured when `texture_dir` holds the
+    texture stage's head.obj (which is S_outer with its UVs), else in one skin colour."""
     import trimesh
+    from PIL import Image
 
-    from headfit.core.meshio import read_mesh
-
-    layer = stage2.get("hair_layer") or {}
-    if not layer.get("layer") or layer.get("thickness_mean_mm", 0) < SHOW_HAIR_MM:
-        return None
-    if not (fit_dir / "S_outer.ply").is_file():
-        return None
-    v, f = read_mesh(fit_dir / "S_outer.ply")
-    if (fit_dir / "S_final.ply").is_file():  # the hair alone: where S_outer leaves S_final
-        off = np.linalg.norm(v - read_mesh(fit_dir / "S_final.ply")[0], axis=1)
-        f = f[off[f].min(axis=1) > 1.0]
-        if not len(f):
-            return None
-    mesh = trimesh.Trimesh(v, f, process=False)
-    mesh.remove_unreferenced_vertices()
-    mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.tile(HAIR, (len(v), 1)))
+    obj = texture_dir / "head.obj" if texture_dir else None
+    if obj is None or not obj.is_file():
+        return skin_mesh(fit_dir, "S_outer")
+    mesh = trimesh.load(obj, process=False, force="mesh")
+    img = mesh.visual.material.image
+    if img is not None:
+        if max(img.size) > texture_max_side:
+            f = texture_max_side / max(img.size)
+            img = img.resize((round(img.size[0] * f), round(img.size[1] * f)), Image.LANCZOS)
+        # as JPEG inside the GLB (trimesh keeps a JPEG's encoding): a tenth of a PNG
+        buf = io.BytesIO()
+        img.convert("RGB").save(buf, format="JPEG", quality=88)
+        img = Image.open(io.BytesIO(buf.getvalue()))
+    mesh.visual = trimesh.visual.TextureVisuals(
+        uv=mesh.visual.uv,
+        material=trimesh.visual.material.PBRMaterial(
+            baseColorTexture=img,
+            metallicFactor=0.0,
+            roughnessFactor=0.9,
+        ),
+    )
     return mesh
 
 
 def g_in_model_space(g_path: Path, stage2: dict[str, Any], head, g_max_faces: int):
     """G mapped into model space (mm) by stage 2's T, cut to within 1.6 head radii
-    of S_final's centre and simplified (vertex clustering, then quadric decimation) to
+    of the head's centre and simplified (vertex clustering, then quadric decimation) to
     `g_max_faces`."""
     import open3d as o3d
     import trimesh
@@ -227,7 +209,7 @@ def render_html(
         verdict=verdict,
         verdict_colour=VERDICT_COLOURS.get(verdict, "#555"),
         reasons=[r["reason"] for r in qc.get("reasons", [])],
-        mesh_names=list(glbs),
+        meshes_shown=[(n, n in SHOWN) for n in glbs],
         figures=key_figures(qc, metrics),
         meshes_json=json.dumps(
             [{"name": n, "glb": base64.b64encode(b).decode()} for n, b in glbs.items()]
@@ -242,31 +224,33 @@ def run(
     video_dir: Path | str,
     out_html: Path | str,
     out_glb: Path | str,
+    out_outer_glb: Path | str | None = None,
     video: str = "",
     g_max_faces: int = 8000,
     max_overlays: int = 8,
 ) -> dict[str, Any]:
-    """Write the video's page and S_final.glb from its results folder. The page is
-    kept under `MAX_PAGE_BYTES` (G simplified further and fewer overlays if needed)."""
+    """Write the video's page, S_final.glb and S_outer.glb (`out_outer_glb`, by
+    default beside S_final.glb) from its results folder. The page is kept under
+    `MAX_PAGE_BYTES` (G simplified further and fewer overlays if needed)."""
     d = Path(video_dir)
-    for need in ("qc.json", "eval/metrics.json", "fit/stage2.json", "mesh/G.ply"):
+    out_outer_glb = Path(out_outer_glb or Path(out_glb).with_name("S_outer.glb"))
+    need_files = ("qc.json", "eval/metrics.json", "fit/stage2.json", "mesh/G.ply")
+    for need in (*need_files, "fit/S_final.ply", "fit/S_outer.ply"):
         if not (d / need).exists():
             raise InputError(d / need, "not found (the page needs it)")
     script = viewer_script()
     qc = atomic.read_json(d / "qc.json")
     metrics = atomic.read_json(d / "eval" / "metrics.json")
     stage2 = atomic.read_json(d / "fit" / "stage2.json")
-    tex = d / "texture"
-    head = s_final_mesh(d / "fit", tex if tex.is_dir() else None)
-    head_glb = glb_bytes(head)
+    tex = d / "texture" if (d / "texture").is_dir() else None
+    outer = outer_mesh(d / "fit", tex)
+    skin = skin_mesh(d / "fit", "S_final")
+    outer_glb, skin_glb = glb_bytes(outer), glb_bytes(skin)
     plots = sorted((d / "plots").glob("*.png")) if (d / "plots").is_dir() else []
     all_overlays = sorted((d / "overlays").glob("*.jpg")) if (d / "overlays").is_dir() else []
-    outer = s_outer_mesh(d / "fit", stage2)
     for _ in range(4):
-        g = g_in_model_space(d / "mesh" / "G.ply", stage2, head, g_max_faces)
-        glbs = {"S_final": head_glb, "G": glb_bytes(g)}
-        if outer is not None:
-            glbs["S_outer"] = glb_bytes(outer)
+        g = g_in_model_space(d / "mesh" / "G.ply", stage2, outer, g_max_faces)
+        glbs = {"S_outer": outer_glb, "S_final": skin_glb, "G": glb_bytes(g)}
         overlays = all_overlays
         if len(overlays) > max_overlays:
             idx = np.linspace(0, len(overlays) - 1, max_overlays).round().astype(int)
@@ -281,12 +265,19 @@ def run(
             video or d,
             len(page) / 1e6,
         )
-    full = s_final_mesh(d / "fit", tex if tex.is_dir() else None, texture_max_side=4096)
-    with atomic.atomic_file(out_glb, ".glb") as tmp:
+    full = outer_mesh(d / "fit", tex, texture_max_side=4096)
+    with atomic.atomic_file(out_outer_glb, ".glb") as tmp:
         tmp.write_bytes(glb_bytes(full))  # the texture at its own size
+    with atomic.atomic_file(out_glb, ".glb") as tmp:
+        tmp.write_bytes(skin_glb)
     with atomic.atomic_file(out_html, ".html") as tmp:
         tmp.write_text(page)
     log.info(
         "%s: page %s (%.1f MB), verdict %s", video or d, out_html, len(page) / 1e6, qc["verdict"]
     )
-    return {"html": str(out_html), "glb": str(out_glb), "bytes": len(page)}
+    return {
+        "html": str(out_html),
+        "glb": str(out_glb),
+        "outer_glb": str(out_outer_glb),
+        "bytes": len(page),
+    }

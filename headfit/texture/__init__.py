@@ -1,3 +1,3 @@
-"""headfit.texture: the texture of S_final, the scalp map, visits compared, texture
+"""headfit.texture: the texture of S_outer, the scalp map, visits compared, texture
 errors against the truth.
 """

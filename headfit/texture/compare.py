@@ -20,11 +20,13 @@ difference (and at least `min_threshold`), inside `scalp_top` (`changes_in`) and
 where both visits saw the skin with a mean viewing cosine of at least
 `min_view_cos` (the top of the head, seen only at grazing angles from an orbit at
 head height, is compared but raises no change). Each change is reported with its
-area, mean difference and centroid on each visit's S_final (model mm).
+area, mean difference and centroid on each visit's textured surface S_outer (model
+mm; the skin head S_final where there is no hair).
 
-The registration residual bounds what a difference can mean: each visit's S_final
-is registered to its own G to within its scalp distance (`chamfer_G_surface_mm`
-in metrics.json); the two together, sqrt(r_ref^2 + r_k^2), are how far one map
+The registration residual bounds what a difference can mean: each visit's S_outer
+is registered to its own G to within its scalp distance (`hair_layer` ->
+`chamfer_G_surface_mm` in metrics.json; S_final's in a record without one); the
+two together, sqrt(r_ref^2 + r_k^2), are how far one map
 pixel may sit from the same skin in the other visit, and that distance times the
 reference's colour gradient is the difference misregistration alone can make.
 Beyond `max_registration_mm` the comparison is flagged unreliable.
@@ -113,13 +115,18 @@ def smooth(image: np.ndarray, valid: np.ndarray, sigma_px: float) -> np.ndarray:
 
 
 def _residual_mm(metrics: Path | str | None) -> float | None:
+    """The textured surface's registration to G: S_outer's scalp distance, or
+    S_final's in a record without a hair layer."""
     if metrics is None:
         return None
     m = atomic.read_json(metrics)
     try:
+        layer = m.get("hair_layer") or {}
+        if "chamfer_G_surface_mm" in layer:
+            return float(layer["chamfer_G_surface_mm"])
         return float(m["meshes"]["S_final"]["chamfer_G_surface_mm"])
-    except (KeyError, TypeError) as exc:
-        raise InputError(metrics, "no S_final chamfer_G_surface_mm") from exc
+    except (KeyError, TypeError, AttributeError) as exc:
+        raise InputError(metrics, "no S_outer or S_final chamfer_G_surface_mm") from exc
 
 
 def diff_image(diff: np.ndarray, valid: np.ndarray, scale: float = 40.0) -> np.ndarray:

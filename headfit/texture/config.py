@@ -18,8 +18,8 @@ class TextureConfig:
     exposure: bool = True  # per-frame, per-channel gains
     delight: str = "lambert"  # or "none"
     gain_texel_step: int = 48  # subsample for the gains and the light fit
-    edge_margin: float = 0.006  # views nearer S_final's outline weigh less (frame widths)
-    # Views whose ray through the texel misses S_final shrunk by this much (mm) take
+    edge_margin: float = 0.006  # views nearer S_outer's outline weigh less (frame widths)
+    # Views whose ray through the texel misses S_outer shrunk by this much (mm) take
     # no weight: a surface standing a few mm proud of the head (the crown seen edge
     # on, where G is fused from grazing views) shows the room behind the head there.
     outline_inset_mm: float = 3.0

@@ -1,17 +1,20 @@
-"""`headfit texture`: the video's colour on S_final's fixed topology.
+"""`headfit texture`: the video's colour on S_outer's fixed topology.
 
-Every registered frame of `poses.json` is projected onto S_final (model space, mm)
+S_outer (`--mesh`) is the head's outer surface, as the camera saw it: the hair
+layer over the skin head S_final, and S_final itself where there is no hair (the
+same topology, so texture and visit comparison work on any head).
+Every registered frame of `poses.json` is projected onto S_outer (model space, mm)
 with its pose and its COLMAP camera (lens distortion included). Each texel is a
-point of S_final's topology; it takes its colour where the dense mesh G (`--g-mesh`)
-crosses the texel's normal within `onto_g_mm`, else on S_final itself: the fit is
-smooth and a few mm off the real surface, so views of a point on S_final see
+point of S_outer's topology; it takes its colour where the dense mesh G (`--g-mesh`)
+crosses the texel's normal within `onto_g_mm`, else on S_outer itself: the fit is
+smooth and a few mm off the real surface, so views of a point on S_outer see
 slightly different skin (parallax) and blur it, while on G they agree. A texel
 takes a frame's colour where the frame sees it: facing the camera by more than
-`min_cos` and not hidden, judged against a depth map of S_final cast through the
+`min_cos` and not hidden, judged against a depth map of S_outer cast through the
 frame at `depth_scale` resolution. Each observation is weighted by cos^4 of the
 viewing angle, (d_ref / d)^2 for distance, the frame's sharpness (variance of the
 Laplacian relative to the video's median) and a weight that falls within
-`edge_margin` of S_final's outline in the frame (where a fitted surface a little
+`edge_margin` of S_outer's outline in the frame (where a fitted surface a little
 larger than the head takes the background), and divided by the frame's exposure gain.
 
 Exposure gains (one per frame and channel) are solved first on a subsample of the
@@ -45,7 +48,7 @@ video's cost is bounded: on the benchmark (250 frames at 1080p, step 3) the albe
 error differs from step 2's by 0.02-0.16 level.
 
 Outputs (`texture/`): texture.png (albedo, padded across seams), texture_raw.png,
-coverage.png (texels seen), head.obj + head.mtl (S_final with its UVs, model mm),
+coverage.png (texels seen), head.obj + head.mtl (S_outer with its UVs, model mm),
 head_colours.ply (per-vertex albedo), scalp_map.png / scalp_coverage.png /
 scalp_map.npz (see `scalpmap`; with each pixel's mean viewing cosine),
 summary.json (coverage per region, gains, light, timings).
@@ -144,7 +147,7 @@ def edge_weight(
     D: np.ndarray, px: np.ndarray, width: int, margin: float, floor: float = 0.05
 ) -> np.ndarray:
     """(M,) weight in [floor, 1] of views at pixels `px` (COLMAP convention) of a
-    frame `width` pixels wide whose outline depth map is `D` (S_final's, or S_final
+    frame `width` pixels wide whose outline depth map is `D` (S_outer's, or S_outer
     shrunk, see `Projector.outline_depth`): it falls towards that outline in the
     frame, where a fitted surface slightly larger than the head (ears, the crown in
     profile) takes the background's colour. `margin`: the distance to the outline,
@@ -176,7 +179,7 @@ def _frames_seen(job: _BlendJob, ids: list[int], reduced: bool):
         D = job.depths[i]
         vis, px, cos, dist = observe(fp, job.surf, D, job.cfg)
         if len(vis):
-            # S_final shrunk: a view from outside its outline sees no skin (weight 0)
+            # S_outer shrunk: a view from outside its outline sees no skin (weight 0)
             floor = 0.0 if job.cfg.outline_inset_mm > 0 else 0.05
             ew = edge_weight(job.outlines[i], px, fp.width, job.cfg.edge_margin, floor)
             yield i, fp, vis, px, cos, dist, ew, _read(job.frames_dir / fp.name, reduced)
@@ -261,7 +264,7 @@ def run(
     model: MorphableModel | None = None,
     g_mesh: Path | str | None = None,
 ) -> dict[str, Any]:
-    """Texture S_final (`mesh`: model space, mm) from the video's frames, with
+    """Texture S_outer (`mesh`: model space, mm) from the video's frames, with
     colours taken on the dense mesh G (`g_mesh`, SfM frame) where it lies within
     `onto_g_mm` along the texel's normal."""
     from headfit.texture import scalpmap
@@ -300,7 +303,7 @@ def run(
     # Pass 1: gains, sharpness and the light, on a subsample and half-size frames.
     sub = np.arange(0, len(points), cfg.gain_texel_step)
     depths = [proj.depth(fp) for fp in fps]  # kept for pass 2
-    # without an inset the outline is S_final's own: no second cast
+    # without an inset the outline is S_outer's own: no second cast
     outlines = depths if proj.inset_scene is None else [proj.outline_depth(fp) for fp in fps]
     T = max(1, min(cfg.threads, len(fps)))
     strides = [list(range(k, len(fps), T)) for k in range(T)]
@@ -312,7 +315,7 @@ def run(
         _BLEND_JOB = None
     obs = sorted((o for part in obs for o in part), key=lambda o: o[0])
     if not obs:
-        raise InputError(poses_json, "no frame sees S_final")
+        raise InputError(poses_json, "no frame sees S_outer")
     sharp = np.zeros(len(fps))
     for i, _, _, _, _, sh, _ in obs:
         sharp[i] = sh
@@ -334,7 +337,7 @@ def run(
     # seen with some weight: a view from outside the inset outline has none
     seen_sub = np.bincount(idx, weights=w, minlength=len(sub)) > 0
     if not seen_sub.any():
-        raise InputError(poses_json, "no frame sees S_final inside its outline")
+        raise InputError(poses_json, "no frame sees S_outer inside its outline")
     light = None
     if cfg.delight == "lambert":
         cos_all = np.concatenate([o[3] for o in obs])
@@ -405,7 +408,7 @@ def run(
         "schema_version": SCHEMA_VERSION,
         "config": asdict(cfg),
         "mesh": str(mesh),
-        "frame": "model space of S_final, mm; texture v up (OBJ)",
+        "frame": "model space of S_outer, mm; texture v up (OBJ)",
         "frames_used": len(fps),
         "frame_step_used": step,
         "texels": int(len(tex_idx)),

@@ -1,6 +1,6 @@
 """A texture against a synthetic subject's true albedo.
 
-Each covered texel is a point on S_final (model mm). `model_to_sfm` (poses.json)
+Each covered texel is a point on S_outer (model mm). `model_to_sfm` (poses.json)
 and the SfM-to-truth similarity (camera centres, `recon_truth`) place it in the
 truth's world frame; the true albedo is the synthesiser's own skin colour at the
 nearest point of the true head (the surface the camera saw there).

@@ -1,6 +1,6 @@
 """What each frame sees of the fitted head: the frames' poses and cameras
-(`fit/poses.json`), the texels' points on S_final or on G along their normals, the
-visibility against depth maps of S_final, and the frames' colours at those points.
+(`fit/poses.json`), the texels' points on S_outer or on G along their normals, the
+visibility against depth maps of S_outer, and the frames' colours at those points.
 Model space in mm; pixels in COLMAP's convention (centres at +0.5)."""
 
 from __future__ import annotations
@@ -59,16 +59,16 @@ def load_poses(poses_json: Path | str) -> list[Camera]:
 
 @dataclass
 class Surface:
-    """Points where texels take their colour (model mm, float32: on S_final, or
-    moved along its normal onto G) with S_final's unit normals there and n . p,
+    """Points where texels take their colour (model mm, float32: on S_outer, or
+    moved along its normal onto G) with S_outer's unit normals there and n . p,
     grouped by the face they lie on (`face` sorted), so a frame can skip whole
-    faces; `slack` (mm) is how far each point was moved off S_final."""
+    faces; `slack` (mm) is how far each point was moved off S_outer."""
 
     points: np.ndarray
     normals: np.ndarray
     n_dot_p: np.ndarray
     face: np.ndarray  # (N,) face of each point, ascending
-    vertices: np.ndarray  # (V, 3) S_final
+    vertices: np.ndarray  # (V, 3) S_outer
     vertex_normals: np.ndarray  # (V, 3)
     faces: np.ndarray  # (F, 3)
     slack: np.ndarray  # (N,) mm
@@ -160,12 +160,12 @@ class Projector:
         return self._dirs[key], h, w
 
     def depth(self, fp: Camera) -> np.ndarray:
-        """Distance (model mm) from the camera centre to S_final along each grid ray."""
+        """Distance (model mm) from the camera centre to S_outer along each grid ray."""
         return self._cast(self.scene, fp)
 
     def outline_depth(self, fp: Camera) -> np.ndarray:
-        """The depth map whose outline weighs the views: S_final shrunk by
-        `outline_inset_mm`, or S_final itself when that is 0."""
+        """The depth map whose outline weighs the views: S_outer shrunk by
+        `outline_inset_mm`, or S_outer itself when that is 0."""
         return self.depth(fp) if self.inset_scene is None else self._cast(self.inset_scene, fp)
 
     def _cast(self, scene, fp: Camera) -> np.ndarray:
@@ -212,7 +212,7 @@ def observe(
     # surface this slanted (capped: far behind is hidden however slanted).
     mm_per_px = d * (W / w / fp.focal)  # footprint is angular
     tan = np.sqrt(np.maximum(1 - cs * cs, 0)) / np.maximum(cs, 1e-3)
-    # A point moved onto G may lie that much behind S_final's depth.
+    # A point moved onto G may lie that much behind S_outer's depth.
     slack = surf.slack[cand[keep]] / np.maximum(cs, 0.3)
     tol = np.minimum(1.0 + 1.5 * mm_per_px * tan + slack, 15.0)
     vis = np.flatnonzero(inside & (~np.isfinite(hit) | (d <= hit + tol)))
@@ -220,7 +220,7 @@ def observe(
 
 
 def g_in_model(g_mesh: Path | str, poses_json: Path | str) -> tuple[np.ndarray, np.ndarray]:
-    """G's vertices in S_final's model space (mm) and its faces, through the fit's
+    """G's vertices in S_outer's model space (mm) and its faces, through the fit's
     model-to-SfM similarity in `poses.json`."""
     rec = atomic.read_json(poses_json).get("model_to_sfm")
     if not rec:
@@ -243,7 +243,7 @@ def onto_g(
     """`points` (model mm) moved along their unit `normals` to the nearest crossing
     of G (model mm) within `max_mm` either way; points with none stay. The fitted
     head is smooth and a few mm off the real surface, so the views of a texel
-    placed on S_final see slightly different skin (parallax); G is where the
+    placed on S_outer see slightly different skin (parallax); G is where the
     cameras agree."""
 
     scene = make_scene(g_vertices, g_faces, max(1, threads))

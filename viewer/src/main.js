@@ -1,4 +1,4 @@
-// The report's 3D view: S_final (with its texture) and G, from GLB files embedded
+// The report's 3D view: S_outer (with its texture), S_final and G, from GLB files embedded
 // in the page as base64, drawn by three.js and turned with the mouse. Bundled with
 // esbuild into one script (headfit/data/viewer/viewer.js) so the page opens offline.
 import * as THREE from "three";
@@ -40,18 +40,12 @@ async function show(el) {
           color: 0x8fa8c8, transparent: true, opacity: 0.45, depthWrite: false, side: THREE.DoubleSide,
         });
       }
-      if (o.isMesh && m.name === "S_outer") {
-        // the hair layer over S_final: see-through, so the skin head shows under it
-        o.material = new THREE.MeshStandardMaterial({
-          color: 0x5c4637, transparent: true, opacity: 0.55, depthWrite: false, side: THREE.DoubleSide,
-        });
-      }
     });
     groups[m.name] = gltf.scene;
     scene.add(gltf.scene);
   }
-  // frame the head: S_final's bounding sphere
-  const box = new THREE.Box3().setFromObject(groups.S_final || scene);
+  // frame the head: its outer surface's bounding sphere
+  const box = new THREE.Box3().setFromObject(groups.S_outer || groups.S_final || scene);
   const sphere = box.getBoundingSphere(new THREE.Sphere());
   const camera = new THREE.PerspectiveCamera(35, width / height, sphere.radius / 50, sphere.radius * 50);
   camera.position.copy(sphere.center).add(new THREE.Vector3(0, 0, sphere.radius * 3.2));
@@ -64,6 +58,8 @@ async function show(el) {
     renderer.render(scene, camera);
   }
   for (const box of el.parentElement.querySelectorAll("input[data-toggle]")) {
+    const shown = groups[box.dataset.toggle];
+    if (shown) shown.visible = box.checked; // the page decides what shows first
     box.addEventListener("change", () => {
       const g = groups[box.dataset.toggle];
       if (g) g.visible = box.checked;

@@ -222,7 +222,7 @@ def compare_inputs(wildcards):
     base = f"{RESULTS}/{wildcards.subject}"
     return {
         "textures": [f"{base}/{v}/texture" for v in videos],
-        "meshes": [f"{base}/{v}/fit/S_final.ply" for v in videos],
+        "meshes": [f"{base}/{v}/fit/S_outer.ply" for v in videos],
         "metrics": [f"{base}/{v}/eval/metrics.json" for v in videos],
     }
 

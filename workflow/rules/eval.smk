@@ -75,8 +75,8 @@ rule qc:
 
 
 rule page:
-    """The video's report page: verdict and reasons first, figures, S_final and G in 3D
-    (three.js, inlined), plots and overlays; and S_final as GLB."""
+    """The video's report page: verdict and reasons first, figures, S_outer (textured),
+    S_final and G in 3D (three.js, inlined), plots and overlays; both surfaces as GLB."""
     input:
         qc=f"{RESULTS}/{{subject}}/{{video}}/qc.json",
         metrics=f"{RESULTS}/{{subject}}/{{video}}/eval/metrics.json",
@@ -85,6 +85,8 @@ rule page:
         plots=f"{RESULTS}/{{subject}}/{{video}}/plots",
         overlays=f"{RESULTS}/{{subject}}/{{video}}/overlays",
         texture=f"{RESULTS}/{{subject}}/{{video}}/texture",
+        S_final=f"{RESULTS}/{{subject}}/{{video}}/fit/S_final.ply",
+        S_outer=f"{RESULTS}/{{subject}}/{{video}}/fit/S_outer.ply",
     output:
         page=report(
             f"{RESULTS}/{{subject}}/{{video}}/page/index.html",
@@ -94,6 +96,7 @@ rule page:
             labels={"video": "{subject}/{video}", "page": "verdict, figures, 3D view"},
         ),
         glb=f"{RESULTS}/{{subject}}/{{video}}/page/S_final.glb",
+        outer_glb=f"{RESULTS}/{{subject}}/{{video}}/page/S_outer.glb",
     log:
         f"{RESULTS}/{{subject}}/{{video}}/logs/page.log",
     benchmark:
@@ -110,6 +113,7 @@ rule page:
         "page: {wildcards.subject}/{wildcards.video}"
     shell:
         "headfit page --video-dir {params.video_dir:q} --out {output.page:q} --glb {output.glb:q}"
+        " --outer-glb {output.outer_glb:q}"
         " --video {wildcards.subject}/{wildcards.video} > {log:q} 2>&1"
 
 
