@@ -76,6 +76,7 @@ GOOD = {
     "hair_thickness_mean_mm": 12.0,
     "hair_spike_share": 0.01,
     "scalp_features": 200,
+    "sitter_motion_mm": 1.5,
     "sharpness": 15.0,
     "badly_exposed_share": 0.0,
 }
@@ -111,6 +112,35 @@ def test_judge_levels_and_reasons():
         ("sharpness", "check"),
     ]
     assert "wrong scale" in reasons[0]["reason"] and "g_scale 1.300" in reasons[0]["reason"]
+
+
+def test_the_sitter_s_motion_is_named_in_mm():
+    cfg = qc.QcConfig()
+    verdict, reasons = qc.judge(dict(GOOD, sitter_motion_mm=14.7), cfg)
+    assert verdict == "check" and len(reasons) == 1
+    assert reasons[0]["reason"].startswith("the sitter moved by 14.7 mm relative to the room")
+    assert "above qc.max_sitter_motion_mm=10" in reasons[0]["reason"]
+    verdict, reasons = qc.judge(dict(GOOD, sitter_motion_mm=55.0), cfg)
+    assert verdict == "failed" and reasons[0]["bound"] == cfg.fail_sitter_motion_mm
+    # from the SfM summary: shifts in the model's units over stage 2's scale (SfM
+    # units per mm); imported or room cameras measured nothing; an older summary
+    # lacks the figure
+    figures: dict = {}
+
+    def put(name, value, src):
+        figures[name] = value
+
+    stage2 = {"T": {"scale": 0.02, "matrix": (0.02 * np.eye(4)).tolist()}}
+    motion = {"shift_p95": 0.1, "shift_max": 0.12, "turn_p95_deg": 1.5}
+    qc.motion_figures({"head_frame": {"used": "head", "motion": motion}}, stage2, put)
+    assert figures == {"sitter_motion_mm": 5.0, "sitter_turn_deg": 1.5}
+    figures.clear()
+    qc.motion_figures({"head_frame": {"used": "imported"}}, stage2, put)
+    assert figures == {}
+    qc.motion_figures({"registered_fraction": 1.0}, stage2, put)
+    assert figures == {"sitter_motion_mm": None}
+    with pytest.raises(ConfigError, match="max_sitter_motion_mm must be at most"):
+        qc.QcConfig(max_sitter_motion_mm=50.0)
 
 
 def test_a_missing_figure_is_check_naming_it():

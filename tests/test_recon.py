@@ -974,3 +974,105 @@ def test_a_frame_with_few_near_neighbours_takes_sources_further_away():
         )
     with pytest.raises(HeadfitError, match="wide_max_angle_deg must be >= max_angle_deg"):
         dense.DenseConfig(wide_max_angle_deg=20.0)
+
+
+def _posed_model(poses: list[np.ndarray]):
+    """A pycolmap model of one pinhole camera and a frame per cam_from_world pose."""
+    import pycolmap
+
+    rec = pycolmap.Reconstruction()
+    cam = pycolmap.Camera(
+        model="PINHOLE", width=640, height=480, params=[500.0, 500.0, 320.0, 240.0], camera_id=1
+    )
+    rec.add_camera_with_trivial_rig(cam)
+    for i, P in enumerate(poses):
+        image = pycolmap.Image(
+            name=f"{i:04d}.jpg", camera_id=1, image_id=i + 1, keypoints=np.zeros((0, 2))
+        )
+        rec.add_image_with_trivial_frame(
+            image, pycolmap.Rigid3d(pycolmap.Rotation3d(P[:3, :3]), P[:3, 3])
+        )
+    return rec
+
+
+def test_the_sitter_s_motion_is_what_separates_the_head_s_cameras_from_the_room_s():
+    """Cameras on an orbit in the room; the head drifts by a known shift and turn per
+    frame; the head's model is those cameras relative to the head, in its own units
+    and gauge. `sitter_motion` gives the shift back in the head model's units."""
+    from scipy.spatial.transform import Rotation
+
+    from headfit.recon.sfm_head import sitter_motion
+
+    n, dist = 40, 5.0
+    room, head = [], []
+    k = 0.37  # the head model's units per room unit
+    gauge = np.eye(4)
+    gauge[:3, :3] = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix()
+    gauge[:3, 3] = [1.0, 2.0, -0.5]
+    shifts = []
+    for i in range(n):
+        a = 2 * np.pi * i / n
+        c = dist * np.array([np.sin(a), 0.1 * np.cos(3 * a), np.cos(a)])
+        z = -c / np.linalg.norm(c)
+        x = np.cross([0.0, 1.0, 0.0], z)
+        x /= np.linalg.norm(x)
+        R = np.stack([x, np.cross(z, x), z])
+        P = np.eye(4)
+        P[:3, :3], P[:3, 3] = R, -R @ c
+        room.append(P)
+        # the head at frame i, in the room: turned about its centre (the origin), shifted
+        M = np.eye(4)
+        # faster than the orbit: a drift in step with it (first harmonics) is another
+        # orbit's shape to a similarity, which no camera can tell apart
+        turn = np.radians(1.5) * np.sin(2 * a) * np.array([0.0, 1.0, 0.0])
+        M[:3, :3] = Rotation.from_rotvec(turn).as_matrix()
+        M[:3, 3] = 0.04 * np.array([np.sin(3 * a + 0.5), 0.3 * np.cos(2 * a), np.cos(4 * a)])
+        shifts.append(M[:3, 3])
+        cam_head = P @ M @ np.linalg.inv(gauge)  # head model coordinates -> camera
+        cam_head[:3, 3] *= k
+        head.append(cam_head)
+    shifts = np.array(shifts)
+    motion = sitter_motion(_posed_model(room), _posed_model(head), np.zeros(3))
+    true_p95 = np.percentile(np.linalg.norm(shifts - shifts.mean(axis=0), axis=1), 95)
+    assert motion["frames"] == n
+    assert motion["shift_p95"] == pytest.approx(k * true_p95, rel=0.05)
+    assert motion["turn_max_deg"] == pytest.approx(1.5, rel=0.05)
+    # a head that kept still: nothing moved
+    still = [P.copy() for P in room]
+    for P in still:
+        P[:3, 3] *= k
+    quiet = sitter_motion(_posed_model(room), _posed_model(still), np.zeros(3))
+    assert quiet["shift_max"] < 1e-9 and quiet["turn_max_deg"] < 1e-6
+
+
+def test_a_swaying_sitter_gets_cameras_relative_to_the_head(video, tmp_path_factory):
+    """A 100-frame 720p orbit of a sitter swaying by 12 mm and 3 degrees: the head's
+    own model places the cameras (the room's are off relative to the head by about the
+    sway: 12.2 mm on the benchmark's 15 mm sway), and the motion figure finds the sway.
+    A still sitter keeps the room's cameras, and says why."""
+    still = read_json(video["out"] / "sfm" / "summary.json")["head_frame"]
+    assert still["used"] == "room"
+    assert "the cameras are the room's" in still["reason"] or "held still" in still["reason"]
+    root = tmp_path_factory.mktemp("sway")
+    cfg = synth.SynthConfig(
+        seed=7, n_frames=100, width=1280, height=720, workers=2, sway_mm=12.0, sway_deg=3.0
+    )
+    out = _framed_video(root, cfg)
+    head = sfm.run(
+        out / "frames",
+        out / "sfm",
+        replace(SFM, max_image_size=1024),
+        ground_truth=root / "synth",
+    )
+    record = head["head_frame"]
+    assert record["used"] == "head", record["reason"]
+    assert record["registered_keyframes"]["head"] == record["registered_keyframes"]["room"]
+    truth = json.loads((root / "synth" / "truth" / "truth.json").read_text())["sway"]
+    assert head["truth"]["centre_error_median_mm"] < 0.25 * truth["p95_mm"]
+    # the head model's units in mm: the truth alignment's scale. Over this short
+    # orbit much of the sway is in step with it, which the similarity between the
+    # two models takes for the orbit's shape: the figure is found, and not more
+    # than it was (on the benchmark's 250-frame orbits it came within 15%)
+    measured = record["motion"]["shift_p95"] * head["truth"]["sim_scale"]
+    assert 0.4 * truth["p95_mm"] < measured < 1.3 * truth["p95_mm"], (measured, truth)
+    assert record["motion"]["turn_p95_deg"] == pytest.approx(truth["p95_deg"], rel=0.3)

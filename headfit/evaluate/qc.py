@@ -29,6 +29,12 @@ few measured here from the stage outputs:
   of its vertex) that at least two registered frames see within 45 degrees of its
   normal (`headfit.evaluate.crown`): an orbit at eye level films it edge on, and
   the scalp map then has nothing to show there.
+- `sitter_motion_mm` and `sitter_turn_deg`: how far the sitter's head moved relative
+  to the room during the capture, the 95th percentile of its centre's shift from
+  its mean position (mm, through the fit's scale) and of its turn (degrees), from
+  the SfM stage's two models (`sfm/summary.json` -> `head_frame`). The cameras are
+  the head's, so a sway of a few mm costs nothing; more is a sitter who changed
+  posture, which a rigid head cannot follow.
 - `sharpness`: the median over frames of the Laplacian's standard deviation on the
   frame shrunk to 640 px (grey levels); `badly_exposed_share`: frames whose mean
   grey level is below 30 or above 225, or with a fifth of their pixels clipped.
@@ -87,6 +93,8 @@ class QcConfig:
     max_hair_spike_share: float = 0.15  # check above: its scalp vertices cut as spikes
     min_scalp_features: int = 20  # check below
     min_crown_seen: float = 0.5  # check below: the crown's share seen from above
+    max_sitter_motion_mm: float = 10.0  # check above: the head's shift in the room (p95)
+    fail_sitter_motion_mm: float = 40.0  # failed above
     min_sharpness: float = 4.0  # check below
     max_badly_exposed_share: float = 0.25  # check above
 
@@ -107,6 +115,7 @@ class QcConfig:
             ("max_stage2_rms_iod", "fail_stage2_rms_iod"),
             ("max_g_scale_error", "fail_g_scale_error"),
             ("max_chamfer_g_mm", "fail_chamfer_g_mm"),
+            ("max_sitter_motion_mm", "fail_sitter_motion_mm"),
         ):
             if getattr(self, a) > getattr(self, b):
                 raise ConfigError(f"qc.{a} must be at most qc.{b}")
@@ -359,6 +368,7 @@ def measure(video_dir: Path | str, model_spec: str = "open", cfg: QcConfig | Non
             "crown_seen_share",
         ):
             put(name, None, "mesh/G.ply, fit/stage2.json, eval/metrics.json")
+    motion_figures(sfm, stage2, put)
     if meta is not None and (d / "frames").is_dir():
         q = frame_quality(d / "frames", [f["file"] for f in meta["frames"]])
         put("sharpness", round(q["sharpness"], 2), "frames/")
@@ -367,6 +377,28 @@ def measure(video_dir: Path | str, model_spec: str = "open", cfg: QcConfig | Non
         put("sharpness", None, "frames/")
         put("badly_exposed_share", None, "frames/")
     return figures, source
+
+
+def motion_figures(sfm: dict[str, Any], stage2: dict[str, Any] | None, put) -> None:
+    """`sitter_motion_mm` and `sitter_turn_deg` from the SfM summary's `head_frame`
+    record (shifts in the written model's units, turned into mm by stage 2's scale);
+    None where the summary predates the record, nothing where the cameras are the
+    room's or imported (the motion was not measured)."""
+    from headfit.fit.records import sim_from_record
+
+    src = "sfm/summary.json, fit/stage2.json"
+    if not sfm or "head_frame" not in sfm:
+        put("sitter_motion_mm", None, src)
+        return
+    motion = (sfm.get("head_frame") or {}).get("motion")
+    if not motion:
+        return
+    put("sitter_turn_deg", motion.get("turn_p95_deg"), "sfm/summary.json")
+    if stage2 is None or "T" not in stage2:
+        put("sitter_motion_mm", None, src)
+        return
+    s = sim_from_record(stage2["T"]).s  # SfM units per model mm
+    put("sitter_motion_mm", round(float(motion["shift_p95"]) / s, 2), src)
 
 
 # (figure, kind, check bound field, failed bound field or None, what the fault means)
@@ -446,6 +478,13 @@ RULES: tuple[tuple[str, str, str, str | None, str], ...] = (
         None,
         "the crown was not filmed from above (share of it seen within 45 degrees by two frames)",
     ),
+    (
+        "sitter_motion_mm",
+        "max",
+        "max_sitter_motion_mm",
+        "fail_sitter_motion_mm",
+        "the sitter moved",
+    ),
     ("sharpness", "min", "min_sharpness", None, "the frames are blurred"),
     (
         "badly_exposed_share",
@@ -497,6 +536,9 @@ def judge(figures: dict[str, Any], cfg: QcConfig) -> tuple[str, list[dict[str, A
             if name.endswith("g_scale_error"):
                 scale = name.removesuffix("_error")
                 shown = f"{scale} {float(figures[scale]):.3f}, off by {float(v):.3g}"
+            if name == "sitter_motion_mm":  # the reason a clinician reads: how far
+                what = f"the sitter moved by {float(v):.1f} mm relative to the room"
+                shown = f"{name} {float(v):.3g} (the head's shift, 95th percentile)"
             reasons.append(
                 {
                     "figure": name,

@@ -268,6 +268,8 @@ def run(
         "registered": rec.num_reg_images(),
         "registered_fraction": round(rec.num_reg_images() / n, 4),
         "mesh": str(mesh_path) if mesh_path else None,
+        # the cameras are the importer's: whether they follow the head is theirs
+        "head_frame": {"used": "imported", "reason": "the cameras were imported"},
     }
     if ground_truth:
         from headfit.recon.truth import camera_errors

@@ -61,6 +61,23 @@ class SfmConfig:
     stretch_exposure: bool = False
     photo_stretch_exposure: bool = True
     min_registered_fraction: float = 0.5
+    # Cameras relative to the head (`headfit.recon.sfm_head`): after the room's
+    # model, a model of the head's own features places the cameras, so a sitter who
+    # sways does not blur G. The head is what lies within `head_radius` of the median
+    # camera distance of the point the cameras look at; SIFT in the disc it projects
+    # to (at most `head_max_features` a frame) takes the contrast threshold
+    # `head_contrast` (the room's is 0.02: skin is of low contrast). The head's model
+    # is used when it registers `head_min_registered` of the keyframes the room's
+    # did and the head moved relative to the room by at least `head_min_motion` of
+    # the camera distance (95th percentile of its shift; a still sitter's measured
+    # 0.28% on the benchmark, a 3 mm sway 0.43%): else the room's cameras stay, placed by more
+    # features (a still sitter's figures do not change).
+    head_frame: bool = True
+    head_radius: float = 0.3
+    head_contrast: float = 0.005
+    head_max_features: int = 4096
+    head_min_registered: float = 0.9
+    head_min_motion: float = 0.0035
     seed: int = 0
     # Match and map on one thread. Ceres sums over threads in a run-dependent order,
     # so with several the model changes by about 1e-15 between runs, and a later
@@ -96,6 +113,18 @@ class SfmConfig:
             raise HeadfitError("sfm: min_registered_fraction must be in (0, 1]")
         if self.overlap < 1 or self.max_image_size < 64 or self.focal_factor <= 0:
             raise HeadfitError("sfm: overlap >= 1, max_image_size >= 64, focal_factor > 0")
+        if not 0.05 <= self.head_radius <= 1.0:
+            raise HeadfitError(f"sfm: head_radius must be in [0.05, 1], not {self.head_radius}")
+        if self.head_max_features < 100:
+            raise HeadfitError("sfm: head_max_features must be >= 100")
+        if not 0.0 <= self.head_min_motion < 0.1:
+            raise HeadfitError(
+                f"sfm: head_min_motion must be in [0, 0.1), not {self.head_min_motion}"
+            )
+        if not 0.0 < self.head_contrast < 0.1 or not 0.0 < self.head_min_registered <= 1.0:
+            raise HeadfitError(
+                "sfm: head_contrast must be in (0, 0.1) and head_min_registered in (0, 1]"
+            )
         if self.min_pose_inliers < 4 or self.photo_min_pose_inliers < 4:
             raise HeadfitError("sfm: min_pose_inliers and photo_min_pose_inliers must be >= 4")
 

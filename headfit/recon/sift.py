@@ -50,6 +50,47 @@ def sift_features(
         raise InputError(path, "cannot be read as an image")
     if stretch:
         grey = stretched(grey)
+    return _sift(grey, None, max_image_size, max_num_features, first_octave, 0.02)
+
+
+def sift_in_mask(
+    grey: np.ndarray,
+    mask: np.ndarray,
+    max_num_features: int,
+    contrast: float,
+    first_octave: int = 0,
+    cells: int = 128,
+) -> tuple[np.ndarray, np.ndarray]:
+    """`sift_features` of a grey frame inside `mask` (bool, the frame's size) only, on
+    the mask's bounding box at the frame's own resolution, with SIFT's contrast
+    threshold `contrast`; keypoints in frame pixels, as `sift_features`."""
+    ys, xs = np.nonzero(mask)
+    if len(xs) == 0:
+        return np.zeros((0, 4), np.float32), np.zeros((0, 128), np.uint8)
+    x0, x1, y0, y1 = int(xs.min()), int(xs.max()) + 1, int(ys.min()), int(ys.max()) + 1
+    kp, desc = _sift(
+        grey[y0:y1, x0:x1],
+        mask[y0:y1, x0:x1],
+        0,
+        max_num_features,
+        first_octave,
+        contrast,
+        cells,
+    )
+    kp[:, 0] += x0
+    kp[:, 1] += y0
+    return kp, desc
+
+
+def _sift(
+    grey: np.ndarray,
+    mask: np.ndarray | None,
+    max_image_size: int,
+    max_num_features: int,
+    first_octave: int,
+    contrast: float,
+    cells: int = 128,
+) -> tuple[np.ndarray, np.ndarray]:
     h, w = grey.shape
     s = min(1.0, max_image_size / max(h, w)) if max_image_size > 0 else 1.0
     small = grey
@@ -67,13 +108,18 @@ def sift_features(
             (max(1, round(small.shape[1] / 2)), max(1, round(small.shape[0] / 2))),
             interpolation=cv2.INTER_AREA,
         )
+    small_mask = None
+    if mask is not None:
+        small_mask = cv2.resize(
+            mask.astype(np.uint8) * 255, small.shape[::-1], interpolation=cv2.INTER_NEAREST
+        )
     sx, sy = w / small.shape[1], h / small.shape[0]
     # contrastThreshold 0.02 is COLMAP's peak threshold (0.02 / 3 layers): weakly
     # textured frames (a bald scalp) keep as many features as with COLMAP. The
     # precise upscale maps pixel x to 2x (the plain one shifts every keypoint by a
     # quarter pixel).
-    sift = cv2.SIFT_create(contrastThreshold=0.02, enable_precise_upscale=True)
-    kps = sift.detect(small, None)
+    sift = cv2.SIFT_create(contrastThreshold=contrast, enable_precise_upscale=True)
+    kps = sift.detect(small, small_mask)
     if not kps:
         return np.zeros((0, 4), np.float32), np.zeros((0, 128), np.uint8)
     keep = spread_out(
@@ -81,6 +127,7 @@ def sift_features(
         np.array([k.response for k in kps], np.float64),
         small.shape,
         max_num_features,
+        cells,
     )
     kps, desc = sift.compute(small, [kps[i] for i in keep])
     kp = np.array([(*k.pt, k.size, k.angle) for k in kps], np.float64)

@@ -320,6 +320,39 @@ properties:
         default: 0.5
         description: fewer registered frames than this fraction fails the video
         minimum: 0
+      head_frame:
+        type: boolean
+        default: true
+        description: place the cameras relative to the head (a model of the head's own features after the room's), so a sitter who sways does not blur the head
+      head_radius:
+        type: number
+        minimum: 0.05
+        maximum: 1
+        default: 0.3
+        description: the head is what lies within this fraction of the median camera distance of the point the cameras look at
+      head_contrast:
+        type: number
+        exclusiveMinimum: 0
+        exclusiveMaximum: 0.1
+        default: 0.005
+        description: SIFT's contrast threshold for the head's features (skin is of low contrast)
+      head_max_features:
+        type: integer
+        minimum: 100
+        default: 4096
+        description: at most this many head features a frame
+      head_min_registered:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 1
+        default: 0.9
+        description: the head's model is used when it registers this share of the keyframes the room's did, else the room's cameras stay
+      head_min_motion:
+        type: number
+        minimum: 0
+        exclusiveMaximum: 0.1
+        default: 0.0035
+        description: the head's model is used when the head moved relative to the room by at least this share of the camera distance (95th percentile of its shift); a still sitter keeps the room's cameras
       seed:
         type: integer
         default: 0
@@ -1046,6 +1079,16 @@ properties:
         maximum: 1
         default: 0.5
         description: check below this share of the crown (the top of the head within 30 degrees of its vertex) seen within 45 degrees of its normal by two registered frames (docs/capturing.md)
+      max_sitter_motion_mm:
+        type: number
+        minimum: 0
+        default: 10.0
+        description: check above this shift of the sitter's head relative to the room (95th percentile, mm; sfm/summary.json head_frame)
+      fail_sitter_motion_mm:
+        type: number
+        minimum: 0
+        default: 40.0
+        description: failed above this shift of the sitter's head relative to the room (mm)
       min_sharpness:
         type: number
         minimum: 0
