@@ -74,19 +74,21 @@ def head_masks(rec, cfg: SfmConfig) -> dict[str, np.ndarray]:
     """Frame name -> bool mask (frame pixels) of where the head can be in every
     registered image of `rec` (the room's model): the disc the sphere of
     `head_radius` camera distances around the orbit's centre projects to."""
+    from headfit.core.cameras import camera_of, project
+
     centre, distance = _centre(rec)
     radius = cfg.head_radius * distance
     masks = {}
     for im in rec.images.values():
         if not im.has_pose:
             continue
-        cam = rec.cameras[im.camera_id]
-        pc = im.cam_from_world() * centre
-        if pc[2] <= radius:
+        camera = camera_of(rec, im)
+        uv, z = project(centre[None], camera)
+        uv, z = uv[0], float(z[0])
+        if z <= radius:
             continue  # the camera is inside the head's sphere: no disc to speak of
-        uv = cam.img_from_cam(pc[None])[0]
-        r_px = cam.mean_focal_length() * radius / np.sqrt(pc[2] ** 2 - radius**2)
-        m = np.zeros((cam.height, cam.width), np.uint8)
+        r_px = camera.focal * radius / np.sqrt(z**2 - radius**2)
+        m = np.zeros((camera.height, camera.width), np.uint8)
         cv2.circle(m, (int(round(uv[0])), int(round(uv[1]))), int(np.ceil(r_px)), 1, -1)
         masks[im.name] = m > 0
     return masks
