@@ -103,8 +103,9 @@ def run(
     if stop_after == "features":
         return {"stopped_after": "features", "features_extracted": n_new}
 
-    for stale in out_dir.glob(".sfm.*.tmp"):  # a killed run's scratch folder
-        remove(stale)
+    for pattern in (".sfm.*.tmp", ".head.*.tmp"):  # a killed run's scratch folders
+        for stale in out_dir.glob(pattern):
+            remove(stale)
     with tempfile.TemporaryDirectory(prefix=".sfm.", suffix=".tmp", dir=out_dir) as tmp:
         work = Path(tmp)
         guided = cfg.guided_matching == "always" or guided_marker(db_path).exists()
@@ -143,10 +144,10 @@ def run(
         rec, mapper, sizes = best
         head_frame: dict[str, Any] = {"used": "room", "reason": "sfm.head_frame is off"}
         if cfg.head_frame:
-            from headfit.recon.sfm_head import with_head_frame
+            from headfit.recon.sfm_head import head_model
 
             t0 = time.perf_counter()
-            rec, head_frame = with_head_frame(rec, db_path, frames_dir, names, keys, cfg, mode)
+            rec, head_frame = head_model(rec, db_path, frames_dir, names, keys, cfg, mode)
             timings["head_frame_s"] = round(time.perf_counter() - t0, 2)
             log.info("%s: %s", name, head_frame["reason"])
         tracking = None

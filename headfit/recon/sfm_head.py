@@ -269,7 +269,6 @@ def head_model(
     names: list[str],
     keys: list[str],
     cfg: SfmConfig,
-    work: Path,
     mode: str,
 ) -> tuple[Any, dict[str, Any]]:
     """The head's own model (or the room's, when the head's falls short) and the
@@ -277,75 +276,64 @@ def head_model(
     motion and timings. `room` is the room's model of the keyframes."""
     from headfit.recon.sfm_mapping import match, reconstruct, register_rest, verify_matches
 
-    record: dict[str, Any] = {"used": "room"}
-    timings: dict[str, float] = {}
-    masks = head_masks(room, cfg)
-    head_db = work / "head.db"
-    shutil.copyfile(db_path, head_db)
-    t0 = time.perf_counter()
-    counts = write_head_features(head_db, frames_dir, masks, cfg)
-    timings["features_s"] = round(time.perf_counter() - t0, 2)
-    record["features_median"] = int(np.median(counts)) if counts else 0
-    t0 = time.perf_counter()
-    match(head_db, keys, cfg, work, mode)
-    kept = keep_head_matches(head_db, room, cfg, work / "head_pairs.txt")
-    record["matches"] = kept
-    verify_matches(head_db, work / "head_pairs.txt", cfg)
-    timings["matching_s"] = round(time.perf_counter() - t0, 2)
-    t0 = time.perf_counter()
-    best, _ = reconstruct(head_db, frames_dir, len(keys), cfg, work / "head_mapping")
-    timings["mapping_s"] = round(time.perf_counter() - t0, 2)
-    record["timings"] = timings
-    n_room = room.num_reg_images()
-    n_head = best[0].num_reg_images() if best is not None else 0
-    record["registered_keyframes"] = {"room": n_room, "head": n_head}
-    if n_head < cfg.head_min_registered * n_room:
-        record["reason"] = (
-            f"the head's own features registered {n_head} of the {n_room} keyframes the "
-            f"room's did (below sfm.head_min_registered {cfg.head_min_registered:g}): "
-            "the cameras are the room's"
-        )
-        log.warning("head frame: %s", record["reason"])
-        return room, record
-    head = best[0]
-    centre, distance = _centre(room)
-    motion = sitter_motion(room, head, centre)
-    record["motion"] = motion
-    if motion is not None:
-        room_per_head = motion.pop("room_per_head")
-        rel = motion["shift_p95"] * room_per_head / distance  # of the orbit's size
-        motion["shift_p95_rel"] = round(rel, 6)
-        if rel < cfg.head_min_motion:
-            for k in ("shift_p95", "shift_max"):  # in the units of the model kept
-                motion[k] *= room_per_head
-            record["reason"] = (
-                f"the sitter held still: the head moved by {rel:.2%} of the camera "
-                f"distance relative to the room, below sfm.head_min_motion "
-                f"{cfg.head_min_motion:.2%}; the room's cameras, placed by more "
-                "features, stay"
-            )
-            return room, record
-    if len(keys) < len(names):
-        t0 = time.perf_counter()
-        record["tracked"] = register_rest(head, frames_dir, names, keys, cfg)["tracked"]
-        timings["tracking_s"] = round(time.perf_counter() - t0, 2)
-    record.update(
-        used="head",
-        reason="the head's own features placed the cameras",
-        points3d=head.num_points3D(),
-    )
-    return head, record
-
-
-def with_head_frame(
-    room,
-    db_path: Path,
-    frames_dir: Path,
-    names: list[str],
-    keys: list[str],
-    cfg: SfmConfig,
-    mode: str,
-) -> tuple[Any, dict[str, Any]]:
-    """`head_model` in a scratch folder beside the database, removed afterwards."""
+    # scratch (the head's database, its mapping) beside the room's, removed after
     with tempfile.TemporaryDirectory(prefix=".head.", suffix=".tmp", dir=db_path.parent) as tmp:
-        return head_model(room, db_path, frames_dir, names, keys, cfg, Path(tmp), mode)
+        work = Path(tmp)
+        record: dict[str, Any] = {"used": "room"}
+        timings: dict[str, float] = {}
+        masks = head_masks(room, cfg)
+        head_db = work / "head.db"
+        shutil.copyfile(db_path, head_db)
+        t0 = time.perf_counter()
+        counts = write_head_features(head_db, frames_dir, masks, cfg)
+        timings["features_s"] = round(time.perf_counter() - t0, 2)
+        record["features_median"] = int(np.median(counts)) if counts else 0
+        t0 = time.perf_counter()
+        match(head_db, keys, cfg, work, mode)
+        kept = keep_head_matches(head_db, room, cfg, work / "head_pairs.txt")
+        record["matches"] = kept
+        verify_matches(head_db, work / "head_pairs.txt", cfg)
+        timings["matching_s"] = round(time.perf_counter() - t0, 2)
+        t0 = time.perf_counter()
+        best, _ = reconstruct(head_db, frames_dir, len(keys), cfg, work / "head_mapping")
+        timings["mapping_s"] = round(time.perf_counter() - t0, 2)
+        record["timings"] = timings
+        n_room = room.num_reg_images()
+        n_head = best[0].num_reg_images() if best is not None else 0
+        record["registered_keyframes"] = {"room": n_room, "head": n_head}
+        if n_head < cfg.head_min_registered * n_room:
+            record["reason"] = (
+                f"the head's own features registered {n_head} of the {n_room} keyframes the "
+                f"room's did (below sfm.head_min_registered {cfg.head_min_registered:g}): "
+                "the cameras are the room's"
+            )
+            log.warning("head frame: %s", record["reason"])
+            return room, record
+        head = best[0]
+        centre, distance = _centre(room)
+        motion = sitter_motion(room, head, centre)
+        record["motion"] = motion
+        if motion is not None:
+            room_per_head = motion.pop("room_per_head")
+            rel = motion["shift_p95"] * room_per_head / distance  # of the orbit's size
+            motion["shift_p95_rel"] = round(rel, 6)
+            if rel < cfg.head_min_motion:
+                for k in ("shift_p95", "shift_max"):  # in the units of the model kept
+                    motion[k] *= room_per_head
+                record["reason"] = (
+                    f"the sitter held still: the head moved by {rel:.2%} of the camera "
+                    f"distance relative to the room, below sfm.head_min_motion "
+                    f"{cfg.head_min_motion:.2%}; the room's cameras, placed by more "
+                    "features, stay"
+                )
+                return room, record
+        if len(keys) < len(names):
+            t0 = time.perf_counter()
+            record["tracked"] = register_rest(head, frames_dir, names, keys, cfg)["tracked"]
+            timings["tracking_s"] = round(time.perf_counter() - t0, 2)
+        record.update(
+            used="head",
+            reason="the head's own features placed the cameras",
+            points3d=head.num_points3D(),
+        )
+        return head, record
