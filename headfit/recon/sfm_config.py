@@ -78,6 +78,12 @@ class SfmConfig:
     head_max_features: int = 4096
     head_min_registered: float = 0.9
     head_min_motion: float = 0.0035
+    # Photos metres apart place a head's model less tightly: Livia's bust, which did
+    # not move, measured 1.1% and 0.45% (4.5 and 1.5 mm) on its two passes
+    photo_head_min_motion: float = 0.02
+    # and only where the disc the head's sphere projects to spans this many pixels
+    # of the frame (a 1080p orbit: about 950; 540p: 470)
+    head_min_disc_px: int = 500
     seed: int = 0
     # Match and map on one thread. Ceres sums over threads in a run-dependent order,
     # so with several the model changes by about 1e-15 between runs, and a later
@@ -115,12 +121,11 @@ class SfmConfig:
             raise HeadfitError("sfm: overlap >= 1, max_image_size >= 64, focal_factor > 0")
         if not 0.05 <= self.head_radius <= 1.0:
             raise HeadfitError(f"sfm: head_radius must be in [0.05, 1], not {self.head_radius}")
-        if self.head_max_features < 100:
-            raise HeadfitError("sfm: head_max_features must be >= 100")
-        if not 0.0 <= self.head_min_motion < 0.1:
-            raise HeadfitError(
-                f"sfm: head_min_motion must be in [0, 0.1), not {self.head_min_motion}"
-            )
+        if self.head_max_features < 100 or self.head_min_disc_px < 0:
+            raise HeadfitError("sfm: head_max_features must be >= 100, head_min_disc_px >= 0")
+        for key in ("head_min_motion", "photo_head_min_motion"):
+            if not 0.0 <= getattr(self, key) < 0.1:
+                raise HeadfitError(f"sfm: {key} must be in [0, 0.1), not {getattr(self, key)}")
         if not 0.0 < self.head_contrast < 0.1 or not 0.0 < self.head_min_registered <= 1.0:
             raise HeadfitError(
                 "sfm: head_contrast must be in (0, 0.1) and head_min_registered in (0, 1]"
@@ -142,6 +147,7 @@ class SfmConfig:
             min_pose_inlier_ratio=self.photo_min_pose_inlier_ratio,
             stretch_exposure=self.photo_stretch_exposure,
             guided_matching=self.photo_guided_matching,
+            head_min_motion=self.photo_head_min_motion,
         )
 
 

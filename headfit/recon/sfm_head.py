@@ -282,6 +282,16 @@ def head_model(
         record: dict[str, Any] = {"used": "room"}
         timings: dict[str, float] = {}
         masks = head_masks(room, cfg)
+        disc = float(np.median([2 * np.sqrt(m.sum() / np.pi) for m in masks.values()] or [0]))
+        record["disc_px"] = round(disc, 1)
+        if disc < cfg.head_min_disc_px:
+            # too few pixels on the head for its own features to place the cameras
+            # better than the room's (a 640x360 still orbit's came out 35% worse)
+            record["reason"] = (
+                f"the head's disc spans {disc:.0f} px of the frame (below "
+                f"sfm.head_min_disc_px {cfg.head_min_disc_px}): the cameras are the room's"
+            )
+            return room, record
         head_db = work / "head.db"
         shutil.copyfile(db_path, head_db)
         t0 = time.perf_counter()
@@ -301,32 +311,40 @@ def head_model(
         n_room = room.num_reg_images()
         n_head = best[0].num_reg_images() if best is not None else 0
         record["registered_keyframes"] = {"room": n_room, "head": n_head}
-        if n_head < cfg.head_min_registered * n_room:
-            record["reason"] = (
-                f"the head's own features registered {n_head} of the {n_room} keyframes the "
-                f"room's did (below sfm.head_min_registered {cfg.head_min_registered:g}): "
-                "the cameras are the room's"
-            )
-            log.warning("head frame: %s", record["reason"])
-            return room, record
-        head = best[0]
-        centre, distance = _centre(room)
-        motion = sitter_motion(room, head, centre)
-        record["motion"] = motion
+        # the motion is measured on what the head's model registered, used or not:
+        # a sitter who moved while the cameras stay the room's is what QC must see
+        motion, room_per_head, rel = None, 1.0, 0.0
+        if best is not None:
+            centre, distance = _centre(room)
+            motion = sitter_motion(room, best[0], centre)
         if motion is not None:
             room_per_head = motion.pop("room_per_head")
             rel = motion["shift_p95"] * room_per_head / distance  # of the orbit's size
             motion["shift_p95_rel"] = round(rel, 6)
-            if rel < cfg.head_min_motion:
+        record["motion"] = motion
+        keep_room = ""
+        if n_head < cfg.head_min_registered * n_room:
+            keep_room = (
+                f"the head's own features registered {n_head} of the {n_room} keyframes the "
+                f"room's did (below sfm.head_min_registered {cfg.head_min_registered:g}): "
+                "the cameras are the room's"
+            )
+            log.warning("head frame: %s", keep_room)
+        elif motion is not None and rel < cfg.head_min_motion:
+            keep_room = (
+                f"the sitter held still: the head moved by {rel:.2%} of the camera "
+                f"distance relative to the room, below sfm.head_min_motion "
+                f"{cfg.head_min_motion:.2%}; the room's cameras, placed by more "
+                "features, stay"
+            )
+        if keep_room:
+            if motion is not None:
+                motion["frames_measured"] = n_head
                 for k in ("shift_p95", "shift_max"):  # in the units of the model kept
                     motion[k] *= room_per_head
-                record["reason"] = (
-                    f"the sitter held still: the head moved by {rel:.2%} of the camera "
-                    f"distance relative to the room, below sfm.head_min_motion "
-                    f"{cfg.head_min_motion:.2%}; the room's cameras, placed by more "
-                    "features, stay"
-                )
-                return room, record
+            record["reason"] = keep_room
+            return room, record
+        head = best[0]
         if len(keys) < len(names):
             t0 = time.perf_counter()
             record["tracked"] = register_rest(head, frames_dir, names, keys, cfg)["tracked"]

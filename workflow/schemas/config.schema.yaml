@@ -353,6 +353,17 @@ properties:
         exclusiveMaximum: 0.1
         default: 0.0035
         description: the head's model is used when the head moved relative to the room by at least this share of the camera distance (95th percentile of its shift); a still sitter keeps the room's cameras
+      photo_head_min_motion:
+        type: number
+        minimum: 0
+        exclusiveMaximum: 0.1
+        default: 0.02
+        description: head_min_motion for photo sets, whose head model is placed less tightly (a still bust measured 1.1% and 0.45%)
+      head_min_disc_px:
+        type: integer
+        minimum: 0
+        default: 500
+        description: the head's own model is made only where the disc the head's sphere projects to spans this many pixels of the frame (a 1080p orbit about 950, 540p 470)
       seed:
         type: integer
         default: 0
