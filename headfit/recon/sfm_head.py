@@ -44,6 +44,7 @@ from __future__ import annotations
 import shutil
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -70,15 +71,37 @@ def _centre(rec) -> tuple[np.ndarray, float]:
     return centre, float(np.median(np.linalg.norm(centres - centre, axis=1)))
 
 
-def head_masks(rec, cfg: SfmConfig) -> dict[str, np.ndarray]:
-    """Frame name -> bool mask (frame pixels) of where the head can be in every
-    registered image of `rec` (the room's model): the disc the sphere of
-    `head_radius` camera distances around the orbit's centre projects to."""
+@dataclass(frozen=True)
+class Disc:
+    """Where the head can be in one frame: the disc (frame pixels) that the head's
+    sphere projects to. Frames keep this, not a mask: a mask per keyframe of a
+    photo set is hundreds of MB."""
+
+    u: float
+    v: float
+    radius_px: float
+    width: int
+    height: int
+
+    def mask(self) -> np.ndarray:
+        """(height, width) bool, clipped to the frame."""
+        m = np.zeros((self.height, self.width), np.uint8)
+        centre = (int(round(self.u)), int(round(self.v)))
+        cv2.circle(m, centre, int(np.ceil(self.radius_px)), 1, -1)
+        return m > 0
+
+    def span_px(self) -> float:
+        """The diameter of a disc of the clipped disc's area (px)."""
+        return float(2 * np.sqrt(self.mask().sum() / np.pi))
+
+
+def head_discs(rec, cfg: SfmConfig, centre: np.ndarray, distance: float) -> dict[str, Disc]:
+    """Frame name -> the disc of every registered image of `rec` (the room's model)
+    that the sphere of `head_radius` camera distances around `centre` projects to."""
     from headfit.core.cameras import camera_of, project
 
-    centre, distance = _centre(rec)
     radius = cfg.head_radius * distance
-    masks = {}
+    discs = {}
     for im in rec.images.values():
         if not im.has_pose:
             continue
@@ -88,15 +111,16 @@ def head_masks(rec, cfg: SfmConfig) -> dict[str, np.ndarray]:
         if z <= radius:
             continue  # the camera is inside the head's sphere: no disc to speak of
         r_px = camera.focal * radius / np.sqrt(z**2 - radius**2)
-        m = np.zeros((camera.height, camera.width), np.uint8)
-        cv2.circle(m, (int(round(uv[0])), int(round(uv[1]))), int(np.ceil(r_px)), 1, -1)
-        masks[im.name] = m > 0
-    return masks
+        discs[im.name] = Disc(float(uv[0]), float(uv[1]), r_px, camera.width, camera.height)
+    return discs
 
 
-def keep_head_matches(db_path: Path, rec, cfg: SfmConfig, pairs_path: Path) -> dict[str, int]:
+def keep_head_matches(
+    db_path: Path, rec, radius: float, centre: np.ndarray, pairs_path: Path
+) -> dict[str, int]:
     """Keep the matches of the database `db_path` whose two rays, with the room's
-    cameras `rec`, meet within the head's sphere, and drop every two-view geometry;
+    cameras `rec`, meet within the head's sphere (`radius` around `centre`, SfM
+    space), and drop every two-view geometry;
     the pairs left are written to `pairs_path` for verification anew.
 
     Each match is triangulated on its own pair of views (the midpoint of the two
@@ -105,8 +129,6 @@ def keep_head_matches(db_path: Path, rec, cfg: SfmConfig, pairs_path: Path) -> d
     within 1 degree of each other meet anywhere along them: such matches go."""
     import pycolmap
 
-    centre, distance = _centre(rec)
-    radius = cfg.head_radius * distance
     posed = {im.name: im for im in rec.images.values() if im.has_pose}
     db = pycolmap.Database.open(str(db_path))
     try:
@@ -154,10 +176,10 @@ def keep_head_matches(db_path: Path, rec, cfg: SfmConfig, pairs_path: Path) -> d
 
 
 def write_head_features(
-    db_path: Path, frames_dir: Path, masks: dict[str, np.ndarray], cfg: SfmConfig
+    db_path: Path, frames_dir: Path, discs: dict[str, Disc], cfg: SfmConfig
 ) -> list[int]:
     """Replace every image's features in the database `db_path` (a copy of the room's)
-    by SIFT inside its head mask (none where there is no mask), and drop its matches;
+    by SIFT inside its head's disc (none where there is no disc), and drop its matches;
     returns the feature counts. Frames are read and described `cfg.threads` at a
     time (OpenCV frees the GIL) and written in name order."""
     from concurrent.futures import ThreadPoolExecutor
@@ -167,7 +189,7 @@ def write_head_features(
     from headfit.recon.sift import sift_in_mask
 
     def features(name: str) -> tuple[np.ndarray, np.ndarray]:
-        mask = masks.get(name)
+        mask = discs[name].mask() if name in discs else None
         if mask is None or not mask.any():
             return np.zeros((0, 4), np.float32), np.zeros((0, 128), np.uint8)
         grey = cv2.imread(str(frames_dir / name), cv2.IMREAD_GRAYSCALE)
@@ -281,8 +303,9 @@ def head_model(
         work = Path(tmp)
         record: dict[str, Any] = {"used": "room"}
         timings: dict[str, float] = {}
-        masks = head_masks(room, cfg)
-        disc = float(np.median([2 * np.sqrt(m.sum() / np.pi) for m in masks.values()] or [0]))
+        centre, distance = _centre(room)
+        discs = head_discs(room, cfg, centre, distance)
+        disc = float(np.median([d.span_px() for d in discs.values()] or [0]))
         record["disc_px"] = round(disc, 1)
         if disc < cfg.head_min_disc_px:
             # too few pixels on the head for its own features to place the cameras
@@ -295,13 +318,21 @@ def head_model(
         head_db = work / "head.db"
         shutil.copyfile(db_path, head_db)
         t0 = time.perf_counter()
-        counts = write_head_features(head_db, frames_dir, masks, cfg)
+        counts = write_head_features(head_db, frames_dir, discs, cfg)
         timings["features_s"] = round(time.perf_counter() - t0, 2)
         record["features_median"] = int(np.median(counts)) if counts else 0
         t0 = time.perf_counter()
         match(head_db, keys, cfg, work, mode)
-        kept = keep_head_matches(head_db, room, cfg, work / "head_pairs.txt")
+        radius = cfg.head_radius * distance
+        kept = keep_head_matches(head_db, room, radius, centre, work / "head_pairs.txt")
         record["matches"] = kept
+        record["timings"] = timings
+        if kept["pairs"] == 0:
+            record["reason"] = (
+                "no pair of frames shares 15 matches on the head: the cameras are the room's"
+            )
+            log.warning("head frame: %s", record["reason"])
+            return room, record
         verify_matches(head_db, work / "head_pairs.txt", cfg)
         timings["matching_s"] = round(time.perf_counter() - t0, 2)
         t0 = time.perf_counter()
@@ -315,7 +346,6 @@ def head_model(
         # a sitter who moved while the cameras stay the room's is what QC must see
         motion, room_per_head, rel = None, 1.0, 0.0
         if best is not None:
-            centre, distance = _centre(room)
             motion = sitter_motion(room, best[0], centre)
         if motion is not None:
             room_per_head = motion.pop("room_per_head")
