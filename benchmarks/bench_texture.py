@@ -31,6 +31,7 @@ def texture(work: Path, video: Path) -> dict:
         headfit(
             "texture",
             *fit,
+            *paths(work, skin_mesh="fit/S_final.ply"),
             *paths(work, frames="frames", g_mesh="mesh/G.ply", out_dir="texture"),
             "--threads",
             "2",
@@ -39,7 +40,7 @@ def texture(work: Path, video: Path) -> dict:
     run_timed(
         headfit(
             "texture-truth",
-            *fit,
+            *paths(work, mesh="texture/surface.ply", poses="fit/poses.json"),
             *paths(work, texture_dir="texture", sfm="sfm", frames_meta="frames.json"),
             *paths(work, out="texture_truth.json"),
             *paths(video, ground_truth="."),
@@ -68,7 +69,7 @@ def compare_visits(cache: Path, works: list[Path], videos: list[Path]) -> dict:
     out = cache / "compare_seed1"
     args = []
     for w, label in zip(works, ("s1", "s2"), strict=True):
-        args += ["--texture", str(w / "texture"), "--mesh", str(w / "fit" / "S_outer.ply")]
+        args += ["--texture", str(w / "texture"), "--mesh", str(w / "texture" / "surface.ply")]
         args += ["--metrics", str(w / "fit" / "metrics.json"), "--label", label]
     t = run_timed(headfit("compare", *args, "--out-dir", str(out)))
     rec = json.loads((out / "summary.json").read_text())["visits"][0]
@@ -84,7 +85,7 @@ def compare_visits(cache: Path, works: list[Path], videos: list[Path]) -> dict:
     d = np.load(out / "diff_s2.npz")
     model = load_model("open")
     grid = scalpmap.map_grid(model, d["valid"].shape[0], 90.0)
-    v, f = read_mesh(w2 / "fit" / "S_outer.ply")
+    v, f = read_mesh(w2 / "texture" / "surface.ply")
     pts = sim.apply(scalpmap.points(grid, v, f).reshape(-1, 3)).reshape(d["valid"].shape + (3,))
     far = np.linalg.norm(pts - centre, axis=2) > lesion["radius_mm"] + 8
     sel = d["valid"] & far

@@ -325,9 +325,14 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=1)
     p.set_defaults(func=commands.cmd_overlays)
 
-    p = sub.add_parser("texture", help="the video's colour on S_final: texture/ (OBJ, maps)")
+    p = sub.add_parser("texture", help="the video's colour on S_outer: texture/ (OBJ, maps)")
     _add_common(p)
-    p.add_argument("--mesh", type=Path, required=True, help="fit/S_final.ply (model space)")
+    p.add_argument("--mesh", type=Path, required=True, help="fit/S_outer.ply (model space)")
+    p.add_argument(
+        "--skin-mesh",
+        type=Path,
+        help="fit/S_final.ply: a hair layer thinner than texture.skin_below_mm is textured on it",
+    )
     p.add_argument("--poses", type=Path, required=True, help="fit/poses.json")
     p.add_argument("--frames", type=Path, required=True)
     p.add_argument("--out-dir", type=Path, required=True, help="the texture/ folder")

@@ -312,7 +312,15 @@ def cmd_texture(args: argparse.Namespace) -> None:
 
     cfg = options_of(TextureConfig, args)
     set_threads(cfg.threads)
-    run(args.mesh, args.poses, args.frames, args.out_dir, cfg, g_mesh=args.g_mesh)
+    run(
+        args.mesh,
+        args.poses,
+        args.frames,
+        args.out_dir,
+        cfg,
+        g_mesh=args.g_mesh,
+        skin_mesh=args.skin_mesh,
+    )
 
 
 def cmd_texture_truth(args: argparse.Namespace) -> None:

@@ -27,6 +27,7 @@ from headfit.texture.texture import (
     onto_g,
     shading,
     solve_gains,
+    textured_surface,
 )
 from headfit.texture.texture import run as texture
 from headfit.texture.truth import evaluate
@@ -367,6 +368,50 @@ def test_bad_inputs_name_the_file(visits, tmp_path):
         check=False,
     )
     assert r.returncode != 0 and "two or more visits" in r.stderr
+
+
+def test_a_thin_hair_layer_is_textured_on_the_skin():
+    """Under `skin_below_mm` the textured surface is S_final, from twice it S_outer,
+    linear between; 0 keeps S_outer."""
+    skin = np.zeros((5, 3))
+    thick = np.array([0.0, 1.9, 3.0, 4.0, 9.0])  # mm along z
+    outer = skin + thick[:, None] * np.array([0.0, 0.0, 1.0])
+    surf, share = textured_surface(outer, skin, 2.0)
+    np.testing.assert_allclose(share, [0.0, 0.0, 0.5, 1.0, 1.0])
+    np.testing.assert_allclose(surf[:, 2], [0.0, 0.0, 1.5, 4.0, 9.0])
+    same, share0 = textured_surface(outer, skin, 0.0)
+    np.testing.assert_array_equal(same, outer)
+    assert (share0 == 1).all()
+
+
+def test_the_skin_mesh_is_used_and_must_share_the_topology(visits, tmp_path):
+    cap = visits["s1"]
+    mesh = cap / "video" / "truth" / "mesh.ply"
+    from headfit.core.meshio import read_mesh, write_ply
+
+    v, f = read_mesh(mesh)
+    cube = tmp_path / "cube.ply"
+    write_ply(cube, np.eye(3), np.array([[0, 1, 2]]))
+    with pytest.raises(InputError, match="cube.ply: not a mesh of the topology"):
+        texture(mesh, cap / "poses.json", cap / "frames", tmp_path / "t", skin_mesh=cube)
+    assert not (tmp_path / "t").exists()
+    # S_outer 1 mm out everywhere (G's noise): textured on the skin, written as such
+    from headfit.core.geometry import vertex_normals
+
+    outer = tmp_path / "outer.ply"
+    write_ply(outer, v + vertex_normals(v, f), f)
+    rec = texture(
+        outer,
+        cap / "poses.json",
+        cap / "frames",
+        tmp_path / "t",
+        TextureConfig(size=256, frame_step=4),
+        skin_mesh=mesh,
+    )
+    assert rec["surface_on_skin"] == 1.0 and rec["surface_on_layer"] == 0.0
+    sv, sf = read_mesh(tmp_path / "t" / "surface.ply")
+    np.testing.assert_allclose(sv, v, atol=1e-4)
+    np.testing.assert_array_equal(sf, f)
 
 
 def test_config_schema_defaults_equal_the_dataclasses():

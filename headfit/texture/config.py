@@ -23,6 +23,11 @@ class TextureConfig:
     # no weight: a surface standing a few mm proud of the head (the crown seen edge
     # on, where G is fused from grazing views) shows the room behind the head there.
     outline_inset_mm: float = 3.0
+    # A hair layer thinner than this (mm) is textured on the skin head S_final (it is
+    # within G's noise: bumps a bald head's G stands on), the full layer from twice
+    # it, blended between; 0: S_outer as given. On the texture benchmark's bald
+    # heads S_outer's bumps raised the largest albedo error from 6.46 to 8.20 levels.
+    skin_below_mm: float = 2.0
     onto_g_mm: float = 6.0  # colours from G along each texel's normal, this far at most
     scalp_map_size: int = 512
     scalp_map_max_deg: float = 90.0  # angular radius of the scalp map
@@ -41,6 +46,8 @@ class TextureConfig:
             raise ConfigError("texture: min_cos must be in [0, 1)")
         if self.delight not in ("lambert", "none"):
             raise ConfigError(f"texture: delight must be 'lambert' or 'none', got {self.delight!r}")
+        if not 0 <= self.skin_below_mm <= 20:
+            raise ConfigError("texture: skin_below_mm must be in [0, 20]")
         if not 0 <= self.onto_g_mm <= 30:
             raise ConfigError("texture: onto_g_mm must be in [0, 30]")
         if not 0 <= self.edge_margin <= 0.1:

@@ -2,7 +2,10 @@
 
 S_outer (`--mesh`) is the head's outer surface, as the camera saw it: the hair
 layer over the skin head S_final, and S_final itself where there is no hair (the
-same topology, so texture and visit comparison work on any head).
+same topology, so texture and visit comparison work on any head). With
+`--skin-mesh` (S_final), a layer thinner than `skin_below_mm` is taken for G's
+noise and textured on S_final (`textured_surface`); "S_outer" below is that
+textured surface.
 Every registered frame of `poses.json` is projected onto S_outer (model space, mm)
 with its pose and its COLMAP camera (lens distortion included). Each texel is a
 point of S_outer's topology; it takes its colour where the dense mesh G (`--g-mesh`)
@@ -48,7 +51,8 @@ video's cost is bounded: on the benchmark (250 frames at 1080p, step 3) the albe
 error differs from step 2's by 0.02-0.16 level.
 
 Outputs (`texture/`): texture.png (albedo, padded across seams), texture_raw.png,
-coverage.png (texels seen), head.obj + head.mtl (S_outer with its UVs, model mm),
+coverage.png (texels seen), head.obj + head.mtl (the textured surface with its UVs,
+model mm), surface.ply (the same surface, for the visit comparison),
 head_colours.ply (per-vertex albedo), scalp_map.png / scalp_coverage.png /
 scalp_map.npz (see `scalpmap`; with each pixel's mean viewing cosine),
 summary.json (coverage per region, gains, light, timings).
@@ -255,6 +259,23 @@ def vertex_colours(
     return out / np.maximum(cnt, 1)[:, None]
 
 
+def textured_surface(
+    outer_mm: np.ndarray, skin_mm: np.ndarray, skin_below_mm: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The surface the texture lies on (V, 3), model mm, and each vertex's share
+    (V,) of the hair layer in it: S_final where S_outer stands less than
+    `skin_below_mm` off it, S_outer from twice that, linear between (no step at
+    the layer's edge). A layer that thin is within G's noise (a bald head's G
+    stands on bumps of 1-2 mm): textured on it, the shading fit sees its bumpy
+    normals, and the albedo error grows."""
+    layer = outer_mm - skin_mm
+    if skin_below_mm <= 0:
+        return outer_mm.copy(), np.ones(len(outer_mm))
+    d = np.linalg.norm(layer, axis=1)
+    share = np.clip((d - skin_below_mm) / skin_below_mm, 0.0, 1.0)
+    return skin_mm + share[:, None] * layer, share
+
+
 def run(
     mesh: Path | str,
     poses_json: Path | str,
@@ -263,10 +284,12 @@ def run(
     cfg: TextureConfig | None = None,
     model: MorphableModel | None = None,
     g_mesh: Path | str | None = None,
+    skin_mesh: Path | str | None = None,
 ) -> dict[str, Any]:
     """Texture S_outer (`mesh`: model space, mm) from the video's frames, with
     colours taken on the dense mesh G (`g_mesh`, SfM frame) where it lies within
-    `onto_g_mm` along the texel's normal."""
+    `onto_g_mm` along the texel's normal. With `skin_mesh` (S_final), a hair layer
+    thinner than `skin_below_mm` is textured on the skin (`textured_surface`)."""
     from headfit.texture import scalpmap
 
     cfg = cfg or TextureConfig()
@@ -278,6 +301,14 @@ def run(
     verts, faces = read_mesh(mesh)
     if len(verts) != model.n_vertices or not np.array_equal(faces, model.faces):
         raise InputError(mesh, f"not a mesh of model {model.name!r}'s topology")
+    layer_share = None
+    if skin_mesh is not None:
+        skin, skin_faces = read_mesh(skin_mesh)
+        if len(skin) != len(verts) or not np.array_equal(skin_faces, faces):
+            raise InputError(skin_mesh, f"not a mesh of the topology of {mesh}")
+        verts, layer_share = textured_surface(
+            verts.astype(np.float64), skin.astype(np.float64), cfg.skin_below_mm
+        )
     uv_corner = uv_layout(model, model_path)
     grid = texel_grid(uv_corner, cfg.size)
     tex_idx = grid.index
@@ -409,6 +440,14 @@ def run(
         "config": asdict(cfg),
         "mesh": str(mesh),
         "frame": "model space of S_outer, mm; texture v up (OBJ)",
+        "skin_mesh": str(skin_mesh) if skin_mesh is not None else None,
+        # vertices of the textured surface on S_final, on the full layer
+        "surface_on_skin": round(float((layer_share == 0).mean()), 4)
+        if layer_share is not None
+        else None,
+        "surface_on_layer": round(float((layer_share == 1).mean()), 4)
+        if layer_share is not None
+        else None,
         "frames_used": len(fps),
         "frame_step_used": step,
         "texels": int(len(tex_idx)),
@@ -439,6 +478,7 @@ def run(
         write_png(tmp / "texture_raw.png", to_u8(raw_img))
         write_png(tmp / "coverage.png", cov.astype(np.uint8) * 255)
         write_obj(tmp / "head.obj", verts, faces, uv_corner, "texture.png")
+        write_ply(tmp / "surface.ply", verts, faces)
         write_ply(tmp / "head_colours.ply", verts, faces, to_u8(vcol))
         scalpmap.write(tmp, smap)
         summary["seconds"]["total"] = round(time.perf_counter() - t0, 2)

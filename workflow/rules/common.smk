@@ -222,15 +222,15 @@ def compare_inputs(wildcards):
     base = f"{RESULTS}/{wildcards.subject}"
     return {
         "textures": [f"{base}/{v}/texture" for v in videos],
-        "meshes": [f"{base}/{v}/fit/S_outer.ply" for v in videos],
         "metrics": [f"{base}/{v}/eval/metrics.json" for v in videos],
     }
 
 
 def compare_args(wildcards, input):
+    # each visit's textured surface is the one its texture stage wrote
     videos = subject_videos(wildcards.subject)
     return " ".join(
-        f"--texture {shlex.quote(t)} --mesh {shlex.quote(m)} --metrics {shlex.quote(x)}"
-        f" --label {shlex.quote(v)}"
-        for t, m, x, v in zip(input.textures, input.meshes, input.metrics, videos)
+        f"--texture {shlex.quote(t)} --mesh {shlex.quote(t + '/surface.ply')}"
+        f" --metrics {shlex.quote(x)} --label {shlex.quote(v)}"
+        for t, x, v in zip(input.textures, input.metrics, videos)
     )

@@ -6,6 +6,7 @@ rule texture:
     where there is no hair): texture, textured OBJ, vertex colours, scalp map."""
     input:
         S_outer=f"{VIDEO_DIR}/fit/S_outer.ply",
+        S_final=f"{VIDEO_DIR}/fit/S_final.ply",
         poses=f"{VIDEO_DIR}/fit/poses.json",
         frames=f"{VIDEO_DIR}/frames",
         G=f"{VIDEO_DIR}/mesh/G.ply",
@@ -26,7 +27,8 @@ rule texture:
     message:
         "texture: {wildcards.subject}/{wildcards.video}"
     shell:
-        "headfit texture --mesh {input.S_outer:q} --poses {input.poses:q}"
+        "headfit texture --mesh {input.S_outer:q} --skin-mesh {input.S_final:q}"
+        " --poses {input.poses:q}"
         " --frames {input.frames:q} --g-mesh {input.G:q} --out-dir {output:q} --threads {threads}"
         " {params.options} > {log:q} 2>&1"
 

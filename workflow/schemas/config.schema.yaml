@@ -911,6 +911,12 @@ properties:
         maximum: 15
         default: 3.0
         description: views whose ray misses S_final shrunk by this much take no weight (mm; 0 weighs them by S_final's own outline)
+      skin_below_mm:
+        type: number
+        minimum: 0
+        maximum: 20
+        default: 2.0
+        description: a hair layer thinner than this (mm) is textured on S_final, the full layer from twice it (0 textures S_outer as given)
       onto_g_mm:
         type: number
         minimum: 0
