@@ -33,6 +33,7 @@ ORDER = (
     "crown",
     "sway",
     "hair",
+    "scalp",
     "pipeline",
     "pipeline_500",
     "bald",
@@ -62,6 +63,7 @@ WHAT = {
     "compare": "today's code against a baseline commit's, on the same inputs",
     "sway": "a sitter who sways 3, 5 and 15 mm against the still twin (seed 1)",
     "hair": "the same subject with four hair styles against its bald twin (seed 1)",
+    "scalp": "hair coverage per scalp zone on the hair styles, against the true hair mask",
 }
 SCRIPT = {  # records written by another stage's script
     "pipeline_500": "pipeline",

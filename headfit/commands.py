@@ -96,6 +96,16 @@ def cmd_model_info(args: argparse.Namespace) -> None:
         print(f"{k:>16}: {v}")
 
 
+def cmd_model_zones(args: argparse.Namespace) -> None:
+    from headfit.core.images import to_u8, write_png
+    from headfit.models.model import load_model
+    from headfit.texture.scalpmap import zones_picture
+
+    if not 64 <= args.size <= 4096:
+        raise SystemExit(f"model zones: --size must be in [64, 4096], got {args.size}")
+    write_png(args.out, to_u8(zones_picture(load_model(args.model), args.size)))
+
+
 def cmd_model_sample(args: argparse.Namespace) -> None:
     from headfit.core.meshio import write_ply
     from headfit.models.model import load_model

@@ -125,6 +125,13 @@ def test_the_page_opens_on_its_own_and_draws_the_head(browser, video_page: Path,
     page.locator("input[data-toggle=S_final]").check()
     page.locator(".headfit-view").screenshot(path=str(shot))
     assert skin_share(shot) > MIN_SKIN
+    # the scalp: both maps drawn, a row per zone with its hair coverage
+    for alt in ("scalp map", "hair map"):
+        img = page.locator(f"#scalp img[alt='{alt}']")
+        assert img.evaluate("i => i.complete && i.naturalWidth") == 380
+    rows = page.locator("#zones tr[data-zone]")
+    assert rows.count() == 6
+    assert rows.first.inner_text().startswith("frontal")
     assert pg.errors == []
     assert video_page.stat().st_size < 1_500_000  # the report's iframe takes it
 

@@ -114,3 +114,22 @@ def test_the_page_shows_s_outer_textured_and_s_final_a_tick_away(tmp_path):
     html = page.render_html("v", qc, {}, glbs, [], [], "")
     assert 'data-toggle="S_outer" checked' in html and 'data-toggle="G" checked' in html
     assert 'data-toggle="S_final">' in html  # under S_outer: shown when ticked
+    assert 'id="scalp"' not in html  # no texture stage: no scalp section
+    # the texture stage's scalp map, hair map and zones: shown beside each other
+    import json
+
+    import cv2
+
+    tex = tmp_path / "texture"
+    tex.mkdir()
+    for name in ("scalp_map.png", "scalp_hair.png"):
+        cv2.imwrite(str(tex / name), np.full((512, 512, 3), 128, np.uint8))
+    zones = {
+        "frontal": {"hair_pct": 62.4, "seen_share": 0.8, "undecided_share": 0.1},
+        "vertex": {"hair_pct": None, "seen_share": 0.0, "undecided_share": None},
+    }
+    (tex / "summary.json").write_text(json.dumps({"scalp_zones": {"zones": zones, "skin": {}}}))
+    html = page.render_html("v", qc, {}, glbs, [], [], "", page.scalp_section(tex))
+    assert html.count("data:image/jpeg;base64,") == 2
+    assert '<tr data-zone="frontal"><td>frontal</td><td>62%</td><td>80%</td><td>10%</td>' in html
+    assert '<tr data-zone="vertex"><td>vertex</td><td>-</td><td>0%</td><td>-</td>' in html

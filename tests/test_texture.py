@@ -35,11 +35,18 @@ from headfit.texture.truth import evaluate
 W, H, N = 640, 360, 48
 
 
-def _capture(root: Path, session: int, lesion: float) -> Path:
+def _capture(root: Path, session: int, lesion: float, **synth_options) -> Path:
     """A synth video at 640x360, its frames as JPEG and a poses.json from the truth."""
-    out = root / f"s{session}"
+    out = root / (f"s{session}" + "".join(f"_{v}" for v in synth_options.values()))
     cfg = synth.SynthConfig(
-        seed=2, session=session, n_frames=N, width=W, height=H, lesion_mm=lesion, workers=1
+        seed=2,
+        session=session,
+        n_frames=N,
+        width=W,
+        height=H,
+        lesion_mm=lesion,
+        workers=1,
+        **synth_options,
     )
     synth.run(cfg, out / "video")
     frames = out / "frames"
@@ -112,6 +119,52 @@ def test_texture_matches_the_true_albedo(visits):
         crown = rec["scalp_map_crown"]
         assert crown["room_coloured_fraction"] <= 0.005, crown
         assert crown["shown_fraction"] <= crown["painted_fraction_unmarked"]
+
+
+def _truth_hair_share(cap: Path, smap: dict) -> dict[str, float]:
+    """The true hair/skin mask (per model vertex) read at the scalp map's pixels:
+    per zone, the hair's share of the pixels the map decided (hair or skin)."""
+    from headfit.models.zones import ZONES
+
+    model = load_model("open")
+    grid = scalpmap.map_grid(model, smap["zones"].shape[0], float(smap["max_deg"]))
+    covered = np.load(cap / "video" / "truth" / "hair.npz")["covered"].astype(float)
+    truth = scalpmap.vertex_field(grid, covered, model.faces) > 0.5
+    seen = (smap["hair_class"] == 1) | (smap["hair_class"] == 2)
+    return {
+        n: float(truth[seen & (smap["zones"] == i)].mean() * 100)
+        for i, n in enumerate(ZONES)
+        if (seen & (smap["zones"] == i)).sum() > 500
+    }
+
+
+def test_hair_coverage_per_zone_against_the_truth(visits, tmp_path_factory):
+    """A bald head reads no hair in any zone; a short-haired one reads each zone's
+    hair within 12 points of the true mask over what the map decided, and the map,
+    its picture and the summary carry the zones."""
+    bald = json.loads((visits["s1"] / "texture" / "summary.json").read_text())["scalp_zones"]
+    for name, z in bald["zones"].items():
+        assert z["hair_pct"] is None or z["hair_pct"] <= 3.0, (name, z)
+    cap = _capture(tmp_path_factory.mktemp("haired"), 1, 0.0, hair="short")
+    truth = cap / "video" / "truth"
+    rec = texture(
+        truth / "outer.ply",
+        cap / "poses.json",
+        cap / "frames",
+        cap / "texture",
+        TextureConfig(size=1024, frame_step=1),
+        skin_mesh=truth / "mesh.ply",
+    )
+    zones = rec["scalp_zones"]["zones"]
+    smap = scalpmap.load(cap / "texture")
+    true_share = _truth_hair_share(cap, smap)
+    assert {"occipital", "vertex"} <= set(true_share), true_share
+    for name, t in true_share.items():
+        got = zones[name]["hair_pct"]
+        assert got is not None and abs(got - t) <= 12.0, (name, got, t, zones[name])
+    assert zones["occipital"]["hair_pct"] >= 90.0
+    assert (cap / "texture" / "scalp_hair.png").is_file()
+    assert set(np.unique(smap["zones"])) >= {-2, -1, 0, 1, 2, 3, 4, 5}
 
 
 def test_textured_outputs_load_in_trimesh_and_open3d(visits):

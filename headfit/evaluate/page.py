@@ -1,8 +1,9 @@
 """`headfit page`: one video's page of the report, a single HTML file that opens
 offline: the QC verdict and its reasons first, the key figures, an interactive 3D
 view of the head's outer surface S_outer (with its texture: hair where there is
-hair), the skin head S_final under it (hidden at first: tick it to see it) and G,
-the plots and the overlays.
+hair), the skin head S_final under it (hidden at first: tick it to see it) and G, the
+scalp (the scalp map with its zones, the hair map and the hair coverage per zone,
+from the texture stage), the plots and the overlays.
 
 The 3D view is three.js (npm package `three`, bundled with esbuild into
 `headfit/data/viewer/viewer.js` by `make viewer`, see viewer/); the page inlines that
@@ -39,6 +40,7 @@ VERDICT_COLOURS = {"ok": "#1b7f3b", "check": "#b36b00", "failed": "#b00020"}
 # The Snakemake report shows a page in an iframe from a base64 data URL, and Chromium
 # refuses URLs over 2 MiB: the page must stay under about 1.5 MB.
 MAX_PAGE_BYTES = 1_450_000
+SCALP_SIDE = 380  # px: the scalp map and the hair map on the page
 
 
 def viewer_script() -> str:
@@ -186,6 +188,38 @@ def key_figures(qc: dict[str, Any], metrics: dict[str, Any]) -> list[tuple[str, 
     return rows
 
 
+def _pct(x: Any) -> str:
+    return "-" if x is None else f"{100 * x:.0f}%"
+
+
+def scalp_section(texture_dir: Path | None) -> dict[str, Any] | None:
+    """The scalp map, the hair map and the hair coverage per zone of the texture
+    stage's outputs, for the page (None without them)."""
+    if texture_dir is None or not (texture_dir / "scalp_map.png").is_file():
+        return None
+    summary = atomic.read_json(texture_dir / "summary.json")
+    zones = (summary.get("scalp_zones") or {}).get("zones") or {}
+    hair = texture_dir / "scalp_hair.png"
+    skin = (summary.get("scalp_zones") or {}).get("skin") or {}
+    return {
+        # as shown, 380 px: a few tens of kB each, the page stays within its bound
+        "map": _img_data(texture_dir / "scalp_map.png", SCALP_SIDE, 90),
+        "hair": _img_data(hair, SCALP_SIDE, 90) if hair.is_file() else None,
+        "zones": [
+            (
+                name.replace("_", " "),
+                {
+                    "hair": "-" if z["hair_pct"] is None else f"{z['hair_pct']:.0f}%",
+                    "seen": _pct(z["seen_share"]),
+                    "undecided": _pct(z["undecided_share"]),
+                },
+            )
+            for name, z in zones.items()
+        ],
+        "note": skin.get("reason", ""),
+    }
+
+
 def render_html(
     video: str,
     qc: dict[str, Any],
@@ -194,6 +228,7 @@ def render_html(
     plots: list[Path],
     overlays: list[Path],
     script: str,
+    scalp: dict[str, Any] | None = None,
 ) -> str:
     """The page from its Jinja2 template (`headfit/data/page.html.j2`, autoescaped)."""
     import jinja2
@@ -217,6 +252,7 @@ def render_html(
         plots=[(_png_data(p), p.stem) for p in plots],
         overlays=[(_img_data(p, 320), p.stem, p.name) for p in overlays],
         script=script,
+        scalp=scalp,
     )
 
 
@@ -246,6 +282,7 @@ def run(
     outer = outer_mesh(d / "fit", tex)
     skin = skin_mesh(d / "fit", "S_final")
     outer_glb, skin_glb = glb_bytes(outer), glb_bytes(skin)
+    scalp = scalp_section(tex)
     plots = sorted((d / "plots").glob("*.png")) if (d / "plots").is_dir() else []
     all_overlays = sorted((d / "overlays").glob("*.jpg")) if (d / "overlays").is_dir() else []
     for _ in range(4):
@@ -255,7 +292,7 @@ def run(
         if len(overlays) > max_overlays:
             idx = np.linspace(0, len(overlays) - 1, max_overlays).round().astype(int)
             overlays = [overlays[i] for i in idx]
-        page = render_html(video or str(d), qc, metrics, glbs, plots, overlays, script)
+        page = render_html(video or str(d), qc, metrics, glbs, plots, overlays, script, scalp)
         if len(page) <= MAX_PAGE_BYTES:
             break
         g_max_faces, max_overlays = g_max_faces // 2, max_overlays // 2

@@ -81,29 +81,48 @@ def features(rgb: np.ndarray) -> np.ndarray:
     )
 
 
+def skin_model(face_rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The skin's centre and spread (3,) in `features` of the face's colours (N, 3)
+    (unseen rows NaN), or None where fewer than 20 are seen."""
+    face = features(face_rgb[np.isfinite(face_rgb).all(axis=1)])
+    if len(face) < 20:
+        return None
+    centre = np.median(face, axis=0)
+    return centre, np.maximum(1.4826 * np.median(np.abs(face - centre), axis=0), FLOOR)
+
+
+def colour_scores(rgb: np.ndarray, centre: np.ndarray, spread: np.ndarray) -> dict[str, np.ndarray]:
+    """How far colours (N, 3) lie from the skin's, in the skin's spreads: `darker`
+    (brightness below the skin's), `hue` (the hue's departure other than a paling
+    towards grey) and `paler` (brighter, or paling towards grey: white light mixed
+    in, or grey hair; colour cannot tell them apart)."""
+    f = features(rgb)
+    dev = f[:, 1:] - centre[1:]
+    u = centre[1:] / max(float(np.linalg.norm(centre[1:])), 1e-6)
+    along = dev @ u  # negative: paler, towards grey along the skin's own hue
+    across = np.linalg.norm(dev - along[:, None] * u, axis=1)
+    s_hue = float(spread[1:].max())
+    return {
+        "darker": (centre[0] - f[:, 0]) / spread[0],
+        "hue": np.maximum(across, along) / s_hue,
+        "paler": np.maximum((f[:, 0] - centre[0]) / spread[0], -along / s_hue),
+    }
+
+
 def hair_by_colour(
     scalp_rgb: np.ndarray, face_rgb: np.ndarray, k: float
 ) -> tuple[np.ndarray, dict[str, Any]]:
     """(N,) bool, scalp points whose colour is hair's against the face's skin (see
     module doc; unseen points are not hair), and the skin model's record."""
-    face = features(face_rgb[np.isfinite(face_rgb).all(axis=1)])
     seen = np.isfinite(scalp_rgb).all(axis=1)
     hair = np.zeros(len(scalp_rgb), bool)
-    if len(face) < 20:
-        return hair, {"reason": f"the face is seen in too few points ({len(face)}) for its skin"}
-    centre = np.median(face, axis=0)
-    spread = np.maximum(1.4826 * np.median(np.abs(face - centre), axis=0), FLOOR)
-    f = features(scalp_rgb[seen])
-    darker = (centre[0] - f[:, 0]) / spread[0] > k
-    # the hue's departure from the skin's, split into a paling towards grey (along
-    # the skin's hue, negative: white light mixed in) and the rest
-    dev = f[:, 1:] - centre[1:]
-    u = centre[1:] / max(float(np.linalg.norm(centre[1:])), 1e-6)
-    along = dev @ u
-    across = np.linalg.norm(dev - along[:, None] * u, axis=1)
-    s_hue = float(spread[1:].max())
-    hue = (across > k * s_hue) | (along > k * s_hue)
-    hair[seen] = darker | hue
+    skin_fit = skin_model(face_rgb)
+    if skin_fit is None:
+        n = int(np.isfinite(face_rgb).all(axis=1).sum())
+        return hair, {"reason": f"the face is seen in too few points ({n}) for its skin"}
+    centre, spread = skin_fit
+    sc = colour_scores(scalp_rgb[seen], centre, spread)
+    hair[seen] = (sc["darker"] > k) | (sc["hue"] > k)
     skin = np.median(face_rgb[np.isfinite(face_rgb).all(axis=1)], axis=0)
     return hair, {
         "skin_rgb": [round(float(x), 4) for x in skin],

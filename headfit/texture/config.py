@@ -29,6 +29,15 @@ class TextureConfig:
     # heads S_outer's bumps raised the largest albedo error from 6.46 to 8.20 levels.
     skin_below_mm: float = 2.0
     onto_g_mm: float = 6.0  # colours from G along each texel's normal, this far at most
+    # The scalp map's hair map (headfit.texture.hairmap): hair where the albedo is
+    # darker than the subject's skin (forehead and cheeks) or of another hue by more
+    # than hair_k of the skin's spreads; skin within skin_k; undecided between, and
+    # where the hair layer is thicker than hair_layer_mm but the colour is skin's.
+    # On a short-haired synthetic head 3 / 1.5 read 90-100% on the crown and the
+    # occiput (truth 100%) and 0% on the bald twin.
+    hair_k: float = 3.0
+    skin_k: float = 1.5
+    hair_layer_mm: float = 3.0
     scalp_map_size: int = 512
     scalp_map_max_deg: float = 90.0  # angular radius of the scalp map
     threads: int = 1
@@ -48,6 +57,10 @@ class TextureConfig:
             raise ConfigError(f"texture: delight must be 'lambert' or 'none', got {self.delight!r}")
         if not 0 <= self.skin_below_mm <= 20:
             raise ConfigError("texture: skin_below_mm must be in [0, 20]")
+        if not 0 < self.skin_k < self.hair_k <= 20:
+            raise ConfigError("texture: need 0 < skin_k < hair_k <= 20")
+        if not 0 < self.hair_layer_mm <= 50:
+            raise ConfigError("texture: hair_layer_mm must be in (0, 50]")
         if not 0 <= self.onto_g_mm <= 30:
             raise ConfigError("texture: onto_g_mm must be in [0, 30]")
         if not 0 <= self.edge_margin <= 0.1:

@@ -19,6 +19,16 @@ import cv2
 import numpy as np
 
 from headfit.models.model import MorphableModel
+from headfit.models.zones import COLOURS as ZONE_COLOURS
+from headfit.models.zones import ZONES, ZoneFrame, borders, zone_of
+
+OFF_HEAD = -2  # the zone map's value off the head (zones.NONE: on it, not scalp)
+BORDER_RGB = np.array([0.1, 0.1, 0.1], np.float32)
+HAIR_RGB = {  # the hair map's colours
+    1: (0.93, 0.80, 0.68),  # skin
+    2: (0.30, 0.20, 0.12),  # hair
+    3: (0.55, 0.62, 0.72),  # undecided
+}
 
 
 def map_grid(model: MorphableModel, size: int, max_deg: float) -> dict[str, np.ndarray]:
@@ -77,6 +87,17 @@ def points(grid: dict[str, np.ndarray], vertices: np.ndarray, faces: np.ndarray)
     return out.reshape(S, S, 3)
 
 
+def vertex_field(grid: dict[str, np.ndarray], values: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(S, S) a per-vertex value (V,) read at each map pixel (barycentric); NaN off
+    the head."""
+    f = grid["face"].ravel()
+    out = np.full(len(f), np.nan)
+    ok = f >= 0
+    out[ok] = np.einsum("nk,nk->n", grid["bary"].reshape(-1, 3)[ok], values[faces[f[ok]]])
+    S = grid["face"].shape[0]
+    return out.reshape(S, S)
+
+
 def scalp_map(
     model: MorphableModel,
     uv_corner: np.ndarray,
@@ -113,7 +134,11 @@ def scalp_map(
             )
             & seen
         )
-    crown = on_head & in_crown(model, points(grid, model.mean, model.faces))
+    on_mean = points(grid, model.mean, model.faces)
+    crown = on_head & in_crown(model, on_mean)
+    # each pixel's zone, read at its point of the mean shape: the same for every head
+    zones = np.full(on_head.shape, OFF_HEAD, np.int8)
+    zones[on_head] = zone_of(ZoneFrame.of(model), on_mean[on_head])
     if view_cos is None:
         cos = seen.astype(np.float32)
     else:
@@ -127,6 +152,8 @@ def scalp_map(
         "view_cos": cos,
         "seen_squarely": square,
         "crown": crown,
+        "zones": zones,
+        "grid": grid,
         "max_deg": float(max_deg),
         "coverage_fraction": round(frac, 4),
         "crown_seen_fraction": round(float(square[crown].mean()), 4) if crown.any() else 0.0,
@@ -141,18 +168,84 @@ def unseen_pattern(shape: tuple[int, int], period: int = 8) -> np.ndarray:
     return np.repeat(out[..., None], 3, axis=2)
 
 
+def zone_overlay(img: np.ndarray, zones: np.ndarray, on_head: np.ndarray) -> np.ndarray:
+    """A copy of a map image (S, S, 3) float with the zones' borders and the
+    hairline drawn in, and each zone's name at its centre."""
+    out = (np.clip(img, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)  # OpenCV draws on 8 bits
+    b = borders(zones, on_head)
+    if img.shape[0] >= 384:  # 2 px lines on a large map
+        b[:, 1:] |= b[:, :-1]
+        b[1:, :] |= b[:-1, :]
+    out[b] = (BORDER_RGB * 255).astype(np.uint8)
+    S = img.shape[0]
+    scale = S / 900.0
+    for i, name in enumerate(ZONES):
+        ys, xs = np.nonzero(zones == i)
+        if len(ys) < 50:
+            continue
+        text = {"mid_scalp": "mid", "temporal_left": "T left", "temporal_right": "T right"}.get(
+            name, name
+        )
+        (w, h), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
+        org = (int(np.median(xs) - w / 2), int(np.median(ys) + h / 2))
+        font = cv2.FONT_HERSHEY_SIMPLEX
+        for dx, dy in ((-1, 0), (1, 0), (0, -1), (0, 1)):  # a dark rim, then the light text
+            cv2.putText(out, text, (org[0] + dx, org[1] + dy), font, scale, (20, 20, 20), 1)
+        cv2.putText(out, text, org, font, scale, (245, 245, 245), 1)
+    return out.astype(np.float32) / 255.0
+
+
+def zones_picture(model: MorphableModel, size: int = 512, max_deg: float = 90.0) -> np.ndarray:
+    """(S, S, 3) float: the zones on the scalp map of the mean head, one colour each
+    (grey: not hair-bearing scalp), with their borders and names."""
+    grid = map_grid(model, size, max_deg)
+    on_head = grid["face"] >= 0
+    zones = np.full(on_head.shape, OFF_HEAD, np.int8)
+    zones[on_head] = zone_of(ZoneFrame.of(model), points(grid, model.mean, model.faces)[on_head])
+    img = np.ones((size, size, 3), np.float32)
+    img[on_head] = 0.75
+    for i in range(len(ZONES)):
+        img[zones == i] = ZONE_COLOURS[i]
+    return zone_overlay(img, zones, on_head)
+
+
+def hair_image(smap: dict[str, Any]) -> np.ndarray:
+    """(S, S, 3) float: the hair map (hair, skin, undecided; unseen hatched), its
+    confidence as the colour's strength, with the zones drawn in."""
+    cls = smap["hair_class"]
+    conf = smap["hair_confidence"]
+    img = np.ones(cls.shape + (3,), np.float32)
+    for c, rgb in HAIR_RGB.items():
+        on = cls == c
+        strength = 0.45 + 0.55 * conf[on][:, None] if c != 3 else 1.0
+        img[on] = 1.0 - (1.0 - np.asarray(rgb, np.float32)) * strength
+    unseen = smap["on_head"] & (cls == 0)
+    img[unseen] = unseen_pattern(img.shape[:2])[unseen]
+    return zone_overlay(img, smap["zones"], smap["on_head"])
+
+
 def write(folder: Path, smap: dict[str, Any]) -> None:
-    """scalp_map.png (outside the scalp_top region dimmed; the head not seen squarely
-    hatched as unseen), scalp_coverage.png and scalp_map.npz (float image, masks,
+    """scalp_map.png (the head not seen squarely hatched as unseen; the zones'
+    borders and names drawn in), scalp_hair.png (the hair map, where it was made),
+    scalp_coverage.png and scalp_map.npz (float image, masks, zones, hair map,
     projection)."""
     from headfit.core.images import to_u8, write_png
 
     img = smap["image"].copy()
-    img[~smap["region"]] *= 0.5
     unseen = smap["on_head"] & ~smap.get("seen_squarely", smap["seen"])
     img[unseen] = unseen_pattern(img.shape[:2])[unseen]
+    if "zones" in smap:
+        img = zone_overlay(img, smap["zones"], smap["on_head"])
     write_png(folder / "scalp_map.png", to_u8(img))
+    if "hair_class" in smap:
+        write_png(folder / "scalp_hair.png", to_u8(hair_image(smap)))
     write_png(folder / "scalp_coverage.png", (smap["seen"] & smap["region"]).astype(np.uint8) * 255)
+    extra = {}
+    for k in ("zones", "hair_class"):
+        if k in smap:
+            extra[k] = smap[k].astype(np.int8)
+    if "hair_confidence" in smap:
+        extra["hair_confidence"] = smap["hair_confidence"].astype(np.float16)
     np.savez_compressed(
         folder / "scalp_map.npz",
         image=smap["image"].astype(np.float32),
@@ -163,6 +256,7 @@ def write(folder: Path, smap: dict[str, Any]) -> None:
         seen_squarely=smap.get("seen_squarely", smap["seen"]),
         crown=smap.get("crown", np.zeros_like(smap["seen"])),
         max_deg=np.float32(smap["max_deg"]),
+        **extra,
     )
 
 

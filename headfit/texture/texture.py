@@ -290,7 +290,7 @@ def run(
     colours taken on the dense mesh G (`g_mesh`, SfM frame) where it lies within
     `onto_g_mm` along the texel's normal. With `skin_mesh` (S_final), a hair layer
     thinner than `skin_below_mm` is textured on the skin (`textured_surface`)."""
-    from headfit.texture import scalpmap
+    from headfit.texture import hairmap, scalpmap
 
     cfg = cfg or TextureConfig()
     t0 = time.perf_counter()
@@ -301,11 +301,12 @@ def run(
     verts, faces = read_mesh(mesh)
     if len(verts) != model.n_vertices or not np.array_equal(faces, model.faces):
         raise InputError(mesh, f"not a mesh of model {model.name!r}'s topology")
-    layer_share = None
+    layer_share = layer_mm = None
     if skin_mesh is not None:
         skin, skin_faces = read_mesh(skin_mesh)
         if len(skin) != len(verts) or not np.array_equal(skin_faces, faces):
             raise InputError(skin_mesh, f"not a mesh of the topology of {mesh}")
+        layer_mm = np.linalg.norm(verts - skin, axis=1)  # the hair layer's thickness
         verts, layer_share = textured_surface(
             verts.astype(np.float64), skin.astype(np.float64), cfg.skin_below_mm
         )
@@ -435,6 +436,21 @@ def run(
         squarely=sq_cov,
     )
     vcol = vertex_colours(grid, uv_corner, faces, albedo_img, len(verts))
+    # hair or skin on the scalp map, against the skin of the subject's own face
+    skin_face = hairmap.skin_vertices(model)[faces].all(axis=1)
+    face_rgb = albedo[seen & skin_face[tex_faces]]
+    hm, skin_rec = hairmap.hair_map(
+        smap["image"],
+        smap["seen_squarely"],
+        scalpmap.points(smap["grid"], verts, faces),
+        face_rgb,
+        cfg.hair_k,
+        cfg.skin_k,
+        None if layer_mm is None else scalpmap.vertex_field(smap["grid"], layer_mm, faces),
+        cfg.hair_layer_mm,
+    )
+    smap["hair_class"], smap["hair_confidence"] = hm.classes, hm.confidence
+    zone_cov = hairmap.zone_coverage(hm, smap["zones"])
     summary = {
         "schema_version": SCHEMA_VERSION,
         "config": asdict(cfg),
@@ -455,6 +471,9 @@ def run(
         "coverage_by_region": regions,
         "scalp_map_coverage": smap["coverage_fraction"],
         "crown_seen_fraction": smap["crown_seen_fraction"],
+        # hair coverage per zone: % of the zone's decided area, the share of the
+        # zone seen squarely, the seen share left undecided (headfit.texture.hairmap)
+        "scalp_zones": {"zones": zone_cov, "skin": skin_rec, "classes": list(hairmap.CLASSES)},
         "views_per_texel_median": float(np.median(views[seen])) if seen.any() else 0.0,
         "on_g_fraction": round(on_g, 4),
         "on_g_offset_mm_median": round(float(np.median(surf.slack[surf.slack > 0])), 3)

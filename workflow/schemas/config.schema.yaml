@@ -917,6 +917,24 @@ properties:
         maximum: 20
         default: 2.0
         description: a hair layer thinner than this (mm) is textured on S_final, the full layer from twice it (0 textures S_outer as given)
+      hair_k:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 20
+        default: 3.0
+        description: the scalp's hair map calls a pixel hair where its albedo is darker than the subject's skin, or of another hue, by more than this many of the skin's spreads
+      skin_k:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 20
+        default: 1.5
+        description: ... and skin within this many (undecided between); below hair_k
+      hair_layer_mm:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 50
+        default: 3.0
+        description: a skin-coloured pixel where the hair layer is thicker than this (mm) is undecided (grey or fair hair on fair skin)
       onto_g_mm:
         type: number
         minimum: 0

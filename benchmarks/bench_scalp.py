@@ -1,0 +1,151 @@
+"""Hair coverage per scalp zone against the truth: the haired benchmark subjects of
+`bench_hair.py` (seed 1 with no hair and with four styles; 250 frames at 1080p,
+the real-capture defaults), their reconstructions and fits reused from its cache.
+
+The texture stage is run again on each (S_outer, S_final under it) and its hair
+map read per zone (`texture/summary.json` -> `scalp_zones`). The truth is the
+synthetic subject's hair/skin mask (`truth/hair.npz`, per model vertex) read at the
+scalp map's pixels. Per style and zone: the measured hair coverage (% of the
+decided area), the truth over the same decided pixels, over every pixel the map saw
+squarely and over the whole zone, the zone's seen share and undecided share.
+
+Targets: the bald subject reads at most 3% hair in every zone; on the haired styles
+each zone's coverage within 5 points of the truth over its decided pixels (zones
+where fewer than 2% of the zone's area was decided are not judged).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from bench_fit import fit_subject, reconstruct  # noqa: E402
+from bench_hair import STYLES  # noqa: E402
+from common import headfit, parser, paths, run_cases, run_timed, write  # noqa: E402
+
+MIN_DECIDED = 0.02  # of a zone's area, to judge its coverage
+
+
+def truth_shares(work: Path, video: Path) -> dict[str, dict[str, float | None]]:
+    from headfit.models.model import load_model
+    from headfit.models.zones import ZONES
+    from headfit.texture import hairmap, scalpmap
+
+    model = load_model("open")
+    smap = scalpmap.load(work / "texture")
+    grid = scalpmap.map_grid(model, smap["zones"].shape[0], float(smap["max_deg"]))
+    hair_npz = video / "truth" / "hair.npz"
+    covered = (
+        np.load(hair_npz)["covered"].astype(float)
+        if hair_npz.is_file()
+        else np.zeros(model.n_vertices)
+    )
+    truth = scalpmap.vertex_field(grid, covered, model.faces) > 0.5
+    from headfit.core.meshio import read_mesh
+
+    # the texture stage's own areas: mm^2 per pixel on the surface it textured
+    surf, faces = read_mesh(work / "texture" / "surface.ply")
+    area = hairmap.pixel_areas(scalpmap.points(grid, surf, faces))
+    cls = smap["hair_class"]
+    decided = (cls == hairmap.HAIR) | (cls == hairmap.SKIN)
+    seen = cls != hairmap.UNSEEN
+
+    def share(sel: np.ndarray) -> float | None:
+        w = area[sel].sum()
+        return round(float(100 * area[sel & truth].sum() / w), 2) if w > 0 else None
+
+    out = {}
+    for i, name in enumerate(ZONES):
+        z = smap["zones"] == i
+        out[name] = {
+            "truth_decided_pct": share(z & decided),
+            "truth_seen_pct": share(z & seen),
+            "truth_zone_pct": share(z),
+            "decided_share": round(float(area[z & decided].sum() / max(area[z].sum(), 1e-9)), 4),
+        }
+    return out
+
+
+def case(cache: Path, name: str, synth_args: tuple[str, ...]) -> dict:
+    folder = cache / f"hair_{name}"
+    work, video = reconstruct(folder, 1, 1, synth_args)
+    if not (work / "fit" / "S_outer.ply").is_file():
+        fit_subject(work, video, [])
+    t = run_timed(
+        headfit(
+            "texture",
+            *paths(work, mesh="fit/S_outer.ply", skin_mesh="fit/S_final.ply"),
+            *paths(work, poses="fit/poses.json", frames="frames", g_mesh="mesh/G.ply"),
+            *paths(work, out_dir="texture"),
+            "--threads",
+            "2",
+        )
+    )
+    summary = json.loads((work / "texture" / "summary.json").read_text())
+    measured = summary["scalp_zones"]["zones"]
+    truth = truth_shares(work, video)
+    zones = {}
+    for z, m in measured.items():
+        tr = truth[z]
+        judged = tr["decided_share"] >= MIN_DECIDED and m["hair_pct"] is not None
+        zones[z] = {
+            "hair_pct": m["hair_pct"],
+            **tr,
+            "seen_share": m["seen_share"],
+            "undecided_share": m["undecided_share"],
+            "error_points": round(m["hair_pct"] - tr["truth_decided_pct"], 2) if judged else None,
+        }
+    errs = [abs(v["error_points"]) for v in zones.values() if v["error_points"] is not None]
+    return {
+        "seconds": t["seconds"],
+        "peak_mb": t["peak_mb"],
+        "zones": zones,
+        "max_error_points": round(max(errs), 2) if errs else None,
+        "max_hair_pct": max((v["hair_pct"] or 0.0) for v in zones.values()),
+    }
+
+
+def main() -> None:
+    p = parser(__doc__.splitlines()[0])
+    args = p.parse_args()
+    rec = run_cases(STYLES, lambda name, synth_args: case(args.cache, name, synth_args))
+    bald_ok = rec["bald"]["max_hair_pct"] <= 3.0
+    haired = [rec[n]["max_error_points"] for n in STYLES if n != "bald"]
+    rec["bald_max_hair_pct"] = rec["bald"]["max_hair_pct"]
+    rec["haired_max_error_points"] = max(e for e in haired if e is not None)
+    rec["meets_target"] = bool(bald_ok and rec["haired_max_error_points"] <= 5.0)
+    rec["table"] = {
+        "columns": [
+            "style",
+            "zone",
+            "hair % (decided)",
+            "truth, decided",
+            "truth, seen",
+            "truth, zone",
+            "seen",
+            "undecided",
+        ],
+        "rows": [
+            [
+                style,
+                zone,
+                z["hair_pct"],
+                z["truth_decided_pct"],
+                z["truth_seen_pct"],
+                z["truth_zone_pct"],
+                z["seen_share"],
+                z["undecided_share"],
+            ]
+            for style in STYLES
+            for zone, z in rec[style]["zones"].items()
+        ],
+    }
+    write(args.out, "scalp", rec)
+
+
+if __name__ == "__main__":
+    main()
