@@ -172,6 +172,47 @@ def test_tables_trace_to_metrics_and_list_failed_videos(tmp_path: Path):
     assert verdicts[1:] == ["s0/v1,ok,-", "s1/v1,ok,-", f"s2/v1,failed,{fails.splitlines()[1][6:]}"]
 
 
+def test_tables_give_hair_coverage_by_zone_and_its_change_between_visits(tmp_path: Path):
+    from headfit.models.zones import ZONES
+
+    sheet = tmp_path / "samples.tsv"
+    (tmp_path / "a.mp4").write_bytes(b"")
+    videos = [("p1", "visit2"), ("p1", "visit1"), ("p2", "v1")]  # the sheet's order rules
+    sheet.write_text(
+        "subject\tvideo\tpath\n"
+        + "".join(f"{s}\t{v}\t{tmp_path / 'a.mp4'}\n" for s, v in videos)
+    )
+    res = tmp_path / "results"
+    crown = {"visit2": 80.0, "visit1": 60.0, "v1": 10.0}
+    for s, v in videos:
+        d = res / s / v
+        (d / "eval").mkdir(parents=True)
+        (d / "texture").mkdir()
+        (d / "eval" / "metrics.json").write_text(json.dumps(_metrics((4.0, 3.0, 2.0))))
+        (d / "qc.json").write_text(json.dumps({"verdict": "ok", "reasons": []}))
+        zones = {
+            z: {"hair_pct": 50.0, "decided_mm2": 8000.0, "seen_share": 0.9, "undecided_share": 0}
+            for z in ZONES
+        }
+        zones["vertex"]["hair_pct"] = crown[v]
+        zones["frontal"] = {"hair_pct": None, "decided_mm2": 0.0, "seen_share": 0.0}
+        summary = {"scalp_zones": {"zones": zones}}
+        (d / "texture" / "summary.json").write_text(json.dumps(summary))
+    rec = tables.run(sheet, res, res / "tables")
+    hair = (res / "tables" / "scalp_hair.csv").read_text().splitlines()
+    assert hair[0] == "video,verdict," + ",".join(ZONES)
+    assert hair[1] == "p1/visit2,ok,-,50 (90),80 (90),50 (90),50 (90),50 (90)"
+    change = (res / "tables" / "scalp_hair_change.csv").read_text().splitlines()
+    assert len(change) == 2  # p2 has one visit
+    row = change[1].split(",")
+    assert row[:3] == ["p1/visit1", "p1/visit2", "-"]
+    # 80 -> 60% over 80 patches each: a change of -20 beyond its bound (2 x 7.07)
+    assert row[4] == "-20.0* (±14.1)"
+    assert row[3] == "+0.0 (±15.8)"  # 50% both times
+    ch = rec["scalp_hair"]["changes"]["p1/visit1"]
+    assert ch["reference"] == "p1/visit2" and ch["zones"]["vertex"]["beyond_bound"]
+
+
 def test_tables_average_over_the_videos_that_qc_includes(tmp_path: Path):
     sheet, res = _three_video_sheet(tmp_path)
     qc = [

@@ -125,3 +125,31 @@ def test_hair_map_options_out_of_range_are_refused():
         TextureConfig(hair_layer_mm=0)
     with pytest.raises(ConfigError, match="skin_below_mm"):
         TextureConfig(skin_below_mm=-1)
+
+
+def test_a_change_in_coverage_is_judged_against_the_visits_own_noise():
+    def zone(pct, decided, seen=0.8):
+        return {"hair_pct": pct, "decided_mm2": decided, "seen_share": seen}
+
+    ref = {"vertex": zone(80.0, 5000.0), "frontal": zone(60.0, 400.0), "occipital": zone(0.0, 9e3)}
+    cur = {
+        "vertex": zone(60.0, 5000.0),
+        "frontal": zone(52.0, 400.0, 0.3),
+        "occipital": zone(1.0, 9e3),
+    }
+    ch = hairmap.coverage_change(ref, cur)
+    # 80% -> 60% over 50 patches each: SE 5.7 and 6.9 points, bound 17.9: found
+    v = ch["vertex"]
+    assert v["change_points"] == -20.0 and v["beyond_bound"]
+    assert v["bound_points"] == pytest.approx(
+        2 * np.hypot(100 * np.sqrt(0.16 / 50), 100 * np.sqrt(0.24 / 50)), abs=0.01
+    )
+    # 8 points over 4 patches is noise; and the two visits saw the zone differently
+    f = ch["frontal"]
+    assert f["change_points"] == -8.0 and not f["beyond_bound"] and not f["seen_alike"]
+    # a zone without hair in either visit: the least bound
+    assert ch["occipital"]["bound_points"] == pytest.approx(
+        max(2.0, 2 * 100 * np.sqrt(0.01 * 0.99 / 90)), abs=0.01
+    )
+    # a zone neither visit decided: no change
+    assert ch["mid_scalp"]["change_points"] is None and not ch["mid_scalp"]["beyond_bound"]

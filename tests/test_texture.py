@@ -220,6 +220,13 @@ def test_lesion_shows_at_its_place_and_unchanged_skin_does_not(visits, tmp_path)
     assert sel.mean() > 0.5
     assert np.abs(d["diff_luma"][sel]).mean() <= 6.0
     assert (tmp_path / "cmp" / "compare_s2.png").is_file()
+    # hair per zone: a bald pair; the lesion is a patch of darker skin, never
+    # mistaken for hair lost or grown beyond the zones' bounds
+    zones = v["hair_by_zone"]
+    assert len(zones) == 6
+    for name, z in zones.items():
+        assert z["change_points"] is not None and not z["beyond_bound"], (name, z)
+    assert (tmp_path / "cmp" / "hair_change_s2.png").is_file()
 
 
 def _cfg(truth: dict) -> synth.SynthConfig:

@@ -14,6 +14,11 @@ columns S_mean, S_front and S_final as in the paper:
 - `reproducibility`: for subjects with two or more fitted videos, the mean vertex
   displacement between their S_final meshes after a similarity alignment, as a
   percentage of the head width (whole head, face, scalp);
+- `scalp_hair`: every finished video's hair coverage per scalp zone (% of the
+  zone's decided area, with the share seen squarely), from its texture stage's hair
+  map; `scalp_hair_change`: for subjects with two or more such videos, each later
+  visit's change per zone against the first, with its bound from the two visits'
+  own noise (`headfit.texture.hairmap`; a star marks a change beyond it);
 - `verdicts`: every sample's QC verdict (`headfit.qc`: ok, check, failed) with its
   reasons; a sample without a metrics.json is `failed` with the error line of its
   logs. A failed video is listed, never silently dropped.
@@ -199,6 +204,76 @@ def write_finished_sheet(samples_sheet: Path | str, results: Path, out: Path) ->
             kept.append(ln)
     atomic_text(out, "\n".join(kept) + "\n")
     return len(kept) - 1
+
+
+def scalp_tables(
+    results: Path,
+    finished: dict[str, Any],
+    verdicts: dict[str, dict[str, Any]],
+    out_dir: Path,
+    md: list[str],
+    record: dict[str, Any],
+) -> None:
+    """The hair coverage per zone of every finished video with a hair map, and per
+    subject the change between visits (the first visit is the reference)."""
+    from headfit.models.zones import ZONES
+    from headfit.texture.hairmap import coverage_change
+
+    zones: dict[str, dict[str, Any]] = {}
+    for name in finished:  # the sheet's order
+        path = results / name / "texture" / "summary.json"
+        if path.is_file():
+            z = (atomic.read_json(path).get("scalp_zones") or {}).get("zones")
+            if z:
+                zones[name] = z
+    if not zones:
+        return
+
+    def cell(z: dict[str, Any]) -> str:
+        if z.get("hair_pct") is None:
+            return "-"
+        return f"{z['hair_pct']:.0f} ({100 * z['seen_share']:.0f})"
+
+    rows = [[n, verdicts[n]["verdict"]] + [cell(zones[n][z]) for z in ZONES] for n in zones]
+    md.append(
+        write_table(
+            out_dir,
+            "scalp_hair",
+            ["video", "verdict", *ZONES],
+            rows,
+            "Hair coverage per scalp zone: % of the zone's decided area (in brackets: % of "
+            "the zone seen squarely; -: nothing decided)",
+        )
+    )
+    changes: dict[str, dict[str, Any]] = {}
+    by_subject: dict[str, list[str]] = {}
+    for n in zones:  # the sheet's order within a subject: the first is the reference
+        by_subject.setdefault(n.split("/")[0], []).append(n)
+
+    def fmt(c: dict[str, Any]) -> str:
+        if c["change_points"] is None:
+            return "-"
+        star = "*" if c["beyond_bound"] else ""
+        return f"{c['change_points']:+.1f}{star} (±{c['bound_points']:.1f})"
+
+    change_rows = []
+    for names in by_subject.values():
+        for later in names[1:]:
+            ch = coverage_change(zones[names[0]], zones[later])
+            changes[later] = {"reference": names[0], "zones": ch}
+            change_rows.append([later, names[0]] + [fmt(ch[z]) for z in ZONES])
+    if change_rows:
+        md.append(
+            write_table(
+                out_dir,
+                "scalp_hair_change",
+                ["visit", "reference", *ZONES],
+                change_rows,
+                "Change in hair coverage per zone against the subject's first visit (points; "
+                "in brackets the bound from both visits' noise; * beyond it)",
+            )
+        )
+    record["scalp_hair"] = {"videos": zones, "changes": changes}
 
 
 def run(
@@ -400,6 +475,7 @@ def run(
             )
         )
         record["reproducibility"] = {"subjects": repro, "mean": means}
+    scalp_tables(results, finished, verdicts, out_dir, md, record)
     md.append(
         write_table(
             out_dir,

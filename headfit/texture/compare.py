@@ -30,6 +30,11 @@ two together, sqrt(r_ref^2 + r_k^2), are how far one map
 pixel may sit from the same skin in the other visit, and that distance times the
 reference's colour gradient is the difference misregistration alone can make.
 Beyond `max_registration_mm` the comparison is flagged unreliable.
+
+Hair per zone: where both visits' texture stages made a hair map, `hair_by_zone`
+gives each zone's hair coverage in both visits, its change (points) and the bound
+from the two visits' own noise (`headfit.texture.hairmap.coverage_change`), and
+`hair_change_{visit}.png` maps hair lost and gained where both visits decided.
 """
 
 from __future__ import annotations
@@ -46,7 +51,7 @@ from headfit.core.errors import ConfigError, InputError
 from headfit.core.log import get_logger
 from headfit.core.meshio import read_mesh
 from headfit.models.model import load_model
-from headfit.texture import scalpmap
+from headfit.texture import hairmap, scalpmap
 
 log = get_logger()
 SCHEMA_VERSION = 1
@@ -138,6 +143,26 @@ def diff_image(diff: np.ndarray, valid: np.ndarray, scale: float = 40.0) -> np.n
     img[..., 1] -= np.abs(t)
     img[..., 2] -= np.clip(t, 0, 1)
     img[~valid] = 0.35
+    return np.clip(img * 255 + 0.5, 0, 255).astype(np.uint8)
+
+
+def hair_change_image(ref: dict[str, Any], cur: dict[str, Any]) -> np.ndarray:
+    """(S, S, 3) uint8: where both visits decided, hair lost (red), hair gained
+    (green), hair kept (brown) and skin kept (beige); hatched where either did not
+    decide; the zones drawn in."""
+    a, b = ref["hair_class"], cur["hair_class"]
+    H, K = hairmap.HAIR, hairmap.SKIN
+    both = np.isin(a, (H, K)) & np.isin(b, (H, K))
+    img = scalpmap.unseen_pattern(a.shape)
+    img[~ref["on_head"]] = 1.0
+    for (x, y), rgb in {
+        (H, K): (0.85, 0.15, 0.15),
+        (K, H): (0.15, 0.65, 0.2),
+        (H, H): (0.35, 0.25, 0.15),
+        (K, K): (0.93, 0.82, 0.7),
+    }.items():
+        img[both & (a == x) & (b == y)] = rgb
+    img = scalpmap.zone_overlay(img, ref["zones"], ref["on_head"])
     return np.clip(img * 255 + 0.5, 0, 255).astype(np.uint8)
 
 
@@ -294,6 +319,10 @@ def run(
             if reg_mm is None
             else round(float(np.median(grad[valid]) * reg_mm), 3),
         }
+        zones_ref = (summaries[0].get("scalp_zones") or {}).get("zones")
+        zones_cur = (summaries[k].get("scalp_zones") or {}).get("zones")
+        if zones_ref and zones_cur:
+            rec["hair_by_zone"] = hairmap.coverage_change(zones_ref, zones_cur)
         visits.append(rec)
         images[labels[k]] = (cur, diff_l, diff, valid, changed)
         log.info(
@@ -321,6 +350,10 @@ def run(
             d[edge] = (0, 160, 0)
             strip = np.hstack([ref_u8, cur_u8, d])
             write_png(tmp / f"compare_{label}.png", strip)
+            k = labels.index(label)
+            if "hair_class" in maps[0] and "hair_class" in maps[k]:
+                change = hair_change_image(maps[0], maps[k])
+                write_png(tmp / f"hair_change_{label}.png", change)
             np.savez_compressed(
                 tmp / f"diff_{label}.npz",
                 diff_luma=diff_l.astype(np.float32),
