@@ -42,4 +42,5 @@ rule all:
         per_video("{results}/{subject}/{video}/texture"),
         per_video("{results}/{subject}/{video}/page/index.html"),
         [f"{RESULTS}/{s}/compare" for s in compared_subjects()],
+        [f"{RESULTS}/{s}/visits.html" for s in compared_subjects()],
         f"{RESULTS}/tables",

@@ -368,8 +368,16 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         required=True,
         help="a visit's texture/ folder (first: the reference), once per visit",
     )
-    p.add_argument("--mesh", type=Path, action="append", required=True, help="its S_final.ply")
+    p.add_argument(
+        "--mesh",
+        type=Path,
+        action="append",
+        required=True,
+        help="its textured surface (texture/surface.ply)",
+    )
     p.add_argument("--label", action="append", required=True, help="its name (the video)")
+    p.add_argument("--subject", help="the subject's name on its page (default: OUT_DIR's parent)")
+    p.add_argument("--page", type=Path, help="the subject's page (default: OUT_DIR/index.html)")
     p.add_argument(
         "--metrics",
         type=Path,

@@ -356,6 +356,8 @@ def cmd_compare(args: argparse.Namespace) -> None:
         args.out_dir,
         args.metrics or None,
         options_of(CompareConfig, args),
+        subject=args.subject or "",
+        page=args.page,
     )
 
 

@@ -179,8 +179,7 @@ def test_tables_give_hair_coverage_by_zone_and_its_change_between_visits(tmp_pat
     (tmp_path / "a.mp4").write_bytes(b"")
     videos = [("p1", "visit2"), ("p1", "visit1"), ("p2", "v1")]  # the sheet's order rules
     sheet.write_text(
-        "subject\tvideo\tpath\n"
-        + "".join(f"{s}\t{v}\t{tmp_path / 'a.mp4'}\n" for s, v in videos)
+        "subject\tvideo\tpath\n" + "".join(f"{s}\t{v}\t{tmp_path / 'a.mp4'}\n" for s, v in videos)
     )
     res = tmp_path / "results"
     crown = {"visit2": 80.0, "visit1": 60.0, "v1": 10.0}

@@ -227,6 +227,12 @@ def test_lesion_shows_at_its_place_and_unchanged_skin_does_not(visits, tmp_path)
     for name, z in zones.items():
         assert z["change_points"] is not None and not z["beyond_bound"], (name, z)
     assert (tmp_path / "cmp" / "hair_change_s2.png").is_file()
+    # the subject's page: both visits side by side, the change map and the zones
+    html = (tmp_path / "cmp" / "index.html").read_text()
+    assert 'data-visit="s1"' in html and 'data-visit="s2"' in html
+    for alt in ("scalp map s1", "hair map s1", "scalp map s2", "hair map s2", "hair change s2"):
+        assert f'alt="{alt}"' in html
+    assert html.count('<tr data-zone="') == 6 and 'class="beyond"' not in html
 
 
 def _cfg(truth: dict) -> synth.SynthConfig:

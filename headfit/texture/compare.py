@@ -166,6 +166,79 @@ def hair_change_image(ref: dict[str, Any], cur: dict[str, Any]) -> np.ndarray:
     return np.clip(img * 255 + 0.5, 0, 255).astype(np.uint8)
 
 
+SUBJECT_TEMPLATE = Path(__file__).parents[1] / "data" / "subject.html.j2"
+PAGE_SIDE = 300  # px: each map on the subject's page
+
+
+def _jpeg_data(img_rgb_u8: np.ndarray, side: int = PAGE_SIDE) -> str:
+    import base64
+
+    f = side / max(img_rgb_u8.shape[:2])
+    small = cv2.resize(img_rgb_u8, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
+    ok, buf = cv2.imencode(".jpg", small[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 88])
+    return "data:image/jpeg;base64," + base64.b64encode(buf.tobytes()).decode()
+
+
+def subject_page(
+    subject: str,
+    texture_dirs: list[Path | str],
+    labels: list[str],
+    visits: list[dict[str, Any]],
+    change_images: dict[str, np.ndarray],
+) -> str:
+    """The subject's page: each visit's scalp map and hair map side by side, and per
+    later visit the hair change map and the per-zone change table."""
+    import jinja2
+
+    def png(path: Path) -> str | None:
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        return None if img is None else _jpeg_data(img[..., ::-1])
+
+    def pct(x: Any) -> str:
+        return "-" if x is None else f"{x:.0f}%"
+
+    def zone_row(z: dict[str, Any]) -> dict[str, Any]:
+        ch, bound = z["change_points"], z["bound_points"]
+        return {
+            "reference": pct(z["reference_pct"]),
+            "visit": pct(z["visit_pct"]),
+            "change": "-" if ch is None else f"{ch:+.1f}",
+            "bound": "-" if bound is None else f"±{bound:.1f}",
+            "beyond": z["beyond_bound"],
+            "alike": "yes" if z["seen_alike"] else "no",
+        }
+
+    shown = [
+        {
+            "label": lab,
+            "map": png(Path(d) / "scalp_map.png"),
+            "hair": png(Path(d) / "scalp_hair.png"),
+        }
+        for d, lab in zip(texture_dirs, labels, strict=True)
+    ]
+    changes = []
+    for rec in visits:
+        zones = rec.get("hair_by_zone") or {}
+        img = change_images.get(rec["visit"])
+        changes.append(
+            {
+                "label": rec["visit"],
+                "image": None if img is None else _jpeg_data(img),
+                "reliable": rec["reliable"],
+                "registration": rec["registration_residual_mm"],
+                "zones": [(name.replace("_", " "), zone_row(z)) for name, z in zones.items()],
+            }
+        )
+    env = jinja2.Environment(
+        loader=jinja2.FileSystemLoader(SUBJECT_TEMPLATE.parent),
+        autoescape=True,
+        keep_trailing_newline=True,
+    )
+    return env.get_template(SUBJECT_TEMPLATE.name).render(
+        subject=subject, reference=labels[0], visits=shown, changes=changes
+    )
+
+
 def run(
     texture_dirs: list[Path | str],
     meshes: list[Path | str],
@@ -173,8 +246,11 @@ def run(
     out_dir: Path | str,
     metrics: list[Path | str] | None = None,
     cfg: CompareConfig = CompareConfig(),
+    subject: str = "",
+    page: Path | str | None = None,
 ) -> dict[str, Any]:
-    """Compare visits 2.. with visit 1 (the reference); writes `out_dir`."""
+    """Compare visits 2.. with visit 1 (the reference); writes `out_dir`, and the
+    subject's page (`subject_page`) to `page` (default: `out_dir/index.html`)."""
     from headfit.core.images import write_png
 
     if len(texture_dirs) < 2:
@@ -339,6 +415,7 @@ def run(
         "reference": labels[0],
         "visits": visits,
     }
+    change_images: dict[str, np.ndarray] = {}
     with atomic.atomic_dir(out_dir) as tmp:
         ref_u8 = np.clip(ref + 0.5, 0, 255).astype(np.uint8)
         for label, (cur, diff_l, diff_rgb, valid, changed) in images.items():
@@ -353,6 +430,7 @@ def run(
             k = labels.index(label)
             if "hair_class" in maps[0] and "hair_class" in maps[k]:
                 change = hair_change_image(maps[0], maps[k])
+                change_images[label] = change
                 write_png(tmp / f"hair_change_{label}.png", change)
             np.savez_compressed(
                 tmp / f"diff_{label}.npz",
@@ -361,4 +439,12 @@ def run(
                 valid=valid,
             )
         atomic.write_json(tmp / "summary.json", summary)
+        html = subject_page(
+            subject or Path(out_dir).parent.name, texture_dirs, labels, visits, change_images
+        )
+        if page is None:
+            (tmp / "index.html").write_text(html)
+    if page is not None:
+        with atomic.atomic_file(page, ".html") as tmp_page:
+            tmp_page.write_text(html)
     return summary

@@ -76,7 +76,9 @@ rule qc:
 
 rule page:
     """The video's report page: verdict and reasons first, figures, S_outer (textured),
-    S_final and G in 3D (three.js, inlined), plots and overlays; both surfaces as GLB."""
+    S_final and G in 3D (three.js, inlined), the scalp map with its zones and the hair
+    coverage per zone, plots and overlays; both surfaces as GLB.
+    """
     input:
         qc=f"{RESULTS}/{{subject}}/{{video}}/qc.json",
         metrics=f"{RESULTS}/{{subject}}/{{video}}/eval/metrics.json",

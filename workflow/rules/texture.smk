@@ -45,6 +45,13 @@ rule compare:
             category="Visits",
             subcategory="{subject}",
         ),
+        page=report(
+            f"{RESULTS}/{{subject}}/visits.html",
+            caption="../report/subject.rst",
+            category="Visits",
+            subcategory="{subject}",
+            labels={"subject": "{subject}", "page": "both visits, hair per zone"},
+        ),
     log:
         f"{RESULTS}/{{subject}}/logs/compare.log",
     conda:
@@ -59,4 +66,5 @@ rule compare:
     message:
         "compare visits: {wildcards.subject}"
     shell:
-        "headfit compare {params.visits} --out-dir {output:q} {params.options} > {log:q} 2>&1"
+        "headfit compare {params.visits} --out-dir {output[0]:q} --page {output.page:q}"
+        " --subject {wildcards.subject:q} {params.options} > {log:q} 2>&1"
