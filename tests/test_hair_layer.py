@@ -124,7 +124,8 @@ def test_the_page_shows_s_outer_textured_and_s_final_a_tick_away(tmp_path):
     tex.mkdir()
     for name in ("scalp_map.png", "scalp_hair.png"):
         cv2.imwrite(str(tex / name), np.full((512, 512, 3), 128, np.uint8))
-    zones = {
+    zones = {  # as summary.json stores them: sorted by name
+        "occipital": {"hair_pct": 99.0, "seen_share": 1.0, "undecided_share": 0.0},
         "frontal": {"hair_pct": 62.4, "seen_share": 0.8, "undecided_share": 0.1},
         "vertex": {"hair_pct": None, "seen_share": 0.0, "undecided_share": None},
     }
@@ -133,3 +134,6 @@ def test_the_page_shows_s_outer_textured_and_s_final_a_tick_away(tmp_path):
     assert html.count("data:image/jpeg;base64,") == 2
     assert '<tr data-zone="frontal"><td>frontal</td><td>62%</td><td>80%</td><td>10%</td>' in html
     assert '<tr data-zone="vertex"><td>vertex</td><td>-</td><td>0%</td><td>-</td>' in html
+    # the zones in their anatomical order, front to back
+    assert html.index('data-zone="frontal"') < html.index('data-zone="vertex"')
+    assert html.index('data-zone="vertex"') < html.index('data-zone="occipital"')

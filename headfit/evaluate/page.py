@@ -192,6 +192,12 @@ def _pct(x: Any) -> str:
     return "-" if x is None else f"{100 * x:.0f}%"
 
 
+def _zone_order(name: str) -> int:
+    from headfit.models.zones import ZONES
+
+    return ZONES.index(name) if name in ZONES else len(ZONES)
+
+
 def scalp_section(texture_dir: Path | None) -> dict[str, Any] | None:
     """The scalp map, the hair map and the hair coverage per zone of the texture
     stage's outputs, for the page (None without them)."""
@@ -214,7 +220,7 @@ def scalp_section(texture_dir: Path | None) -> dict[str, Any] | None:
                     "undecided": _pct(z["undecided_share"]),
                 },
             )
-            for name, z in zones.items()
+            for name, z in sorted(zones.items(), key=lambda kv: _zone_order(kv[0]))
         ],
         "note": skin.get("reason", ""),
     }

@@ -51,6 +51,7 @@ from headfit.core.errors import ConfigError, InputError
 from headfit.core.log import get_logger
 from headfit.core.meshio import read_mesh
 from headfit.models.model import load_model
+from headfit.models.zones import ZONES
 from headfit.texture import hairmap, scalpmap
 
 log = get_logger()
@@ -226,7 +227,9 @@ def subject_page(
                 "image": None if img is None else _jpeg_data(img),
                 "reliable": rec["reliable"],
                 "registration": rec["registration_residual_mm"],
-                "zones": [(name.replace("_", " "), zone_row(z)) for name, z in zones.items()],
+                "zones": [  # front to back
+                    (n.replace("_", " "), zone_row(zones[n])) for n in ZONES if n in zones
+                ],
             }
         )
     env = jinja2.Environment(

@@ -150,10 +150,12 @@ rule plots:
 
 
 rule tables:
-    """The paper's tables over the cohort, from every metrics.json."""
+    """The paper's tables over the cohort, from every metrics.json, and the hair
+    coverage per zone from every texture stage."""
     input:
         per_video("{results}/{subject}/{video}/eval/metrics.json"),
         per_video("{results}/{subject}/{video}/qc.json"),
+        per_video("{results}/{subject}/{video}/texture"),
     output:
         report(
             directory(f"{RESULTS}/tables"),
