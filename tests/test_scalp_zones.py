@@ -99,8 +99,10 @@ def test_zone_coverage_is_area_weighted_over_the_decided_area():
     assert f["hair_pct"] == 25.0  # 1 of the 4 decided mm^2
     assert f["undecided_share"] == pytest.approx(2 / 6, abs=1e-4)
     assert cov["mid_scalp"]["hair_pct"] == 100.0
+    assert f["decided_mm2"] == 4.0
     assert cov["vertex"] == {
         "area_mm2": 0.0,
+        "decided_mm2": 0.0,
         "seen_share": None,
         "hair_pct": None,
         "undecided_share": None,
