@@ -9,9 +9,17 @@ scalp map's pixels. Per style and zone: the measured hair coverage (% of the
 decided area), the truth over the same decided pixels, over every pixel the map saw
 squarely and over the whole zone, the zone's seen share and undecided share.
 
+Visits: the short-haired subject filmed again (session 2: another camera path and
+light), once unchanged and once with its crown thinned to skin (`--hair
+thin_crown`), each compared with session 1 (`headfit compare`). Per pair and zone:
+the measured change in coverage and its bound, and the true change (the truth over
+each visit's own decided pixels, and over the whole zone).
+
 Targets: the bald subject reads at most 3% hair in every zone; on the haired styles
 each zone's coverage within 5 points of the truth over its decided pixels (zones
-where fewer than 2% of the zone's area was decided are not judged).
+where fewer than 2% of the zone's area was decided are not judged); no zone of the
+unchanged pair beyond its bound; the thinned crown's vertex zone beyond its bound,
+its change within 5 points of the true one.
 """
 
 from __future__ import annotations
@@ -28,6 +36,11 @@ from bench_hair import STYLES  # noqa: E402
 from common import headfit, parser, paths, run_cases, run_timed, write  # noqa: E402
 
 MIN_DECIDED = 0.02  # of a zone's area, to judge its coverage
+SHORT = ("--hair", "short", "--hair-colour", "dark")
+PAIRS = {  # session 2 of the short-haired subject
+    "unchanged": SHORT,
+    "thinned_crown": ("--hair", "thin_crown", "--hair-colour", "dark"),
+}
 
 
 def truth_shares(work: Path, video: Path) -> dict[str, dict[str, float | None]]:
@@ -70,9 +83,10 @@ def truth_shares(work: Path, video: Path) -> dict[str, dict[str, float | None]]:
     return out
 
 
-def case(cache: Path, name: str, synth_args: tuple[str, ...]) -> dict:
-    folder = cache / f"hair_{name}"
-    work, video = reconstruct(folder, 1, 1, synth_args)
+def textured(folder: Path, session: int, synth_args: tuple[str, ...]) -> tuple[Path, Path, dict]:
+    """A cached capture's reconstruction and fit (made once), its texture made
+    again; (work, video, timing)."""
+    work, video = reconstruct(folder, 1, session, synth_args)
     if not (work / "fit" / "S_outer.ply").is_file():
         fit_subject(work, video, [])
     t = run_timed(
@@ -85,6 +99,11 @@ def case(cache: Path, name: str, synth_args: tuple[str, ...]) -> dict:
             "2",
         )
     )
+    return work, video, t
+
+
+def case(cache: Path, name: str, synth_args: tuple[str, ...]) -> dict:
+    work, video, t = textured(cache / f"hair_{name}", 1, synth_args)
     summary = json.loads((work / "texture" / "summary.json").read_text())
     measured = summary["scalp_zones"]["zones"]
     truth = truth_shares(work, video)
@@ -109,15 +128,55 @@ def case(cache: Path, name: str, synth_args: tuple[str, ...]) -> dict:
     }
 
 
+def visit_pair(cache: Path, name: str, synth_args: tuple[str, ...]) -> dict:
+    """Session 1 of the short-haired subject against its session 2 (`synth_args`)."""
+    w1, v1, _ = textured(cache / "hair_short", 1, SHORT)
+    w2, v2, _ = textured(cache / f"visit_{name}", 2, synth_args)
+    out = cache / f"visits_{name}"
+    args = []
+    for w, label in ((w1, "s1"), (w2, "s2")):
+        args += ["--texture", str(w / "texture"), "--mesh", str(w / "texture" / "surface.ply")]
+        args += ["--metrics", str(w / "fit" / "metrics.json"), "--label", label]
+    t = run_timed(headfit("compare", *args, "--out-dir", str(out / "compare")))
+    measured = json.loads((out / "compare" / "summary.json").read_text())["visits"][0]
+    t1, t2 = truth_shares(w1, v1), truth_shares(w2, v2)
+    zones = {}
+    for z, m in measured["hair_by_zone"].items():
+        a, b = t1[z]["truth_decided_pct"], t2[z]["truth_decided_pct"]
+        true_change = None if a is None or b is None else round(b - a, 2)
+        zones[z] = {
+            **m,
+            "true_change_points": true_change,
+            "true_zone_change_points": round(t2[z]["truth_zone_pct"] - t1[z]["truth_zone_pct"], 2),
+            "error_points": None
+            if true_change is None or m["change_points"] is None
+            else round(m["change_points"] - true_change, 2),
+        }
+    return {"seconds": t["seconds"], "zones": zones}
+
+
 def main() -> None:
     p = parser(__doc__.splitlines()[0])
     args = p.parse_args()
     rec = run_cases(STYLES, lambda name, synth_args: case(args.cache, name, synth_args))
+    rec["visits"] = run_cases(PAIRS, lambda n, synth_args: visit_pair(args.cache, n, synth_args))
     bald_ok = rec["bald"]["max_hair_pct"] <= 3.0
     haired = [rec[n]["max_error_points"] for n in STYLES if n != "bald"]
     rec["bald_max_hair_pct"] = rec["bald"]["max_hair_pct"]
     rec["haired_max_error_points"] = max(e for e in haired if e is not None)
-    rec["meets_target"] = bool(bald_ok and rec["haired_max_error_points"] <= 5.0)
+    unchanged = rec["visits"]["unchanged"]["zones"]
+    crown = rec["visits"]["thinned_crown"]["zones"]["vertex"]
+    rec["unchanged_beyond_bound"] = [z for z, v in unchanged.items() if v["beyond_bound"]]
+    rec["thinned_crown_found"] = bool(crown["beyond_bound"] and (crown["change_points"] or 0) < 0)
+    rec["thinned_crown_error_points"] = crown["error_points"]
+    rec["meets_target"] = bool(
+        bald_ok
+        and rec["haired_max_error_points"] <= 5.0
+        and not rec["unchanged_beyond_bound"]
+        and rec["thinned_crown_found"]
+        and crown["error_points"] is not None
+        and abs(crown["error_points"]) <= 5.0
+    )
     rec["table"] = {
         "columns": [
             "style",

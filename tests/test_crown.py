@@ -135,9 +135,16 @@ def test_the_scalp_map_hatches_what_was_not_seen_squarely(model, tmp_path: Path)
     )
     scalpmap.write(tmp_path, smap)
     png = cv2.imread(str(tmp_path / "scalp_map.png"))[..., ::-1] / 255.0
+    # the zones' borders and names are drawn over the map: the rest shows it as is
+    drawn = np.zeros(png.shape[:2], bool)
+    for base in (0.0, 1.0):
+        img = np.full(png.shape, base, np.float32)
+        over = scalpmap.zone_overlay(img, smap["zones"], smap["on_head"])
+        drawn |= np.abs(over - base).max(axis=2) > 0.002
+    assert 0.005 < drawn[smap["on_head"]].mean() < 0.2
     hatch = scalpmap.unseen_pattern(png.shape[:2])
-    assert np.abs(png[unseen] - hatch[unseen]).max() < 0.01  # hatched, not painted
-    shown = smap["seen_squarely"] & smap["region"]
+    assert np.abs(png[unseen & ~drawn] - hatch[unseen & ~drawn]).max() < 0.01  # hatched
+    shown = smap["seen_squarely"] & smap["region"] & ~drawn
     assert np.abs(png[shown] - [0.6, 0.4, 0.3]).max() < 0.01  # seen: the texture's colour
     d = np.load(tmp_path / "scalp_map.npz")
     assert (d["seen_squarely"] == smap["seen_squarely"]).all() and (d["crown"] == crown).all()

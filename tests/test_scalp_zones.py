@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from headfit.core.errors import ConfigError
+from headfit.evaluate.coverage import coverage_change
 from headfit.models.model import load_model
 from headfit.models.zones import NONE, ZONES, ZoneFrame, borders, zone_of, zones_of_model
 from headfit.texture import hairmap, scalpmap
@@ -139,7 +140,7 @@ def test_a_change_in_coverage_is_judged_against_the_visits_own_noise():
         "frontal": zone(52.0, 400.0, 0.3),
         "occipital": zone(1.0, 9e3),
     }
-    ch = hairmap.coverage_change(ref, cur)
+    ch = coverage_change(ref, cur)
     # 80% -> 60% over 50 patches each: SE 5.7 and 6.9 points, bound 17.9: found
     v = ch["vertex"]
     assert v["change_points"] == -20.0 and v["beyond_bound"]

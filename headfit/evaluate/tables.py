@@ -18,7 +18,7 @@ columns S_mean, S_front and S_final as in the paper:
   zone's decided area, with the share seen squarely), from its texture stage's hair
   map; `scalp_hair_change`: for subjects with two or more such videos, each later
   visit's change per zone against the first, with its bound from the two visits'
-  own noise (`headfit.texture.hairmap`; a star marks a change beyond it);
+  own noise (`headfit.evaluate.coverage`; a star marks a change beyond it);
 - `verdicts`: every sample's QC verdict (`headfit.qc`: ok, check, failed) with its
   reasons; a sample without a metrics.json is `failed` with the error line of its
   logs. A failed video is listed, never silently dropped.
@@ -216,8 +216,8 @@ def scalp_tables(
 ) -> None:
     """The hair coverage per zone of every finished video with a hair map, and per
     subject the change between visits (the first visit is the reference)."""
+    from headfit.evaluate.coverage import coverage_change
     from headfit.models.zones import ZONES
-    from headfit.texture.hairmap import coverage_change
 
     zones: dict[str, dict[str, Any]] = {}
     for name in finished:  # the sheet's order

@@ -33,7 +33,7 @@ Beyond `max_registration_mm` the comparison is flagged unreliable.
 
 Hair per zone: where both visits' texture stages made a hair map, `hair_by_zone`
 gives each zone's hair coverage in both visits, its change (points) and the bound
-from the two visits' own noise (`headfit.texture.hairmap.coverage_change`), and
+from the two visits' own noise (`headfit.evaluate.coverage`), and
 `hair_change_{visit}.png` maps hair lost and gained where both visits decided.
 """
 
@@ -50,6 +50,7 @@ from headfit.core import atomic
 from headfit.core.errors import ConfigError, InputError
 from headfit.core.log import get_logger
 from headfit.core.meshio import read_mesh
+from headfit.evaluate.coverage import coverage_change
 from headfit.models.model import load_model
 from headfit.models.zones import ZONES
 from headfit.texture import hairmap, scalpmap
@@ -401,7 +402,7 @@ def run(
         zones_ref = (summaries[0].get("scalp_zones") or {}).get("zones")
         zones_cur = (summaries[k].get("scalp_zones") or {}).get("zones")
         if zones_ref and zones_cur:
-            rec["hair_by_zone"] = hairmap.coverage_change(zones_ref, zones_cur)
+            rec["hair_by_zone"] = coverage_change(zones_ref, zones_cur)
         visits.append(rec)
         images[labels[k]] = (cur, diff_l, diff, valid, changed)
         log.info(

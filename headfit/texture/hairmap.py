@@ -22,13 +22,8 @@ zone's decided area, the area on the textured surface (mm^2 per pixel from the
 surface's own points); beside it the share of the zone seen squarely and the share
 of the seen area left undecided.
 
-Between two visits, a zone's change in coverage (points) comes with a bound from
-the two visits' own noise: twice the standard error of the difference of two
-shares, each over its decided area counted in patches of `PATCH_MM2` (hair and
-skin are correlated over millimetres, and the fits register heads to a few mm:
-smaller patches are not independent), at least `MIN_BOUND_POINTS`. A change beyond
-its bound is reported as one; a zone whose seen share differs by more than
-`MAX_SEEN_DIFFERENCE` between the visits compares different parts of it and says so.
+Between two visits, a zone's change in coverage is judged against the visits' own
+noise (`headfit.evaluate.coverage`).
 """
 
 from __future__ import annotations
@@ -49,9 +44,6 @@ CLASSES = ("unseen", "skin", "hair", "undecided")
 FOREHEAD_ABOVE_BROWS_MM = (12.0, 35.0)
 FOREHEAD_HALF_WIDTH_MM = 35.0
 CHEEK_RADIUS_MM = 18.0
-PATCH_MM2 = 100.0  # an independent sample of hair or skin, for the change's bound
-MIN_BOUND_POINTS = 2.0
-MAX_SEEN_DIFFERENCE = 0.2
 
 
 @dataclass(frozen=True)
@@ -180,46 +172,4 @@ def zone_coverage(hm: HairMap, zones: np.ndarray) -> dict[str, dict[str, float |
             "hair_pct": round(100.0 * w[HAIR] / decided, 2) if decided else None,
             "undecided_share": round(w[UNDECIDED] / seen, 4) if seen else None,
         }
-    return out
-
-
-def _standard_error_points(z: dict[str, float | None]) -> float | None:
-    """The standard error (points) of a zone's coverage over its decided area."""
-    if z.get("hair_pct") is None or not z.get("decided_mm2"):
-        return None
-    p = float(z["hair_pct"]) / 100.0
-    n = max(float(z["decided_mm2"]) / PATCH_MM2, 1.0)
-    return 100.0 * float(np.sqrt(p * (1.0 - p) / n))
-
-
-def coverage_change(
-    reference: dict[str, dict[str, float | None]], visit: dict[str, dict[str, float | None]]
-) -> dict[str, dict[str, Any]]:
-    """Per zone, a later visit's coverage against the reference visit's (both
-    `zone_coverage` records): the change (points), its bound, whether it lies
-    beyond it, and whether the two visits saw the zone alike."""
-    out: dict[str, dict[str, Any]] = {}
-    for name in ZONES:
-        a, b = reference.get(name) or {}, visit.get(name) or {}
-        se_a, se_b = _standard_error_points(a), _standard_error_points(b)
-        rec: dict[str, Any] = {
-            "reference_pct": a.get("hair_pct"),
-            "visit_pct": b.get("hair_pct"),
-            "change_points": None,
-            "bound_points": None,
-            "beyond_bound": False,
-        }
-        if se_a is not None and se_b is not None:
-            change = float(b["hair_pct"]) - float(a["hair_pct"])
-            bound = max(MIN_BOUND_POINTS, 2.0 * float(np.hypot(se_a, se_b)))
-            rec.update(
-                change_points=round(change, 2),
-                bound_points=round(bound, 2),
-                beyond_bound=bool(abs(change) > bound),
-            )
-        sa, sb = a.get("seen_share"), b.get("seen_share")
-        rec["seen_alike"] = (
-            sa is not None and sb is not None and abs(sa - sb) <= MAX_SEEN_DIFFERENCE
-        )
-        out[name] = rec
     return out

@@ -230,7 +230,7 @@ def compare_args(wildcards, input):
     # each visit's textured surface is the one its texture stage wrote
     videos = subject_videos(wildcards.subject)
     return " ".join(
-        f"--texture {shlex.quote(t)} --mesh {shlex.quote(t + '/surface.ply')}"
+        f"--texture {shlex.quote(t)} --mesh {shlex.quote(os.path.join(t, 'surface.ply'))}"
         f" --metrics {shlex.quote(x)} --label {shlex.quote(v)}"
         for t, x, v in zip(input.textures, input.metrics, videos)
     )

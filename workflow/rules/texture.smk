@@ -38,7 +38,7 @@ rule compare:
     input:
         unpack(compare_inputs),
     output:
-        report(
+        out=report(
             directory(f"{RESULTS}/{{subject}}/compare"),
             patterns=["compare_{label}.png"],
             caption="../report/compare.rst",
@@ -66,5 +66,5 @@ rule compare:
     message:
         "compare visits: {wildcards.subject}"
     shell:
-        "headfit compare {params.visits} --out-dir {output[0]:q} --page {output.page:q}"
+        "headfit compare {params.visits} --out-dir {output.out:q} --page {output.page:q}"
         " --subject {wildcards.subject:q} {params.options} > {log:q} 2>&1"
