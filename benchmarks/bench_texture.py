@@ -2,9 +2,10 @@
 synthetic subjects (250 frames at 1080p). Targets: scalp_top coverage >= 95%;
 mean absolute error against the true albedo <= 8/255 per channel on covered
 texels (after one gain per channel: absolute albedo needs a colour chart);
-<= 30 s per video. Visits: seed 1's second session carries a painted 12 mm lesion;
-the difference outside it <= 6/255 (mean absolute, scalp map) and the change found
-within 5 mm of the true lesion centre.
+<= 30 s per video; at most 0.5% of the crown painted with the room's colour on the
+scalp map (more than 60 levels off the truth). Visits: seed 1's second session
+carries a painted 12 mm lesion; the difference outside it <= 6/255 (mean absolute,
+scalp map) and the change found within 5 mm of the true lesion centre.
 
 Reconstructions and fits are cached under --cache (bench_fit.py's layout); the
 texture, its evaluation and the comparison are always run again.
@@ -56,6 +57,11 @@ def texture(work: Path, video: Path) -> dict:
         "mae_scalp_top_rgb": ev["texture"]["mae_by_region"].get("scalp_top"),
         "seam_step": ev["seam_step"],
         "edge_step": ev["edge_step"],
+        # the crown's pixels the scalp map shows painted more than 60 levels off the
+        # true albedo (the room's colour): target at most 0.5% of the crown
+        "crown_room_coloured_fraction": (ev.get("scalp_map_crown") or {}).get(
+            "room_coloured_fraction"
+        ),
     }
 
 
@@ -122,6 +128,9 @@ def main() -> None:
         "seconds": max(v["seconds"] for v in allv),
         "peak_mb": max(v["peak_mb"] for v in allv),
         "scalp_top_coverage_min": min(v["scalp_top_coverage"] for v in allv),
+        "crown_room_coloured_fraction_max": max(
+            v["crown_room_coloured_fraction"] or 0.0 for v in allv
+        ),
         "mae_rgb_max": [round(max(v["mae_rgb"][c] for v in allv), 3) for c in range(3)],
         "mae_rgb_mean": [
             round(float(np.mean([v["mae_rgb"][c] for v in allv])), 3) for c in range(3)
@@ -134,6 +143,7 @@ def main() -> None:
         and rec["scalp_top_coverage_min"] >= 0.95
         and max(rec["mae_rgb_max"]) <= 8.0
         and rec["seconds"] <= 30.0
+        and rec["crown_room_coloured_fraction_max"] <= 0.005
         and max(visits["unchanged_mean_abs_diff_rgb"]) <= 6.0
         and visits["lesion_centroid_error_mm"] is not None
         and visits["lesion_centroid_error_mm"] <= 5.0
