@@ -9,9 +9,11 @@ scalp map's pixels. Per style and zone: the measured hair coverage (% of the
 decided area), the truth over the same decided pixels, over every pixel the map saw
 squarely and over the whole zone, the zone's seen share and undecided share.
 
-Visits: the short-haired subject filmed again (session 2: another camera path and
-light), once unchanged and once with its crown thinned to skin (`--hair
-thin_crown`), each compared with session 1 (`headfit compare`). Per pair and zone:
+Visits: the short-haired subject filmed with a pass over the top of the head
+(`--top-pass 0.2`: an orbit at eye level never sees the crown squarely), then again
+(session 2: another camera path and light, the same pass), once unchanged and once
+with its crown thinned to skin (`--hair thin_crown`), each compared with session 1
+(`headfit compare`, over the area both visits decided). Per pair and zone:
 the measured change in coverage and its bound, and the true change (the truth over
 each visit's own decided pixels, and over the whole zone).
 
@@ -35,12 +37,40 @@ from bench_fit import fit_subject, reconstruct  # noqa: E402
 from bench_hair import STYLES  # noqa: E402
 from common import headfit, parser, paths, run_cases, run_timed, write  # noqa: E402
 
+from headfit.models.zones import ZONES  # noqa: E402
+
 MIN_DECIDED = 0.02  # of a zone's area, to judge its coverage
-SHORT = ("--hair", "short", "--hair-colour", "dark")
+TOP = ("--top-pass", "0.2")
+SHORT = ("--hair", "short", "--hair-colour", "dark", *TOP)
 PAIRS = {  # session 2 of the short-haired subject
     "unchanged": SHORT,
-    "thinned_crown": ("--hair", "thin_crown", "--hair-colour", "dark"),
+    "thinned_crown": ("--hair", "thin_crown", "--hair-colour", "dark", *TOP),
 }
+
+
+def true_mask(work: Path, video: Path) -> dict[str, np.ndarray]:
+    """The true hair mask at the scalp map's pixels, with the map's classes, zones
+    and the pixels' areas on the textured surface (mm^2)."""
+    from headfit.core.meshio import read_mesh
+    from headfit.models.model import load_model
+    from headfit.texture import hairmap, scalpmap
+
+    model = load_model("open")
+    smap = scalpmap.load(work / "texture")
+    grid = scalpmap.map_grid(model, smap["zones"].shape[0], float(smap["max_deg"]))
+    hair_npz = video / "truth" / "hair.npz"
+    covered = (
+        np.load(hair_npz)["covered"].astype(float)
+        if hair_npz.is_file()
+        else np.zeros(model.n_vertices)
+    )
+    surf, faces = read_mesh(work / "texture" / "surface.ply")
+    return {
+        "truth": scalpmap.vertex_field(grid, covered, model.faces) > 0.5,
+        "hair_class": smap["hair_class"],
+        "zones": smap["zones"],
+        "area": hairmap.pixel_areas(scalpmap.points(grid, surf, faces)),
+    }
 
 
 def truth_shares(work: Path, video: Path) -> dict[str, dict[str, float | None]]:
@@ -130,7 +160,7 @@ def case(cache: Path, name: str, synth_args: tuple[str, ...]) -> dict:
 
 def visit_pair(cache: Path, name: str, synth_args: tuple[str, ...]) -> dict:
     """Session 1 of the short-haired subject against its session 2 (`synth_args`)."""
-    w1, v1, _ = textured(cache / "hair_short", 1, SHORT)
+    w1, v1, _ = textured(cache / "visit_reference", 1, SHORT)
     w2, v2, _ = textured(cache / f"visit_{name}", 2, synth_args)
     out = cache / f"visits_{name}"
     args = []
@@ -139,11 +169,23 @@ def visit_pair(cache: Path, name: str, synth_args: tuple[str, ...]) -> dict:
         args += ["--metrics", str(w / "fit" / "metrics.json"), "--label", label]
     t = run_timed(headfit("compare", *args, "--out-dir", str(out / "compare")))
     measured = json.loads((out / "compare" / "summary.json").read_text())["visits"][0]
+    # the truth over the same pixels: those both visits decided
+    m1, m2 = true_mask(w1, v1), true_mask(w2, v2)
+    decided = [np.isin(m["hair_class"], (1, 2)) for m in (m1, m2)]
+    both = decided[0] & decided[1]
+    area = m1["area"]
     t1, t2 = truth_shares(w1, v1), truth_shares(w2, v2)
     zones = {}
     for z, m in measured["hair_by_zone"].items():
-        a, b = t1[z]["truth_decided_pct"], t2[z]["truth_decided_pct"]
-        true_change = None if a is None or b is None else round(b - a, 2)
+        sel = (m1["zones"] == ZONES.index(z)) & both
+        w = area[sel].sum()
+        true_change = (
+            round(
+                float(100 * (area[sel & m2["truth"]].sum() - area[sel & m1["truth"]].sum()) / w), 2
+            )
+            if w > 0
+            else None
+        )
         zones[z] = {
             **m,
             "true_change_points": true_change,

@@ -32,9 +32,11 @@ reference's colour gradient is the difference misregistration alone can make.
 Beyond `max_registration_mm` the comparison is flagged unreliable.
 
 Hair per zone: where both visits' texture stages made a hair map, `hair_by_zone`
-gives each zone's hair coverage in both visits, its change (points) and the bound
-from the two visits' own noise (`headfit.evaluate.coverage`), and
-`hair_change_{visit}.png` maps hair lost and gained where both visits decided.
+gives each zone's hair coverage in both visits over the area both decided (the
+same patch of scalp: a visit's own figure also moves with what it happened to
+see), its change (points) and the bound from the two visits' own noise
+(`headfit.evaluate.coverage`), and `hair_change_{visit}.png` maps hair lost and
+gained where both visits decided.
 """
 
 from __future__ import annotations
@@ -146,6 +148,39 @@ def diff_image(diff: np.ndarray, valid: np.ndarray, scale: float = 40.0) -> np.n
     img[..., 2] -= np.clip(t, 0, 1)
     img[~valid] = 0.35
     return np.clip(img * 255 + 0.5, 0, 255).astype(np.uint8)
+
+
+def co_decided_change(
+    ref: dict[str, Any], cur: dict[str, Any], area: np.ndarray
+) -> dict[str, dict[str, Any]]:
+    """Per zone, both visits' hair coverage over the area both decided (hair or skin
+    in both: the same patch of scalp, whatever else each visit saw), its change and
+    the bound (`headfit.evaluate.coverage`), with each visit's seen share."""
+    H, K = hairmap.HAIR, hairmap.SKIN
+    a, b = ref["hair_class"], cur["hair_class"]
+    both = np.isin(a, (H, K)) & np.isin(b, (H, K))
+
+    def zone_record(cls: np.ndarray, z: np.ndarray) -> dict[str, float | None]:
+        dec = float(area[z & both].sum())
+        seen = float(area[z & (cls != hairmap.UNSEEN)].sum())
+        total = float(area[z].sum())
+        return {
+            "hair_pct": round(100.0 * float(area[z & both & (cls == H)].sum()) / dec, 2)
+            if dec
+            else None,
+            "decided_mm2": round(dec, 1),
+            "seen_share": round(seen / total, 4) if total else None,
+        }
+
+    zones = ref["zones"]
+    out = {}
+    for i, name in enumerate(ZONES):
+        z = zones == i
+        ra, rb = {name: zone_record(a, z)}, {name: zone_record(b, z)}
+        rec = coverage_change(ra, rb)[name]
+        rec["both_decided_mm2"] = ra[name]["decided_mm2"]
+        out[name] = rec
+    return out
 
 
 def hair_change_image(ref: dict[str, Any], cur: dict[str, Any]) -> np.ndarray:
@@ -399,10 +434,8 @@ def run(
             if reg_mm is None
             else round(float(np.median(grad[valid]) * reg_mm), 3),
         }
-        zones_ref = (summaries[0].get("scalp_zones") or {}).get("zones")
-        zones_cur = (summaries[k].get("scalp_zones") or {}).get("zones")
-        if zones_ref and zones_cur:
-            rec["hair_by_zone"] = coverage_change(zones_ref, zones_cur)
+        if "hair_class" in maps[0] and "hair_class" in maps[k]:
+            rec["hair_by_zone"] = co_decided_change(maps[0], maps[k], area)
         visits.append(rec)
         images[labels[k]] = (cur, diff_l, diff, valid, changed)
         log.info(
