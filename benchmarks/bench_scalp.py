@@ -74,26 +74,12 @@ def true_mask(work: Path, video: Path) -> dict[str, np.ndarray]:
 
 
 def truth_shares(work: Path, video: Path) -> dict[str, dict[str, float | None]]:
-    from headfit.models.model import load_model
-    from headfit.models.zones import ZONES
-    from headfit.texture import hairmap, scalpmap
+    """Per zone, the true hair's share of the map's decided, seen and whole area."""
+    from headfit.texture import hairmap
 
-    model = load_model("open")
-    smap = scalpmap.load(work / "texture")
-    grid = scalpmap.map_grid(model, smap["zones"].shape[0], float(smap["max_deg"]))
-    hair_npz = video / "truth" / "hair.npz"
-    covered = (
-        np.load(hair_npz)["covered"].astype(float)
-        if hair_npz.is_file()
-        else np.zeros(model.n_vertices)
-    )
-    truth = scalpmap.vertex_field(grid, covered, model.faces) > 0.5
-    from headfit.core.meshio import read_mesh
-
-    # the texture stage's own areas: mm^2 per pixel on the surface it textured
-    surf, faces = read_mesh(work / "texture" / "surface.ply")
-    area = hairmap.pixel_areas(scalpmap.points(grid, surf, faces))
-    cls = smap["hair_class"]
+    m = true_mask(work, video)
+    truth, area = m["truth"], m["area"]  # area: mm^2 per pixel on the surface textured
+    cls = m["hair_class"]
     decided = (cls == hairmap.HAIR) | (cls == hairmap.SKIN)
     seen = cls != hairmap.UNSEEN
 
@@ -103,7 +89,7 @@ def truth_shares(work: Path, video: Path) -> dict[str, dict[str, float | None]]:
 
     out = {}
     for i, name in enumerate(ZONES):
-        z = smap["zones"] == i
+        z = m["zones"] == i
         out[name] = {
             "truth_decided_pct": share(z & decided),
             "truth_seen_pct": share(z & seen),
