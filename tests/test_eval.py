@@ -210,6 +210,19 @@ def test_tables_give_hair_coverage_by_zone_and_its_change_between_visits(tmp_pat
     assert row[3] == "+0.0 (±15.8)"  # 50% both times
     ch = rec["scalp_hair"]["changes"]["p1/visit1"]
     assert ch["reference"] == "p1/visit2" and ch["zones"]["vertex"]["beyond_bound"]
+    assert ch["over"] == "each visit's own"
+    # where the visit comparison ran, its figures (over the area both decided) rule
+    same = {"change_points": 0.0, "bound_points": 2.0, "beyond_bound": False}
+    compared = {z: dict(same) for z in ZONES}
+    compared["vertex"] = {"change_points": -12.5, "bound_points": 3.0, "beyond_bound": True}
+    (res / "p1" / "compare").mkdir()
+    (res / "p1" / "compare" / "summary.json").write_text(
+        json.dumps({"visits": [{"visit": "visit1", "hair_by_zone": compared}]})
+    )
+    rec = tables.run(sheet, res, res / "tables")
+    row = (res / "tables" / "scalp_hair_change.csv").read_text().splitlines()[1].split(",")
+    assert row[4] == "-12.5* (±3.0)" and row[3] == "+0.0 (±2.0)"
+    assert rec["scalp_hair"]["changes"]["p1/visit1"]["over"] == "both visits' decided area"
 
 
 def test_tables_average_over_the_videos_that_qc_includes(tmp_path: Path):

@@ -18,7 +18,9 @@ columns S_mean, S_front and S_final as in the paper:
   zone's decided area, with the share seen squarely), from its texture stage's hair
   map; `scalp_hair_change`: for subjects with two or more such videos, each later
   visit's change per zone against the first, with its bound from the two visits'
-  own noise (`headfit.evaluate.coverage`; a star marks a change beyond it);
+  own noise (`headfit.evaluate.coverage`; a star marks a change beyond it), over
+  the area both visits decided as the visit comparison (`compare/summary.json`)
+  measured it, or over each visit's own decided area where no comparison ran;
 - `verdicts`: every sample's QC verdict (`headfit.qc`: ok, check, failed) with its
   reasons; a sample without a metrics.json is `failed` with the error line of its
   logs. A failed video is listed, never silently dropped.
@@ -257,10 +259,19 @@ def scalp_tables(
         return f"{c['change_points']:+.1f}{star} (±{c['bound_points']:.1f})"
 
     change_rows = []
-    for names in by_subject.values():
+    for subject, names in by_subject.items():
+        # the visit comparison's figures, over the area both visits decided, where it
+        # ran (else each visit's own: they also move with what each visit saw)
+        compared = results / subject / "compare" / "summary.json"
+        by_visit = {}
+        if compared.is_file():
+            for v in atomic.read_json(compared).get("visits", []):
+                if v.get("hair_by_zone"):
+                    by_visit[f"{subject}/{v['visit']}"] = v["hair_by_zone"]
         for later in names[1:]:
-            ch = coverage_change(zones[names[0]], zones[later])
-            changes[later] = {"reference": names[0], "zones": ch}
+            over = "both visits' decided area" if later in by_visit else "each visit's own"
+            ch = by_visit.get(later) or coverage_change(zones[names[0]], zones[later])
+            changes[later] = {"reference": names[0], "zones": ch, "over": over}
             change_rows.append([later, names[0]] + [fmt(ch[z]) for z in ZONES])
     if change_rows:
         md.append(

@@ -156,6 +156,7 @@ rule tables:
         per_video("{results}/{subject}/{video}/eval/metrics.json"),
         per_video("{results}/{subject}/{video}/qc.json"),
         per_video("{results}/{subject}/{video}/texture"),
+        [f"{RESULTS}/{s}/compare" for s in compared_subjects()],
     output:
         report(
             directory(f"{RESULTS}/tables"),
