@@ -79,23 +79,11 @@ def test_the_colour_rule_tells_hair_skin_and_undecided():
     )
     seen = np.isfinite(colours).all(axis=1)
     layer = np.array([False, False, False, False, False, True, False])
-    # colour is told to take no subject-wide evidence: min_colour_hair above any share
-    cls, conf, rec = hairmap.classify(
-        np.nan_to_num(colours), seen, face, 3.0, 1.5, layer, min_colour_hair=1.01
-    )
+    cls, conf, rec = hairmap.classify(np.nan_to_num(colours), seen, face, 3.0, 1.5, layer)
     S, H, U = hairmap.SKIN, hairmap.HAIR, hairmap.UNDECIDED
     assert cls.tolist() == [S, H, H, U, U, U, hairmap.UNSEEN], (cls, rec)
     assert conf[0] == 1.0 and conf[1] == 1.0
     assert conf[3] == 0.0 and conf[5] == 0.0
-    # where colour finds the subject's hair on a tenth of the scalp, a skin-coloured
-    # pixel on a thick layer is skin (a bald patch inside hair), not undecided
-    scalp = np.ones(len(colours), bool)
-    cls3, _, rec3 = hairmap.classify(np.nan_to_num(colours), seen, face, 3.0, 1.5, layer, scalp)
-    assert rec3["colour_tells_hair"] and cls3[5] == S
-    few = np.zeros(len(colours), bool)
-    few[[0, 5]] = True  # only skin-coloured pixels on the scalp: colour cannot tell
-    cls4, _, rec4 = hairmap.classify(np.nan_to_num(colours), seen, face, 3.0, 1.5, layer, few)
-    assert not rec4["colour_tells_hair"] and cls4[5] == U
     # no face to learn the skin from: nothing is decided
     cls2, _, rec2 = hairmap.classify(colours[:2], seen[:2], face[:5], 3.0, 1.5)
     assert (cls2 == U).all() and "too few" in rec2["reason"]
@@ -140,8 +128,6 @@ def test_hair_map_options_out_of_range_are_refused():
         TextureConfig(hair_layer_mm=0)
     with pytest.raises(ConfigError, match="skin_below_mm"):
         TextureConfig(skin_below_mm=-1)
-    with pytest.raises(ConfigError, match="colour_hair_min"):
-        TextureConfig(colour_hair_min=1.5)
 
 
 def test_a_change_in_coverage_is_judged_against_the_visits_own_noise():

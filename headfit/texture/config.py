@@ -38,11 +38,6 @@ class TextureConfig:
     hair_k: float = 3.0
     skin_k: float = 1.5
     hair_layer_mm: float = 3.0
-    # ... unless colour finds hair on this share of the decided scalp: then colour
-    # tells the subject's hair from skin, and skin-coloured is skin (a bald patch
-    # inside hair: S_outer and G bridge over it). Livia's sculpted hair: 0.3-1.7%;
-    # the haired synthetic subjects: 50-59%.
-    colour_hair_min: float = 0.1
     scalp_map_size: int = 512
     scalp_map_max_deg: float = 90.0  # angular radius of the scalp map
     threads: int = 1
@@ -64,8 +59,6 @@ class TextureConfig:
             raise ConfigError("texture: skin_below_mm must be in [0, 20]")
         if not 0 < self.skin_k < self.hair_k <= 20:
             raise ConfigError("texture: need 0 < skin_k < hair_k <= 20")
-        if not 0 <= self.colour_hair_min <= 1:
-            raise ConfigError("texture: colour_hair_min must be in [0, 1]")
         if not 0 < self.hair_layer_mm <= 50:
             raise ConfigError("texture: hair_layer_mm must be in (0, 50]")
         if not 0 <= self.onto_g_mm <= 30:

@@ -12,11 +12,7 @@ subject's own skin, learnt from their forehead and cheeks in the same texture
   skin or greyer is grey or white hair on fair skin, or a bald scalp's sheen, which
   colour cannot tell apart. A pixel of the skin's colour where the hair layer
   (S_outer over S_final) is thicker than `layer_mm` is undecided too: the
-  geometry says hair of the skin's colour (grey or fair hair on fair skin, hair
-  sculpted in the skin's material), for a subject whose hair colour cannot tell
-  apart from skin: where colour finds hair on at least `min_colour_hair` (10%) of
-  the decided scalp, it can, and a skin-coloured patch inside hair is read as
-  skin (a bald patch: S_outer and G both bridge over it).
+  geometry says hair of the skin's colour (grey or fair hair on fair skin).
 
 Its confidence (0-1) is how far the pixel lies from the middle of the band
 between `k_skin` and `k_hair`, in half-bands (0 for a paler, undecided pixel).
@@ -97,16 +93,11 @@ def classify(
     k_hair: float,
     k_skin: float,
     layer: np.ndarray | None = None,
-    scalp: np.ndarray | None = None,
-    min_colour_hair: float = 0.1,
 ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """Classes (N,) and confidences (N,) of colours rgb (N, 3) in [0, 1] seen where
     `seen` (N,), against the skin of face_rgb (M, 3), and the skin's record.
-    `layer` (N,) bool: where the hair layer is thick, skin-coloured pixels are
-    undecided, unless colour tells this subject's hair from their skin: hair by
-    colour on at least `min_colour_hair` of the decided `scalp` (N,) pixels (a
-    patch of skin inside such hair is a bald patch, whatever the smooth layer over
-    it says). Without enough face to learn the skin from, every seen pixel is
+    `layer` (N,) bool: where the hair layer is thick (skin-coloured hair is then
+    undecided). Without enough face to learn the skin from, every seen pixel is
     undecided."""
     cls = np.full(len(rgb), UNSEEN, np.int8)
     conf = np.zeros(len(rgb), np.float32)
@@ -121,12 +112,6 @@ def classify(
     hair = s > k_hair
     skin = ~hair & (s < k_skin) & (sc["paler"] < k_hair)
     thick = np.zeros(len(s), bool) if layer is None else layer[seen]
-    on_scalp = np.ones(len(s), bool) if scalp is None else scalp[seen]
-    decided = (hair | skin) & on_scalp
-    colour_share = float(hair[decided].mean()) if decided.any() else 0.0
-    colour_tells = colour_share >= min_colour_hair
-    if colour_tells:
-        thick = np.zeros(len(s), bool)
     skin &= ~thick
     c = np.full(len(s), UNDECIDED, np.int8)
     c[hair], c[skin] = HAIR, SKIN
@@ -145,10 +130,6 @@ def classify(
             "k_hair": k_hair,
             "k_skin": k_skin,
             "skin_coloured_on_thick_layer": int((thick & ~hair).sum()),
-            "colour_hair_share": round(colour_share, 4),
-            # colour tells this subject's hair from skin: no pixel is undecided for
-            # standing on a thick layer
-            "colour_tells_hair": bool(colour_tells),
         },
     )
 
@@ -162,8 +143,6 @@ def hair_map(
     k_skin: float,
     layer_mm: np.ndarray | None = None,
     min_layer_mm: float = 3.0,
-    zones: np.ndarray | None = None,
-    min_colour_hair: float = 0.1,
 ) -> tuple[HairMap, dict[str, Any]]:
     """The scalp map's hair map from its image (S, S, 3) in [0, 1], the pixels seen
     squarely (S, S), their points on the textured surface (S, S, 3, model mm), the
@@ -171,17 +150,7 @@ def hair_map(
     None: colour alone)."""
     S = image.shape[0]
     thick = None if layer_mm is None else (np.nan_to_num(layer_mm) > min_layer_mm).ravel()
-    scalp = None if zones is None else (zones >= 0).ravel()
-    cls, conf, rec = classify(
-        image.reshape(-1, 3),
-        seen.ravel(),
-        face_rgb,
-        k_hair,
-        k_skin,
-        thick,
-        scalp,
-        min_colour_hair,
-    )
+    cls, conf, rec = classify(image.reshape(-1, 3), seen.ravel(), face_rgb, k_hair, k_skin, thick)
     return HairMap(cls.reshape(S, S), conf.reshape(S, S), pixel_areas(points_mm)), rec
 
 

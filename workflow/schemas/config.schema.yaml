@@ -935,12 +935,6 @@ properties:
         maximum: 50
         default: 3.0
         description: a skin-coloured pixel where the hair layer is thicker than this (mm) is undecided (grey or fair hair on fair skin)
-      colour_hair_min:
-        type: number
-        minimum: 0
-        maximum: 1
-        default: 0.1
-        description: where colour finds hair on at least this share of the decided scalp, skin-coloured pixels are skin even on a thick layer (a bald patch inside hair)
       onto_g_mm:
         type: number
         minimum: 0
