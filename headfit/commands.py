@@ -97,13 +97,18 @@ def cmd_model_info(args: argparse.Namespace) -> None:
 
 
 def cmd_model_zones(args: argparse.Namespace) -> None:
+    from headfit.core import atomic
     from headfit.core.images import to_u8, write_png
     from headfit.models.model import load_model
     from headfit.texture.scalpmap import zones_picture
 
     if not 64 <= args.size <= 4096:
         raise SystemExit(f"model zones: --size must be in [64, 4096], got {args.size}")
-    write_png(args.out, to_u8(zones_picture(load_model(args.model), args.size)))
+    if args.out.suffix.lower() != ".png":
+        raise SystemExit(f"model zones: --out must be a .png file, got {args.out}")
+    img = to_u8(zones_picture(load_model(args.model), args.size))
+    with atomic.atomic_file(args.out, ".png") as tmp:  # never a half-written picture
+        write_png(tmp, img)
 
 
 def cmd_model_sample(args: argparse.Namespace) -> None:

@@ -156,3 +156,26 @@ def test_a_change_in_coverage_is_judged_against_the_visits_own_noise():
     )
     # a zone neither visit decided: no change
     assert ch["mid_scalp"]["change_points"] is None and not ch["mid_scalp"]["beyond_bound"]
+
+
+def test_the_zones_picture_is_drawn_and_bad_options_refused(tmp_path):
+    import cv2
+    from conftest import run_cli
+
+    out = tmp_path / "zones.png"
+    r = run_cli("model", "zones", "open", "--out", str(out), "--size", "128")
+    assert r.returncode == 0, r.stderr
+    img = cv2.imread(str(out))[..., ::-1] / 255.0
+    assert img.shape == (128, 128, 3)
+    # each zone's colour is in the picture
+    from headfit.models.zones import COLOURS
+
+    for c in COLOURS:
+        assert (np.abs(img - c).max(axis=2) < 0.02).sum() > 20, c
+    r = run_cli("model", "zones", "open", "--out", str(tmp_path / "z.jpg"))
+    assert r.returncode != 0 and "must be a .png" in r.stderr
+    r = run_cli("model", "zones", "open", "--out", str(tmp_path / "z.png"), "--size", "10")
+    assert r.returncode != 0 and "--size must be in" in r.stderr
+    r = run_cli("model", "zones", "nosuch.npz", "--out", str(tmp_path / "z.png"))
+    assert r.returncode != 0 and "nosuch.npz" in r.stderr
+    assert not (tmp_path / "z.png").exists() and not (tmp_path / "z.jpg").exists()
