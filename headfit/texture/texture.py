@@ -54,8 +54,10 @@ Outputs (`texture/`): texture.png (albedo, padded across seams), texture_raw.png
 coverage.png (texels seen), head.obj + head.mtl (the textured surface with its UVs,
 model mm), surface.ply (the same surface, for the visit comparison),
 head_colours.ply (per-vertex albedo), scalp_map.png / scalp_coverage.png /
-scalp_map.npz (see `scalpmap`; with each pixel's mean viewing cosine),
-summary.json (coverage per region, gains, light, timings).
+scalp_map.npz (see `scalpmap`; with each pixel's mean viewing cosine, the zones
+and the hair map), scalp_hair.png (hair, skin or undecided: `hairmap`),
+summary.json (coverage per region, hair coverage per zone `scalp_zones`, gains,
+light, timings).
 """
 
 from __future__ import annotations
