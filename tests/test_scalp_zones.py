@@ -89,6 +89,62 @@ def test_the_colour_rule_tells_hair_skin_and_undecided():
     assert (cls2 == U).all() and "too few" in rec2["reason"]
 
 
+def _patch_map(hair_around: bool, disc_mm: float = 30.0, unseen_edge: bool = False):
+    """A 0.5 mm-pixel map, its whole hair layer thick: a disc of the skin's hue,
+    brighter (a lit scalp), inside dark hair crossed by strands of the skin's colour
+    1 mm wide, or (hair_around False) inside skin-coloured hair all over."""
+    rng = np.random.default_rng(1)
+    skin = np.array([0.60, 0.42, 0.32])
+    face = np.clip(skin * rng.normal(1.0, 0.03, (400, 3)), 0, 1)
+    S = 240
+    img = np.tile(np.array([0.12, 0.08, 0.06]) if hair_around else skin, (S, S, 1))
+    img[:, 40:42] = skin  # a strand
+    img[60:62, :] = skin
+    yy, xx = np.mgrid[:S, :S]
+    disc = np.hypot(yy - 150, xx - 150) * 0.5 < disc_mm / 2
+    img[disc] = skin * 1.5  # lit more than the face: 1.6 spreads brighter
+    seen = np.ones((S, S), bool)
+    if unseen_edge:
+        seen[:, 175:] = False  # the disc's right side meets the map's unseen part
+    X, Y = np.meshgrid(np.arange(S) * 0.5, np.arange(S) * 0.5)
+    pts = np.stack([X, Y, np.zeros((S, S))], -1)  # a flat map, mm
+    layer = np.full((S, S), 12.0)  # S_outer bridges the patch
+    return img, seen, pts, face, layer, disc
+
+
+@pytest.mark.parametrize(
+    "hair_around, disc_mm, unseen_edge, found",
+    [
+        (True, 30.0, False, True),
+        (False, 30.0, False, False),
+        (True, 8.0, False, False),
+        (True, 30.0, True, False),
+    ],
+)
+def test_a_bald_patch_inside_hair_is_skin_despite_the_thick_layer(
+    hair_around, disc_mm, unseen_edge, found
+):
+    img, seen, pts, face, layer, disc = _patch_map(hair_around, disc_mm, unseen_edge)
+    hm, rec = hairmap.hair_map(img, seen, pts, face, 3.0, 1.5, layer, 3.0, 6.0, 100.0)
+    inside = disc & seen
+    if found:
+        # a 30 mm patch: 707 mm^2, less the pixels the opening rounds off
+        assert (hm.classes[inside] == hairmap.SKIN).mean() > 0.97
+        assert rec["bald_patches"]["count"] == 1
+        assert rec["bald_patches"]["area_mm2"] == pytest.approx(np.pi * 15**2, rel=0.03)
+        island = inside & (hm.classes == hairmap.SKIN)
+        assert (hm.confidence[island] == hairmap.ISLAND_CONFIDENCE).all()
+    else:
+        # skin-coloured hair all round (a sculpted bust, fair hair on fair skin), a
+        # patch smaller than patch_min_mm2, or one whose ring was not all seen
+        assert (hm.classes[inside] == hairmap.UNDECIDED).all()
+        assert rec["bald_patches"] == {"count": 0, "area_mm2": 0.0}
+    # the strands of the skin's colour in the hair stay undecided
+    assert (hm.classes[100:120, 40:42] == hairmap.UNDECIDED).all()
+    if hair_around:
+        assert (hm.classes[5:30, 100:120] == hairmap.HAIR).all()
+
+
 def test_zone_coverage_is_area_weighted_over_the_decided_area():
     zones = np.array([[0, 0, 0, 0], [1, 1, -1, -2]], np.int8)
     cls = np.array([[2, 1, 3, 0], [2, 2, 2, 0]], np.int8)
@@ -128,6 +184,10 @@ def test_hair_map_options_out_of_range_are_refused():
         TextureConfig(hair_layer_mm=0)
     with pytest.raises(ConfigError, match="skin_below_mm"):
         TextureConfig(skin_below_mm=-1)
+    with pytest.raises(ConfigError, match="patch_min_mm2"):
+        TextureConfig(patch_min_mm2=5)
+    with pytest.raises(ConfigError, match="patch_brighter_k"):
+        TextureConfig(patch_brighter_k=1.0)
 
 
 def test_a_change_in_coverage_is_judged_against_the_visits_own_noise():

@@ -95,17 +95,22 @@ def colour_scores(rgb: np.ndarray, centre: np.ndarray, spread: np.ndarray) -> di
     """How far colours (N, 3) lie from the skin's, in the skin's spreads: `darker`
     (brightness below the skin's), `hue` (the hue's departure other than a paling
     towards grey) and `paler` (brighter, or paling towards grey: white light mixed
-    in, or grey hair; colour cannot tell them apart)."""
+    in, or grey hair; colour cannot tell them apart), and paler's two parts,
+    `brighter` and `greyer`."""
     f = features(rgb)
     dev = f[:, 1:] - centre[1:]
     u = centre[1:] / max(float(np.linalg.norm(centre[1:])), 1e-6)
     along = dev @ u  # negative: paler, towards grey along the skin's own hue
     across = np.linalg.norm(dev - along[:, None] * u, axis=1)
     s_hue = float(spread[1:].max())
+    brighter = (f[:, 0] - centre[0]) / spread[0]
+    greyer = -along / s_hue
     return {
-        "darker": (centre[0] - f[:, 0]) / spread[0],
+        "darker": -brighter,
         "hue": np.maximum(across, along) / s_hue,
-        "paler": np.maximum((f[:, 0] - centre[0]) / spread[0], -along / s_hue),
+        "paler": np.maximum(brighter, greyer),
+        "brighter": brighter,
+        "greyer": greyer,
     }
 
 

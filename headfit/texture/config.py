@@ -38,6 +38,13 @@ class TextureConfig:
     hair_k: float = 3.0
     skin_k: float = 1.5
     hair_layer_mm: float = 3.0
+    # A bald patch inside hair (a thinned crown) reads as skin, despite the thick
+    # layer the reconstruction bridges it with, where it is an island of the skin's
+    # hue of at least patch_min_mm2 ringed by hair and brighter than the face's skin
+    # by at most patch_brighter_k spreads (a scalp faces the light; the synthetic
+    # thinned crown reads 3.2 spreads brighter than the face).
+    patch_min_mm2: float = 100.0
+    patch_brighter_k: float = 6.0
     scalp_map_size: int = 512
     scalp_map_max_deg: float = 90.0  # angular radius of the scalp map
     threads: int = 1
@@ -61,6 +68,10 @@ class TextureConfig:
             raise ConfigError("texture: need 0 < skin_k < hair_k <= 20")
         if not 0 < self.hair_layer_mm <= 50:
             raise ConfigError("texture: hair_layer_mm must be in (0, 50]")
+        if not 10 <= self.patch_min_mm2 <= 10000:
+            raise ConfigError("texture: patch_min_mm2 must be in [10, 10000]")
+        if not self.skin_k <= self.patch_brighter_k <= 20:
+            raise ConfigError("texture: need skin_k <= patch_brighter_k <= 20")
         if not 0 <= self.onto_g_mm <= 30:
             raise ConfigError("texture: onto_g_mm must be in [0, 30]")
         if not 0 <= self.edge_margin <= 0.1:

@@ -17,6 +17,17 @@ subject's own skin, learnt from their forehead and cheeks in the same texture
 Its confidence (0-1) is how far the pixel lies from the middle of the band
 between `k_skin` and `k_hair`, in half-bands (0 for a paler, undecided pixel).
 
+A bald patch inside hair (a thinned crown) is an exception to the thick-layer
+rule: the reconstruction bridges the patch, so S_outer stands a hair's thickness
+above it, and the scalp's skin is lit more than the face's, so it reads brighter.
+An island of the skin's hue (within `k_skin` on darkness and hue, not greyer by
+`k_hair`, brighter by at most `k_bright`) that is not a strand (it survives an
+opening of `ISLAND_OPEN_MM`), holds at least `island_mm2`, and is ringed by the
+subject's own hair colour (`ISLAND_RING_MM` around it: at least `ISLAND_RING_HAIR`
+hair, at most `ISLAND_RING_BARE` skin or unseen) is skin, with confidence
+`ISLAND_CONFIDENCE`. Where no colour tells the hair from the skin (hair of the
+skin's colour, a sculpted bust) no ring is of hair, and the rule never applies.
+
 Hair coverage of a zone (`headfit.models.zones`) is the hair's share of the
 zone's decided area, the area on the textured surface (mm^2 per pixel from the
 surface's own points); beside it the share of the zone seen squarely and the share
@@ -31,6 +42,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import cv2
 import numpy as np
 
 from headfit.fit.hair_colour import colour_scores, skin_model
@@ -44,6 +56,14 @@ CLASSES = ("unseen", "skin", "hair", "undecided")
 FOREHEAD_ABOVE_BROWS_MM = (12.0, 35.0)
 FOREHEAD_HALF_WIDTH_MM = 35.0
 CHEEK_RADIUS_MM = 18.0
+# a bald patch inside hair (module doc). On the synthetic thinned crown the patch's
+# ring is 54% hair and none of it bare; the light strands of the hair around it,
+# also of the skin's colour, are under 1 mm wide.
+ISLAND_OPEN_MM = 1.0
+ISLAND_RING_MM = 3.0
+ISLAND_RING_HAIR = 0.3
+ISLAND_RING_BARE = 0.1
+ISLAND_CONFIDENCE = 0.5
 
 
 @dataclass(frozen=True)
@@ -134,6 +154,65 @@ def classify(
     )
 
 
+def skin_hued(
+    rgb: np.ndarray,
+    seen: np.ndarray,
+    face_rgb: np.ndarray,
+    k_hair: float,
+    k_skin: float,
+    k_bright: float,
+) -> np.ndarray:
+    """(N,) bool: colours rgb (N, 3) seen where `seen` (N,) of the skin's hue and
+    darkness (within k_skin), not greyer by k_hair, brighter by at most k_bright
+    (spreads of the skin of face_rgb): where a bald patch may be."""
+    out = np.zeros(len(rgb), bool)
+    fit = skin_model(face_rgb)
+    if fit is None:
+        return out
+    sc = colour_scores(rgb[seen], *fit)
+    out[seen] = (
+        (np.maximum(sc["darker"], sc["hue"]) < k_skin)
+        & (sc["greyer"] < k_hair)
+        & (sc["brighter"] < k_bright)
+    )
+    return out
+
+
+def skin_islands(
+    classes: np.ndarray, candidate: np.ndarray, area_mm2: np.ndarray, min_mm2: float
+) -> np.ndarray:
+    """(S, S) bool: the undecided pixels of `candidate` (S, S) that form bald
+    patches inside hair (module doc), from the map's classes and pixel areas."""
+    on = area_mm2 > 0
+    if not on.any():
+        return np.zeros_like(candidate)
+    px_mm = float(np.sqrt(np.median(area_mm2[on])))  # the map's pixel, mm
+
+    def disc(mm: float) -> np.ndarray:
+        r = max(1, round(mm / px_mm))
+        return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+    undecided = candidate & (classes == UNDECIDED)
+    # strands of the skin's colour are thinner than the opening; a patch is not
+    opened = cv2.morphologyEx(undecided.astype(np.uint8), cv2.MORPH_OPEN, disc(ISLAND_OPEN_MM))
+    n, label = cv2.connectedComponents(opened, connectivity=8)
+    ring_k = disc(ISLAND_RING_MM)
+    out = np.zeros(candidate.shape, bool)
+    for i in range(1, n):
+        island = label == i
+        if area_mm2[island].sum() < min_mm2:
+            continue
+        ring = (cv2.dilate(island.astype(np.uint8), ring_k) > 0) & ~undecided
+        k = int(ring.sum())
+        if k == 0:
+            continue
+        hair = (ring & (classes == HAIR)).sum() / k
+        bare = (ring & ((classes == SKIN) | (classes == UNSEEN))).sum() / k
+        if hair >= ISLAND_RING_HAIR and bare <= ISLAND_RING_BARE:
+            out |= island
+    return out
+
+
 def hair_map(
     image: np.ndarray,
     seen: np.ndarray,
@@ -143,15 +222,26 @@ def hair_map(
     k_skin: float,
     layer_mm: np.ndarray | None = None,
     min_layer_mm: float = 3.0,
+    k_bright: float = 6.0,
+    island_mm2: float = 100.0,
 ) -> tuple[HairMap, dict[str, Any]]:
     """The scalp map's hair map from its image (S, S, 3) in [0, 1], the pixels seen
     squarely (S, S), their points on the textured surface (S, S, 3, model mm), the
     face's skin colours (M, 3) and the hair layer's thickness per pixel (S, S, mm;
-    None: colour alone)."""
+    None: colour alone), with its bald patches inside hair (`skin_islands`)."""
     S = image.shape[0]
+    rgb, flat_seen = image.reshape(-1, 3), seen.ravel()
     thick = None if layer_mm is None else (np.nan_to_num(layer_mm) > min_layer_mm).ravel()
-    cls, conf, rec = classify(image.reshape(-1, 3), seen.ravel(), face_rgb, k_hair, k_skin, thick)
-    return HairMap(cls.reshape(S, S), conf.reshape(S, S), pixel_areas(points_mm)), rec
+    cls, conf, rec = classify(rgb, flat_seen, face_rgb, k_hair, k_skin, thick)
+    cls, conf = cls.reshape(S, S), conf.reshape(S, S)
+    area = pixel_areas(points_mm)
+    if "reason" not in rec:
+        hued = skin_hued(rgb, flat_seen, face_rgb, k_hair, k_skin, k_bright).reshape(S, S)
+        island = skin_islands(cls, hued, area, island_mm2)
+        cls[island], conf[island] = SKIN, ISLAND_CONFIDENCE
+        n, _ = cv2.connectedComponents(island.astype(np.uint8), connectivity=8)
+        rec["bald_patches"] = {"count": n - 1, "area_mm2": round(float(area[island].sum()), 1)}
+    return HairMap(cls, conf, area), rec
 
 
 def zone_coverage(hm: HairMap, zones: np.ndarray) -> dict[str, dict[str, float | None]]:

@@ -450,6 +450,8 @@ def run(
         cfg.skin_k,
         None if layer_mm is None else scalpmap.vertex_field(smap["grid"], layer_mm, faces),
         cfg.hair_layer_mm,
+        cfg.patch_brighter_k,
+        cfg.patch_min_mm2,
     )
     smap["hair_class"], smap["hair_confidence"] = hm.classes, hm.confidence
     zone_cov = hairmap.zone_coverage(hm, smap["zones"])

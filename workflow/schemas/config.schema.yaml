@@ -935,6 +935,18 @@ properties:
         maximum: 50
         default: 3.0
         description: a skin-coloured pixel where the hair layer is thicker than this (mm) is undecided (grey or fair hair on fair skin)
+      patch_min_mm2:
+        type: number
+        minimum: 10
+        maximum: 10000
+        default: 100.0
+        description: an island of the skin's hue ringed by hair, at least this large (mm^2), is a bald patch (skin) despite a thick layer
+      patch_brighter_k:
+        type: number
+        minimum: 0
+        maximum: 20
+        default: 6.0
+        description: a bald patch may be brighter than the face's skin by at most this many of the skin's spreads
       onto_g_mm:
         type: number
         minimum: 0
