@@ -8,6 +8,11 @@ synthetic subject's hair/skin mask (`truth/hair.npz`, per model vertex) read at 
 scalp map's pixels. Per style and zone: the measured hair coverage (% of the
 decided area), the truth over the same decided pixels, over every pixel the map saw
 squarely and over the whole zone, the zone's seen share and undecided share.
+Beside it the placed truth (`placed_truth`): each pixel's point carried into the
+truth frame and read on the nearest face of the true outer surface, so it says
+what is at the place the pixel shows, where the fit's vertices have slid over the
+skull; at a thick layer's edge its nearest face can be the layer's side wall,
+which reads as skin.
 
 Visits: the short-haired subject filmed with a pass over the top of the head
 (`--top-pass 0.2`: an orbit at eye level never sees the crown squarely), then again
@@ -15,13 +20,16 @@ Visits: the short-haired subject filmed with a pass over the top of the head
 with its crown thinned to skin (`--hair thin_crown`), each compared with session 1
 (`headfit compare`, over the area both visits decided). Per pair and zone:
 the measured change in coverage and its bound, and the true change (the truth over
-each visit's own decided pixels, and over the whole zone).
+each visit's own decided pixels, and over the whole zone), and the bald patches'
+area against the true skin that lost its hair.
 
 Targets: the bald subject reads at most 3% hair in every zone; on the haired styles
 each zone's coverage within 5 points of the truth over its decided pixels (zones
 where fewer than 2% of the zone's area was decided are not judged); no zone of the
 unchanged pair beyond its bound; the thinned crown's vertex zone beyond its bound,
-its change within 5 points of the true one.
+its change within 5 points of the true one where the patch is (the placed truth:
+the fit puts the crown's vertices some mm from the true ones, which moves a 2,500
+mm^2 patch across the vertex zone's border in the vertex truth).
 """
 
 from __future__ import annotations
@@ -65,12 +73,51 @@ def true_mask(work: Path, video: Path) -> dict[str, np.ndarray]:
         else np.zeros(model.n_vertices)
     )
     surf, faces = read_mesh(work / "texture" / "surface.ply")
+    field = scalpmap.vertex_field(grid, covered, model.faces)
+    pts = scalpmap.points(grid, surf, faces)
     return {
-        "truth": scalpmap.vertex_field(grid, covered, model.faces) > 0.5,
+        "truth": field > 0.5,
+        # the layer as the synthesiser draws it: on faces whose three vertices are
+        # covered (what a view from above sees of a bald patch)
+        "truth_layer": field > 0.999,
+        "truth_placed": placed_truth(work, video, pts, covered > 0.5),
         "hair_class": smap["hair_class"],
         "zones": smap["zones"],
-        "area": hairmap.pixel_areas(scalpmap.points(grid, surf, faces)),
+        "area": hairmap.pixel_areas(pts),
     }
+
+
+def placed_truth(work: Path, video: Path, points_mm: np.ndarray, covered: np.ndarray) -> np.ndarray:
+    """(S, S) bool: the true hair where each map pixel lies on the head, not at its
+    model vertex: its point on the textured surface (model space) carried into the
+    truth frame by the fit's and the cameras' similarities, and read on the nearest
+    face of the true outer surface (hair where that face is of the layer). A fit
+    whose vertices slide over the skull by some mm moves the map's vertices, not the
+    place it shows."""
+    import open3d as o3d
+
+    from headfit.core import atomic
+    from headfit.core.cameras import load_model as load_sfm
+    from headfit.core.meshio import read_mesh
+    from headfit.fit.records import sim_from_record
+    from headfit.recon.truth import reconstruction_poses, truth_similarity
+
+    on = np.isfinite(points_mm).all(axis=2)
+    if not covered.any():  # a bald subject (no outer surface)
+        return np.zeros(on.shape, bool)
+    T = sim_from_record(atomic.read_json(work / "fit" / "stage2.json")["T"])
+    meta = atomic.read_json(work / "frames.json")
+    sim = truth_similarity(reconstruction_poses(load_sfm(work / "sfm")), meta, video / "truth")
+    tv, tf = read_mesh(video / "truth" / "outer.ply")
+    q = sim.apply(T.apply(points_mm[on].astype(np.float64)))
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(tv.astype(np.float32)), o3d.core.Tensor(tf.astype(np.uint32))
+    )
+    face = scene.compute_closest_points(o3d.core.Tensor(q.astype(np.float32)))["primitive_ids"]
+    out = np.zeros(on.shape, bool)
+    out[on] = covered[tf[face.numpy().astype(np.int64)]].all(axis=1)
+    return out
 
 
 def truth_shares(work: Path, video: Path) -> dict[str, dict[str, float | None]]:
@@ -90,8 +137,14 @@ def truth_shares(work: Path, video: Path) -> dict[str, dict[str, float | None]]:
     out = {}
     for i, name in enumerate(ZONES):
         z = m["zones"] == i
+        w = area[z & decided].sum()
         out[name] = {
             "truth_decided_pct": share(z & decided),
+            "truth_placed_decided_pct": round(
+                float(100 * area[z & decided & m["truth_placed"]].sum() / w), 2
+            )
+            if w > 0
+            else None,
             "truth_seen_pct": share(z & seen),
             "truth_zone_pct": share(z),
             "decided_share": round(float(area[z & decided].sum() / max(area[z].sum(), 1e-9)), 4),
@@ -133,9 +186,15 @@ def case(cache: Path, name: str, synth_args: tuple[str, ...]) -> dict:
             "seen_share": m["seen_share"],
             "undecided_share": m["undecided_share"],
             "error_points": round(m["hair_pct"] - tr["truth_decided_pct"], 2) if judged else None,
+            "error_placed_points": round(m["hair_pct"] - tr["truth_placed_decided_pct"], 2)
+            if judged
+            else None,
         }
     errs = [abs(v["error_points"]) for v in zones.values() if v["error_points"] is not None]
+    judged = [v for v in zones.values() if v["error_points"] is not None]
+    placed = [abs(v["error_placed_points"]) for v in judged]
     return {
+        "max_error_placed_points": round(max(placed), 2) if placed else None,
         "seconds": t["seconds"],
         "peak_mb": t["peak_mb"],
         "zones": zones,
@@ -161,26 +220,48 @@ def visit_pair(cache: Path, name: str, synth_args: tuple[str, ...]) -> dict:
     both = decided[0] & decided[1]
     area = m1["area"]
     t1, t2 = truth_shares(w1, v1), truth_shares(w2, v2)
+
+    def change(sel: np.ndarray, key: str) -> float | None:
+        w = area[sel].sum()
+        if w <= 0:
+            return None
+        return round(float(100 * (area[sel & m2[key]].sum() - area[sel & m1[key]].sum()) / w), 2)
+
     zones = {}
     for z, m in measured["hair_by_zone"].items():
         sel = (m1["zones"] == ZONES.index(z)) & both
-        w = area[sel].sum()
-        true_change = (
-            round(
-                float(100 * (area[sel & m2["truth"]].sum() - area[sel & m1["truth"]].sum()) / w), 2
-            )
-            if w > 0
-            else None
-        )
+        true_change = change(sel, "truth")
         zones[z] = {
             **m,
             "true_change_points": true_change,
+            "true_change_layer_points": change(sel, "truth_layer"),
+            "true_change_placed_points": change(sel, "truth_placed"),
             "true_zone_change_points": round(t2[z]["truth_zone_pct"] - t1[z]["truth_zone_pct"], 2),
             "error_points": None
             if true_change is None or m["change_points"] is None
             else round(m["change_points"] - true_change, 2),
         }
-    return {"seconds": t["seconds"], "zones": zones}
+    s2 = json.loads((w2 / "texture" / "summary.json").read_text())["scalp_zones"]["skin"]
+    return {
+        "seconds": t["seconds"],
+        "zones": zones,
+        # the bald patches found in session 2 (on the textured surface) against the
+        # true skin that lost its hair between the sessions (on the true skin head)
+        "patches_found_mm2": s2.get("bald_patches", {}).get("area_mm2"),
+        "true_thinned_mm2": thinned_area(v1, v2),
+    }
+
+
+def thinned_area(v1: Path, v2: Path) -> float:
+    """mm^2 of the true skin of session 2 whose layer face is hair in session 1 and
+    not in session 2."""
+    from headfit.core.meshio import read_mesh
+
+    skin, faces = read_mesh(v2 / "truth" / "mesh.ply")
+    c1, c2 = (np.load(v / "truth" / "hair.npz")["covered"].astype(bool) for v in (v1, v2))
+    lost = c1[faces].all(axis=1) & ~c2[faces].all(axis=1)
+    e1, e2 = skin[faces[:, 1]] - skin[faces[:, 0]], skin[faces[:, 2]] - skin[faces[:, 0]]
+    return round(float(0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)[lost].sum()), 1)
 
 
 def main() -> None:
@@ -197,13 +278,29 @@ def main() -> None:
     rec["unchanged_beyond_bound"] = [z for z, v in unchanged.items() if v["beyond_bound"]]
     rec["thinned_crown_found"] = bool(crown["beyond_bound"] and (crown["change_points"] or 0) < 0)
     rec["thinned_crown_error_points"] = crown["error_points"]
+    rec["thinned_crown_error_layer_points"] = (
+        None
+        if crown["true_change_layer_points"] is None or crown["change_points"] is None
+        else round(crown["change_points"] - crown["true_change_layer_points"], 2)
+    )
+    rec["thinned_crown_error_placed_points"] = (
+        None
+        if crown["true_change_placed_points"] is None or crown["change_points"] is None
+        else round(crown["change_points"] - crown["true_change_placed_points"], 2)
+    )
+    rec["haired_max_error_placed_points"] = max(
+        rec[n]["max_error_placed_points"] for n in STYLES if n != "bald"
+    )
+    rec["thinned_patch_mm2"] = rec["visits"]["thinned_crown"]["patches_found_mm2"]
+    rec["true_thinned_mm2"] = rec["visits"]["thinned_crown"]["true_thinned_mm2"]
+    rec["unchanged_patch_mm2"] = rec["visits"]["unchanged"]["patches_found_mm2"]
     rec["meets_target"] = bool(
         bald_ok
         and rec["haired_max_error_points"] <= 5.0
         and not rec["unchanged_beyond_bound"]
         and rec["thinned_crown_found"]
-        and crown["error_points"] is not None
-        and abs(crown["error_points"]) <= 5.0
+        and rec["thinned_crown_error_placed_points"] is not None
+        and abs(rec["thinned_crown_error_placed_points"]) <= 5.0
     )
     rec["table"] = {
         "columns": [
