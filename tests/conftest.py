@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -9,6 +10,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 BIN = Path(sys.executable).parent
 sys.path.insert(0, str(Path(__file__).parent))
 
@@ -129,3 +131,35 @@ def frontal_synth(tmp_path_factory):
     out = tmp_path_factory.mktemp("frontal") / "synth"
     synth.run(cfg, out)
     return cfg, out
+
+
+class Page:
+    """A page opened offline, with its console messages and uncaught errors."""
+
+    def __init__(self, browser, path: Path):
+        self.ctx = browser.new_context(viewport={"width": 1280, "height": 1100}, offline=True)
+        self.page = self.ctx.new_page()
+        self.messages: list[tuple[str, str]] = []
+        self.page.on("console", lambda m: self.messages.append((m.type, m.text)))
+        self.page.on("pageerror", lambda e: self.messages.append(("pageerror", str(e))))
+        self.page.goto(path.as_uri())
+
+    @property
+    def errors(self) -> list[str]:
+        return [text for kind, text in self.messages if kind in ("error", "pageerror")]
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """Headless Chromium (software WebGL), offline pages; for tests marked browser."""
+    if CHROMIUM is None:
+        pytest.fail("chromium is not installed: `make test-browser` installs it")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(
+            executable_path=CHROMIUM,
+            args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox"],
+        )
+        yield b
+        b.close()

@@ -4,46 +4,14 @@ and the console has no errors."""
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from conftest import Page
 
 pytestmark = pytest.mark.browser
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-
-
-class Page:
-    """A page opened offline, with its console messages and uncaught errors."""
-
-    def __init__(self, browser, path: Path):
-        self.ctx = browser.new_context(viewport={"width": 1280, "height": 1100}, offline=True)
-        self.page = self.ctx.new_page()
-        self.messages: list[tuple[str, str]] = []
-        self.page.on("console", lambda m: self.messages.append((m.type, m.text)))
-        self.page.on("pageerror", lambda e: self.messages.append(("pageerror", str(e))))
-        self.page.goto(path.as_uri())
-
-    @property
-    def errors(self) -> list[str]:
-        return [text for kind, text in self.messages if kind in ("error", "pageerror")]
-
-
-@pytest.fixture(scope="module")
-def browser():
-    if CHROMIUM is None:
-        pytest.fail("chromium is not installed: `make test-browser` installs it")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(
-            executable_path=CHROMIUM,
-            args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox"],
-        )
-        yield b
-        b.close()
 
 
 @pytest.fixture(scope="module")

@@ -235,6 +235,30 @@ def test_lesion_shows_at_its_place_and_unchanged_skin_does_not(visits, tmp_path)
     assert html.count('<tr data-zone="') == 6 and 'class="beyond"' not in html
 
 
+@pytest.mark.browser
+def test_the_subject_page_shows_both_visits_in_a_browser(visits, browser, tmp_path):
+    """The subject's page, opened offline in Chromium: both visits' scalp and hair
+    maps and the change map load, a row per zone, no console error."""
+    from conftest import Page
+
+    s1, s2 = visits["s1"], visits["s2"]
+    mesh = [s / "video" / "truth" / "mesh.ply" for s in (s1, s2)]
+    compare([s1 / "texture", s2 / "texture"], mesh, ["s1", "s2"], tmp_path / "cmp", subject="syn")
+    pg = Page(browser, tmp_path / "cmp" / "index.html")
+    page = pg.page
+    for alt in ("scalp map s1", "hair map s1", "scalp map s2", "hair map s2", "hair change s2"):
+        img = page.locator(f"img[alt='{alt}']")
+        assert img.count() == 1, alt
+        assert img.evaluate("i => i.complete && i.naturalWidth") > 0, alt
+    for visit in ("s1", "s2"):
+        assert page.locator(f"[data-visit='{visit}']").count() >= 1
+    rows = page.locator("tr[data-zone]")
+    assert rows.count() == 6
+    assert rows.first.inner_text().startswith("frontal")
+    assert page.locator(".beyond").count() == 0  # the bald pair: no zone changed
+    assert pg.errors == []
+
+
 def _cfg(truth: dict) -> synth.SynthConfig:
     c = dict(truth["config"])
     c["distance_mm"] = tuple(c["distance_mm"])
