@@ -9,27 +9,29 @@ scalp map's pixels. Per style and zone: the measured hair coverage (% of the
 decided area), the truth over the same decided pixels, over every pixel the map saw
 squarely and over the whole zone, the zone's seen share and undecided share.
 Beside it the placed truth (`placed_truth`): each pixel's point carried into the
-truth frame and read on the nearest face of the true outer surface, so it says
-what is at the place the pixel shows, where the fit's vertices have slid over the
-skull; at a thick layer's edge its nearest face can be the layer's side wall,
-which reads as skin.
+truth frame and read on the nearest face of what the synthesiser renders (the
+hair's shell over the layer's faces, the skin elsewhere), so it says what is at
+the place the pixel shows, where the fit's vertices have slid over the skull.
 
 Visits: the short-haired subject filmed with a pass over the top of the head
 (`--top-pass 0.2`: an orbit at eye level never sees the crown squarely), then again
-(session 2: another camera path and light, the same pass), once unchanged and once
-with its crown thinned to skin (`--hair thin_crown`), each compared with session 1
-(`headfit compare`, over the area both visits decided). Per pair and zone:
-the measured change in coverage and its bound, and the true change (the truth over
-each visit's own decided pixels, and over the whole zone), and the bald patches'
-area against the true skin that lost its hair.
+(session 2: another camera path and light, the same pass): unchanged, with its
+crown thinned to skin (`--hair thin_crown`), and with its front receded
+(`--hair receding`), each compared with session 1 (`headfit compare`, over the
+area both visits decided). Per pair and zone: the measured change in coverage and
+its bound, and the true change (each truth over the area both visits decided, and
+the vertex truth over the whole zone); per pair each visit's own coverage against
+the placed truth, and the bald patches' area against the true skin that lost its
+hair.
 
-Targets: the bald subject reads at most 3% hair in every zone; on the haired styles
-each zone's coverage within 5 points of the truth over its decided pixels (zones
-where fewer than 2% of the zone's area was decided are not judged); no zone of the
-unchanged pair beyond its bound; the thinned crown's vertex zone beyond its bound,
-its change within 5 points of the true one where the patch is (the placed truth:
-the fit puts the crown's vertices some mm from the true ones, which moves a 2,500
-mm^2 patch across the vertex zone's border in the vertex truth).
+Targets, against the placed truth (the vertex truth is recorded beside it: it
+misplaces the hair by as much as the fit's vertices slide, 7.97 points on the close
+crop's temple and a 2,500 mm^2 bald patch shifted across the vertex zone's border):
+the bald subject reads at most 3% hair in every zone; each zone's coverage within 5
+points of the truth over its decided pixels, on every haired style and every visit
+(zones where fewer than 2% of the zone's area was decided are not judged); no zone
+of the unchanged pair beyond its bound; the thinned crown found in the vertex zone
+(beyond its bound, losing hair), its change within 5 points of the true one.
 """
 
 from __future__ import annotations
@@ -53,7 +55,12 @@ SHORT = ("--hair", "short", "--hair-colour", "dark", *TOP)
 PAIRS = {  # session 2 of the short-haired subject
     "unchanged": SHORT,
     "thinned_crown": ("--hair", "thin_crown", "--hair-colour", "dark", *TOP),
+    "receded": ("--hair", "receding", "--hair-colour", "dark", *TOP),
 }
+# where each pair's change was made. The synthesiser's `receding` style is recorded
+# but not judged: on this subject it takes 91 mm^2 of hair off the short style,
+# not a 10 mm recession of the hairline.
+CHANGED = {"thinned_crown": ("vertex",)}
 
 
 def true_mask(work: Path, video: Path) -> dict[str, np.ndarray]:
@@ -91,7 +98,7 @@ def placed_truth(work: Path, video: Path, points_mm: np.ndarray, covered: np.nda
     """(S, S) bool: the true hair where each map pixel lies on the head, not at its
     model vertex: its point on the textured surface (model space) carried into the
     truth frame by the fit's and the cameras' similarities, and read on the nearest
-    face of the true outer surface (hair where that face is of the layer). A fit
+    face of what the synthesiser renders (hair where that is the hair's shell). A fit
     whose vertices slide over the skull by some mm moves the map's vertices, not the
     place it shows."""
     import open3d as o3d
@@ -108,7 +115,14 @@ def placed_truth(work: Path, video: Path, points_mm: np.ndarray, covered: np.nda
     T = sim_from_record(atomic.read_json(work / "fit" / "stage2.json")["T"])
     meta = atomic.read_json(work / "frames.json")
     sim = truth_similarity(reconstruction_poses(load_sfm(work / "sfm")), meta, video / "truth")
-    tv, tf = read_mesh(video / "truth" / "outer.ply")
+    # what the synthesiser renders: the hair's shell over the layer's faces (at the
+    # outer surface) and the skin elsewhere, with no wall between them
+    outer, tf = read_mesh(video / "truth" / "outer.ply")
+    skin, _ = read_mesh(video / "truth" / "mesh.ply")
+    layer = covered[tf].all(axis=1)
+    tv = np.concatenate([outer, skin])
+    tf = np.concatenate([tf[layer], tf[~layer] + len(outer)])
+    is_hair = np.arange(len(tf)) < layer.sum()
     q = sim.apply(T.apply(points_mm[on].astype(np.float64)))
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(
@@ -116,7 +130,7 @@ def placed_truth(work: Path, video: Path, points_mm: np.ndarray, covered: np.nda
     )
     face = scene.compute_closest_points(o3d.core.Tensor(q.astype(np.float32)))["primitive_ids"]
     out = np.zeros(on.shape, bool)
-    out[on] = covered[tf[face.numpy().astype(np.int64)]].all(axis=1)
+    out[on] = is_hair[face.numpy().astype(np.int64)]
     return out
 
 
@@ -245,11 +259,25 @@ def visit_pair(cache: Path, name: str, synth_args: tuple[str, ...]) -> dict:
     return {
         "seconds": t["seconds"],
         "zones": zones,
+        # each visit's own coverage against the placed truth over its decided area
+        "visit_max_error_placed_points": max(coverage_error(w, t) for w, t in ((w1, t1), (w2, t2))),
         # the bald patches found in session 2 (on the textured surface) against the
         # true skin that lost its hair between the sessions (on the true skin head)
         "patches_found_mm2": s2.get("bald_patches", {}).get("area_mm2"),
         "true_thinned_mm2": thinned_area(v1, v2),
     }
+
+
+def coverage_error(work: Path, truth: dict[str, dict]) -> float:
+    """The largest |measured - placed truth| over a video's zones (points), zones
+    decided over at least MIN_DECIDED of their area."""
+    zones = json.loads((work / "texture" / "summary.json").read_text())["scalp_zones"]["zones"]
+    errs = [
+        abs(m["hair_pct"] - truth[z]["truth_placed_decided_pct"])
+        for z, m in zones.items()
+        if m["hair_pct"] is not None and truth[z]["decided_share"] >= MIN_DECIDED
+    ]
+    return round(max(errs), 2) if errs else 0.0
 
 
 def thinned_area(v1: Path, v2: Path) -> float:
@@ -274,33 +302,36 @@ def main() -> None:
     rec["bald_max_hair_pct"] = rec["bald"]["max_hair_pct"]
     rec["haired_max_error_points"] = max(e for e in haired if e is not None)
     unchanged = rec["visits"]["unchanged"]["zones"]
-    crown = rec["visits"]["thinned_crown"]["zones"]["vertex"]
     rec["unchanged_beyond_bound"] = [z for z, v in unchanged.items() if v["beyond_bound"]]
-    rec["thinned_crown_found"] = bool(crown["beyond_bound"] and (crown["change_points"] or 0) < 0)
-    rec["thinned_crown_error_points"] = crown["error_points"]
-    rec["thinned_crown_error_layer_points"] = (
-        None
-        if crown["true_change_layer_points"] is None or crown["change_points"] is None
-        else round(crown["change_points"] - crown["true_change_layer_points"], 2)
-    )
-    rec["thinned_crown_error_placed_points"] = (
-        None
-        if crown["true_change_placed_points"] is None or crown["change_points"] is None
-        else round(crown["change_points"] - crown["true_change_placed_points"], 2)
-    )
+    rec["unchanged_patch_mm2"] = rec["visits"]["unchanged"]["patches_found_mm2"]
     rec["haired_max_error_placed_points"] = max(
         rec[n]["max_error_placed_points"] for n in STYLES if n != "bald"
     )
+    rec["visits_max_error_placed_points"] = max(
+        v["visit_max_error_placed_points"] for v in rec["visits"].values()
+    )
+    changes_ok = True
+    for pair, zones in CHANGED.items():
+        for z in zones:
+            v = rec["visits"][pair]["zones"][z]
+            found = bool(v["beyond_bound"] and (v["change_points"] or 0) < 0)
+            err = (
+                None
+                if v["true_change_placed_points"] is None or v["change_points"] is None
+                else round(v["change_points"] - v["true_change_placed_points"], 2)
+            )
+            rec[f"{pair}_{z}_found"] = found
+            rec[f"{pair}_{z}_error_placed_points"] = err
+            rec[f"{pair}_{z}_error_points"] = v["error_points"]
+            changes_ok &= found and err is not None and abs(err) <= 5.0
     rec["thinned_patch_mm2"] = rec["visits"]["thinned_crown"]["patches_found_mm2"]
     rec["true_thinned_mm2"] = rec["visits"]["thinned_crown"]["true_thinned_mm2"]
-    rec["unchanged_patch_mm2"] = rec["visits"]["unchanged"]["patches_found_mm2"]
     rec["meets_target"] = bool(
         bald_ok
-        and rec["haired_max_error_points"] <= 5.0
+        and rec["haired_max_error_placed_points"] <= 5.0
+        and rec["visits_max_error_placed_points"] <= 5.0
         and not rec["unchanged_beyond_bound"]
-        and rec["thinned_crown_found"]
-        and rec["thinned_crown_error_placed_points"] is not None
-        and abs(rec["thinned_crown_error_placed_points"]) <= 5.0
+        and changes_ok
     )
     rec["table"] = {
         "columns": [
@@ -308,6 +339,7 @@ def main() -> None:
             "zone",
             "hair % (decided)",
             "truth, decided",
+            "truth placed, decided",
             "truth, seen",
             "truth, zone",
             "seen",
@@ -319,6 +351,7 @@ def main() -> None:
                 zone,
                 z["hair_pct"],
                 z["truth_decided_pct"],
+                z["truth_placed_decided_pct"],
                 z["truth_seen_pct"],
                 z["truth_zone_pct"],
                 z["seen_share"],
