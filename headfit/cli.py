@@ -179,6 +179,12 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--hair", choices=HAIRS, default=sc.hair, help="bald, or a style with volume")
     p.add_argument("--hair-colour", choices=HAIR_COLOURS, default=sc.hair_colour)
     p.add_argument(
+        "--hair-recede-mm",
+        type=float,
+        default=sc.hair_recede_mm,
+        help="the hairline receded by this many mm at the front and the temples",
+    )
+    p.add_argument(
         "--scalp",
         choices=["textured", "bald_skin"],
         default=sc.scalp,

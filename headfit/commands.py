@@ -167,6 +167,7 @@ def cmd_synth(args: argparse.Namespace) -> None:
         out_of_span_mm=args.out_of_span,
         hair=args.hair,
         hair_colour=args.hair_colour,
+        hair_recede_mm=args.hair_recede_mm,
         scalp=args.scalp,
         motion_blur=args.motion_blur,
         noise_sd=args.noise,

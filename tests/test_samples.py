@@ -87,6 +87,11 @@ def test_synth_rows_need_no_existing_video(tmp_path: Path):
         "sway_mm": 5.0,
         "sway_deg": 2.5,
     }
+    assert parse_synth_spec("seed=1;hair=short;hair_recede_mm=10") == {
+        "seed": 1,
+        "hair": "short",
+        "hair_recede_mm": 10.0,
+    }
     for spec, msg in {
         "seed=3;sway_mm=far": "sway_mm must be a number",
         "seed=3;scalp=shiny": "scalp must be one of textured, bald_skin",

@@ -249,3 +249,34 @@ def test_a_haired_subject_has_its_hair_layer_in_the_truth_and_in_the_frames(
             grey = cv2.cvtColor(frames[i], cv2.COLOR_BGR2GRAY)
             face_px = silhouette(make_scene(skin, faces, threads=1), cams[i]) > 0
             assert grey[hair_px].mean() < grey[face_px & ~hair_px].mean() - 20
+
+
+def test_a_receded_hairline_loses_hair_at_the_front_only():
+    """`hair_recede_mm`: the hair within 10 mm of the front hairline is gone, the
+    back of the head keeps every strand of the same subject's hair."""
+    from headfit.models.model import load_model
+    from headfit.synth.subject import make_subject
+
+    model = load_model("open")
+    base = make_subject(synth.SynthConfig(seed=1, hair="short"), model)
+    rec = make_subject(synth.SynthConfig(seed=1, hair="short", hair_recede_mm=10.0), model)
+    c0, c1 = base.hair_layer.covered, rec.hair_layer.covered
+    v = base.vertices
+    lost = c0 & ~c1
+    assert not (c1 & ~c0).any()  # no hair grows
+    front = v[:, 2] > model.landmarks(v)[[0, 16], 2].mean()  # before the ears
+    assert lost.sum() >= 20 and front[lost].all()  # the front and the temples
+    np.testing.assert_array_equal(
+        base.hair_layer.thickness[~front], rec.hair_layer.thickness[~front]
+    )
+    # the hair left in front stands at least 10 mm from the old hairline
+    from scipy.spatial import cKDTree
+
+    skin_faces = model.faces[(~c0[model.faces]).any(axis=1)]
+    old_line = lost & np.isin(np.arange(len(v)), skin_faces)
+    d, _ = cKDTree(v[old_line]).query(v[c1 & front])
+    assert d.min() >= 10.0
+    with pytest.raises(ConfigError, match="hair_recede_mm"):
+        synth.SynthConfig(hair="bald", hair_recede_mm=5.0)
+    with pytest.raises(ConfigError, match="hair_recede_mm"):
+        synth.SynthConfig(hair="short", hair_recede_mm=-1.0)

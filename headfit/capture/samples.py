@@ -49,7 +49,7 @@ SYNTH_PRODUCED = ("path", "annotations", "lidar", "ground_truth")
 
 # Keys of a `synth` spec: integers, but for the scalp's texture (SynthConfig.scalp).
 SYNTH_INT_KEYS = ("seed", "session")
-SYNTH_FLOAT_KEYS = ("sway_mm", "sway_deg")
+SYNTH_FLOAT_KEYS = ("sway_mm", "sway_deg", "hair_recede_mm")
 # names the synthesiser checks itself (SynthConfig): the hair style and its colour
 SYNTH_NAME_KEYS = ("hair", "hair_colour")
 SYNTH_SCALPS = ("textured", "bald_skin")
@@ -58,7 +58,8 @@ SYNTH_SCALPS = ("textured", "bald_skin")
 def parse_synth_spec(spec: str) -> dict[str, int | str]:
     """`seed=1;session=2;scalp=bald_skin` -> {"seed": 1, "session": 2, "scalp":
     "bald_skin"}. seed is required; session, scalp, the sitter's sway (`sway_mm`,
-    `sway_deg`, numbers) and the hair (`hair`, `hair_colour`: names) are optional."""
+    `sway_deg`, numbers) and the hair (`hair`, `hair_colour`: names; `hair_recede_mm`,
+    a number) are optional."""
     out: dict[str, int | str] = {}
     for part in filter(None, (p.strip() for p in spec.split(";"))):
         key, sep, value = (x.strip() for x in part.partition("="))
@@ -86,7 +87,8 @@ def parse_synth_spec(spec: str) -> dict[str, int | str]:
         else:
             raise ConfigError(
                 f"synth spec {spec!r}: unknown key {key!r} "
-                "(known: seed, session, scalp, sway_mm, sway_deg, hair, hair_colour)"
+                "(known: seed, session, scalp, sway_mm, sway_deg, hair, hair_colour, "
+                "hair_recede_mm)"
             )
     if "seed" not in out:
         raise ConfigError(f"synth spec {spec!r}: needs a seed (e.g. seed=1)")

@@ -42,6 +42,9 @@ class SynthConfig:
     # bun, receding, thin_crown) of a colour (dark, fair, black)
     hair: str = "bald"
     hair_colour: str = "dark"
+    # a receded hairline: the hair within this many mm of the front hairline (the
+    # front and the temples) taken off (0: none)
+    hair_recede_mm: float = 0.0
     # "textured": the face's fine skin texture all over; "bald_skin": the scalp above
     # the ears has low contrast (a sixth of the face's) and a sheen (docs/limits.md)
     scalp: str = "textured"
@@ -74,6 +77,10 @@ class SynthConfig:
                 f"synth: hair_colour must be one of {', '.join(HAIR_COLOURS)}, "
                 f"got {self.hair_colour!r}"
             )
+        if not 0 <= self.hair_recede_mm <= 40:
+            raise ConfigError("synth: hair_recede_mm must be in [0, 40]")
+        if self.hair_recede_mm > 0 and self.hair == "bald":
+            raise ConfigError("synth: hair_recede_mm needs a hair style, not 'bald'")
         if self.scalp not in SCALPS:
             raise ConfigError(f"synth: scalp must be one of {SCALPS}, got {self.scalp!r}")
         if self.scalp == "bald_skin" and self.hair != "bald":

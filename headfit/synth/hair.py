@@ -9,6 +9,9 @@ fitted head can be compared with it vertex by vertex. The styles span real heads
 - `receding`: short hair whose front has receded (skin shows at the temples and
   the front of the scalp), `thin_crown`: short hair thinned to skin at the crown.
 
+Any style's hairline can also recede by a given distance at the front and the
+temples (`recede`: a second visit after hair loss).
+
 Thicker on top than on the sides, thinning out towards the hairline, with a little
 per-vertex unevenness and flyaway strands (thin ribbons standing out of the layer)
 so that its outline is ragged. Its look: a base colour (`dark`, `fair`, or `black`
@@ -116,10 +119,40 @@ def _hair_zone(model: MorphableModel, vertices: np.ndarray) -> np.ndarray:
     return w
 
 
+def recede(model: MorphableModel, vertices: np.ndarray, t: np.ndarray, mm: float) -> np.ndarray:
+    """Thickness t (V,) with the hair within `mm` of the front hairline taken off.
+    The front is what lies before the ears (the jaw's top landmarks), so the temples
+    recede too; its covered vertices that border skin are the hairline, and every
+    covered vertex of the front nearer than `mm` to it (the hairline included) loses
+    its hair. The scalp's vertices lie 5-13 mm apart, so 10 mm takes off one to two
+    rows of the layer's faces."""
+    from scipy.spatial import cKDTree
+
+    faces = model.faces
+    covered = t >= COVERED_MM
+    front = vertices[:, 2] > model.landmarks(vertices)[[0, 16], 2].mean()
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e = np.concatenate([e, e[:, ::-1]])
+    border = e[covered[e[:, 0]] & ~covered[e[:, 1]], 0]
+    line = np.unique(border[front[border]])
+    if mm <= 0 or not len(line):
+        return t
+    d, _ = cKDTree(vertices[line]).query(vertices)
+    out = t.copy()
+    out[covered & front & (d < mm)] = 0.0
+    return out
+
+
 def make_hair(
-    model: MorphableModel, vertices: np.ndarray, style: str, colour: str, rng: np.random.Generator
+    model: MorphableModel,
+    vertices: np.ndarray,
+    style: str,
+    colour: str,
+    rng: np.random.Generator,
+    recede_mm: float = 0.0,
 ) -> Hair:
-    """The hair of a subject whose skin is `vertices` (model space, mm)."""
+    """The hair of a subject whose skin is `vertices` (model space, mm), its
+    hairline receded by `recede_mm` at the front and the temples."""
     if style not in HAIR_STYLES:
         raise ValueError(f"hair style must be one of {', '.join(HAIR_STYLES)}, not {style!r}")
     if colour not in HAIR_COLOURS:
@@ -155,6 +188,8 @@ def make_hair(
     jitter = _smooth(rng.standard_normal(len(vertices)), faces, len(vertices), 1)
     t = np.maximum(t * (1 + 0.12 * jitter), 0.0)
     t[(t < COVERED_MM) | bare] = 0.0
+    if recede_mm > 0:  # after every draw: the rest of the hair stays as it was
+        t = recede(model, vertices, t, recede_mm)
     covered = t >= COVERED_MM
     outer = vertices + n * t[:, None]
     layer = faces[covered[faces].all(axis=1)]

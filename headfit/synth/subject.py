@@ -266,7 +266,12 @@ def make_subject(cfg: SynthConfig, model: MorphableModel) -> Subject:
     if cfg.hair != "bald":
         # its own generator: the skin of a subject of the same seed stays bit-identical
         layer = make_hair(
-            model, vertices, cfg.hair, cfg.hair_colour, np.random.default_rng([cfg.seed, 7933])
+            model,
+            vertices,
+            cfg.hair,
+            cfg.hair_colour,
+            np.random.default_rng([cfg.seed, 7933]),
+            recede_mm=cfg.hair_recede_mm,
         )
     scalp_skin, scalp_w = None, None
     if cfg.scalp == "bald_skin":

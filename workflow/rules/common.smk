@@ -41,7 +41,7 @@ def per_video(pattern):
 
 
 def synth_spec(wildcards):
-    """seed, session, scalp texture and the sitter's sway of a `synth` row."""
+    """seed, session, scalp texture, the sitter's sway and the hair of a `synth` row."""
     spec = parse_synth_spec(sample(wildcards)["synth"])
     return {
         "seed": spec["seed"],
@@ -51,6 +51,7 @@ def synth_spec(wildcards):
         "sway_deg": spec.get("sway_deg", 0.0),
         "hair": spec.get("hair", config["synth"]["hair"]),
         "hair_colour": spec.get("hair_colour", "dark"),
+        "hair_recede_mm": spec.get("hair_recede_mm", 0.0),
     }
 
 
@@ -61,6 +62,8 @@ def synth_options(wildcards):
         f"--seed {s['seed']} --session {s['session']} --scalp {s['scalp']}"
         f" --hair {s['hair']} --hair-colour {s['hair_colour']}"
         f" --sway-mm {s['sway_mm']} --sway-deg {s['sway_deg']}"
+        # only when set: the rows without it keep their parameters (no rerun)
+        + (f" --hair-recede-mm {s['hair_recede_mm']}" if s["hair_recede_mm"] else "")
     )
 
 
