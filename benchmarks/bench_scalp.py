@@ -16,13 +16,13 @@ the place the pixel shows, where the fit's vertices have slid over the skull.
 Visits: the short-haired subject filmed with a pass over the top of the head
 (`--top-pass 0.2`: an orbit at eye level never sees the crown squarely), then again
 (session 2: another camera path and light, the same pass): unchanged, with its
-crown thinned to skin (`--hair thin_crown`), and with its front receded
-(`--hair receding`), each compared with session 1 (`headfit compare`, over the
-area both visits decided). Per pair and zone: the measured change in coverage and
-its bound, and the true change (each truth over the area both visits decided, and
-the vertex truth over the whole zone); per pair each visit's own coverage against
-the placed truth, and the bald patches' area against the true skin that lost its
-hair.
+crown thinned to skin (`--hair thin_crown`), and with its hairline receded by 10 mm
+at the front and the temples (`--hair-recede-mm 10`), each compared with session 1
+(`headfit compare`, over the area both visits decided). Per pair and zone: the
+measured change in coverage and its bound, and the true change (each truth over
+the area both visits decided, and the vertex truth over the whole zone); per pair
+each visit's own coverage against the placed truth, and the bald patches' area
+against the true skin that lost its hair.
 
 Targets, against the placed truth (the vertex truth is recorded beside it: it
 misplaces the hair by as much as the fit's vertices slide, 7.97 points on the close
@@ -31,7 +31,8 @@ the bald subject reads at most 3% hair in every zone; each zone's coverage withi
 points of the truth over its decided pixels, on every haired style and every visit
 (zones where fewer than 2% of the zone's area was decided are not judged); no zone
 of the unchanged pair beyond its bound; the thinned crown found in the vertex zone
-(beyond its bound, losing hair), its change within 5 points of the true one.
+and the receded hairline in the frontal zone (beyond their bounds, losing hair),
+each change within 5 points of the true one.
 """
 
 from __future__ import annotations
@@ -55,12 +56,10 @@ SHORT = ("--hair", "short", "--hair-colour", "dark", *TOP)
 PAIRS = {  # session 2 of the short-haired subject
     "unchanged": SHORT,
     "thinned_crown": ("--hair", "thin_crown", "--hair-colour", "dark", *TOP),
-    "receded": ("--hair", "receding", "--hair-colour", "dark", *TOP),
+    "receded": (*SHORT, "--hair-recede-mm", "10"),
 }
-# where each pair's change was made. The synthesiser's `receding` style is recorded
-# but not judged: on this subject it takes 91 mm^2 of hair off the short style,
-# not a 10 mm recession of the hairline.
-CHANGED = {"thinned_crown": ("vertex",)}
+# where each pair's change was made
+CHANGED = {"thinned_crown": ("vertex",), "receded": ("frontal",)}
 
 
 def true_mask(work: Path, video: Path) -> dict[str, np.ndarray]:
