@@ -51,7 +51,7 @@ def synth_spec(wildcards):
         "sway_deg": spec.get("sway_deg", 0.0),
         "hair": spec.get("hair", config["synth"]["hair"]),
         "hair_colour": spec.get("hair_colour", "dark"),
-        "hair_recede_mm": spec.get("hair_recede_mm", 0.0),
+        "hair_recede_mm": spec.get("hair_recede_mm", config["synth"]["hair_recede_mm"]),
     }
 
 

@@ -180,6 +180,12 @@ properties:
         enum: [bald, crop, short, voluminous, bun, receding, thin_crown]
         default: bald
         description: the hair where a row's synth spec does not name one (hair=...); every style but bald has volume (docs/synthetic.md)
+      hair_recede_mm:
+        type: number
+        minimum: 0
+        maximum: 40
+        default: 0.0
+        description: the hairline receded by this many mm at the front and the temples where a row's synth spec does not say (hair_recede_mm=...)
       scalp:
         type: string
         enum: [textured, bald_skin]
