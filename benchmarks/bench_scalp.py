@@ -133,11 +133,11 @@ def placed_truth(work: Path, video: Path, points_mm: np.ndarray, covered: np.nda
     return out
 
 
-def truth_shares(work: Path, video: Path) -> dict[str, dict[str, float | None]]:
-    """Per zone, the true hair's share of the map's decided, seen and whole area."""
+def truth_shares(m: dict[str, np.ndarray]) -> dict[str, dict[str, float | None]]:
+    """Per zone, the true hair's share of the map's decided, seen and whole area, from
+    a `true_mask` record."""
     from headfit.texture import hairmap
 
-    m = true_mask(work, video)
     truth, area = m["truth"], m["area"]  # area: mm^2 per pixel on the surface textured
     cls = m["hair_class"]
     decided = (cls == hairmap.HAIR) | (cls == hairmap.SKIN)
@@ -188,7 +188,7 @@ def case(cache: Path, name: str, synth_args: tuple[str, ...]) -> dict:
     work, video, t = textured(cache / f"hair_{name}", 1, synth_args)
     summary = json.loads((work / "texture" / "summary.json").read_text())
     measured = summary["scalp_zones"]["zones"]
-    truth = truth_shares(work, video)
+    truth = truth_shares(true_mask(work, video))
     zones = {}
     for z, m in measured.items():
         tr = truth[z]
@@ -232,7 +232,7 @@ def visit_pair(cache: Path, name: str, synth_args: tuple[str, ...]) -> dict:
     decided = [np.isin(m["hair_class"], (1, 2)) for m in (m1, m2)]
     both = decided[0] & decided[1]
     area = m1["area"]
-    t1, t2 = truth_shares(w1, v1), truth_shares(w2, v2)
+    t1, t2 = truth_shares(m1), truth_shares(m2)
 
     def change(sel: np.ndarray, key: str) -> float | None:
         w = area[sel].sum()
