@@ -7,11 +7,16 @@ map read per zone (`texture/summary.json` -> `scalp_zones`). The truth is the
 synthetic subject's hair/skin mask (`truth/hair.npz`, per model vertex) read at the
 scalp map's pixels. Per style and zone: the measured hair coverage (% of the
 decided area), the truth over the same decided pixels, over every pixel the map saw
-squarely and over the whole zone, the zone's seen share and undecided share.
-Beside it the placed truth (`placed_truth`): each pixel's point carried into the
-truth frame and read on the nearest face of what the synthesiser renders (the
-hair's shell over the layer's faces, the skin elsewhere), so it says what is at
-the place the pixel shows, where the fit's vertices have slid over the skull.
+squarely and over the whole zone, the zone's seen share and undecided share; the
+viewed truth (below) also over the seen area, undecided pixels included.
+Beside it two truths read where each pixel lies on the head, not at its model
+vertex (the fit's vertices slide over the skull by some mm): the viewed truth
+(`viewed_truth`), what the true cameras see through the pixel's point (carried into
+the truth frame) on what the synthesiser renders (the hair's shell over the layer's
+faces, the skin elsewhere), and the placed truth (`placed_truth`), the nearest face
+of that surface. They differ where S_outer bridges a step of the hair (the edge
+of a bald patch, the hairline): there the pixel lies in the air, and what it shows
+is what the cameras see through it.
 
 Visits: the short-haired subject filmed with a pass over the top of the head
 (`--top-pass 0.2`: an orbit at eye level never sees the crown squarely), then again
@@ -21,12 +26,15 @@ at the front and the temples (`--hair-recede-mm 10`), each compared with session
 (`headfit compare`, over the area both visits decided). Per pair and zone: the
 measured change in coverage and its bound, and the true change (each truth over
 the area both visits decided, and the vertex truth over the whole zone); per pair
-each visit's own coverage against the placed truth, and the bald patches' area
+each visit's own coverage against the viewed and the placed truth, and the bald
+patches' area
 against the true skin that lost its hair.
 
-Targets, against the placed truth (the vertex truth is recorded beside it: it
-misplaces the hair by as much as the fit's vertices slide, 7.97 points on the close
-crop's temple and a 2,500 mm^2 bald patch shifted across the vertex zone's border):
+Targets, against the viewed truth (the placed and the vertex truth are recorded
+beside it: the vertex truth misplaces the hair by as much as the fit's vertices
+slide, 7.97 points on the close crop's temple and a 2,500 mm^2 bald patch shifted
+across the vertex zone's border; the placed truth gives the rim of a bald patch,
+which S_outer bridges and the cameras see as skin, to the hair beside it):
 the bald subject reads at most 3% hair in every zone; each zone's coverage within 5
 points of the truth over its decided pixels, on every haired style and every visit
 (zones where fewer than 2% of the zone's area was decided are not judged); no zone
@@ -51,6 +59,11 @@ from common import headfit, parser, paths, run_cases, run_timed, write  # noqa: 
 from headfit.models.zones import ZONES  # noqa: E402
 
 MIN_DECIDED = 0.02  # of a zone's area, to judge its coverage
+# the viewed truth (`viewed_truth`): cameras per video, the least cosine of a view,
+# how far before a pixel's point a ray may stop and still see it (mm)
+VIEWED_CAMERAS = 60
+VIEWED_MIN_COS = 0.05
+VIEWED_OCCLUDED_MM = 15.0
 TOP = ("--top-pass", "0.2")
 SHORT = ("--hair", "short", "--hair-colour", "dark", *TOP)
 PAIRS = {  # session 2 of the short-haired subject
@@ -65,6 +78,7 @@ CHANGED = {"thinned_crown": ("vertex",), "receded": ("frontal",)}
 def true_mask(work: Path, video: Path) -> dict[str, np.ndarray]:
     """The true hair mask at the scalp map's pixels, with the map's classes, zones
     and the pixels' areas on the textured surface (mm^2)."""
+    from headfit.core.geometry import vertex_normals
     from headfit.core.meshio import read_mesh
     from headfit.models.model import load_model
     from headfit.texture import hairmap, scalpmap
@@ -81,12 +95,17 @@ def true_mask(work: Path, video: Path) -> dict[str, np.ndarray]:
     surf, faces = read_mesh(work / "texture" / "surface.ply")
     field = scalpmap.vertex_field(grid, covered, model.faces)
     pts = scalpmap.points(grid, surf, faces)
+    normals = scalpmap.points(grid, vertex_normals(surf, faces), faces)
+    placed = placed_truth(work, video, pts, covered > 0.5)
+    viewed = viewed_truth(work, video, pts, normals, covered > 0.5)
     return {
         "truth": field > 0.5,
         # the layer as the synthesiser draws it: on faces whose three vertices are
         # covered (what a view from above sees of a bald patch)
         "truth_layer": field > 0.999,
-        "truth_placed": placed_truth(work, video, pts, covered > 0.5),
+        "truth_placed": placed,
+        # where no camera saw a pixel the placed truth stands in
+        "truth_viewed": np.where(np.isfinite(viewed), viewed > 0.5, placed),
         "hair_class": smap["hair_class"],
         "zones": smap["zones"],
         "area": hairmap.pixel_areas(pts),
@@ -102,34 +121,117 @@ def placed_truth(work: Path, video: Path, points_mm: np.ndarray, covered: np.nda
     place it shows."""
     import open3d as o3d
 
-    from headfit.core import atomic
-    from headfit.core.cameras import load_model as load_sfm
-    from headfit.core.meshio import read_mesh
-    from headfit.fit.records import sim_from_record
-    from headfit.recon.truth import reconstruction_poses, truth_similarity
-
     on = np.isfinite(points_mm).all(axis=2)
     if not covered.any():  # a bald subject (no outer surface)
         return np.zeros(on.shape, bool)
+    to_truth = model_to_truth_frame(work, video)
+    scene, is_hair = rendered_truth(video, covered)
+    q = to_truth.apply(points_mm[on].astype(np.float64)).astype(np.float32)
+    face = scene.compute_closest_points(o3d.core.Tensor(q))["primitive_ids"]
+    out = np.zeros(on.shape, bool)
+    out[on] = is_hair[face.numpy().astype(np.int64)]
+    return out
+
+
+def model_to_truth_frame(work: Path, video: Path):
+    """The similarity model space -> truth frame (mm): stage 2's T, then the
+    cameras' similarity SfM space -> truth."""
+    from headfit.core import atomic
+    from headfit.core.cameras import load_model as load_sfm
+    from headfit.core.geometry import Similarity
+    from headfit.fit.records import sim_from_record
+    from headfit.recon.truth import reconstruction_poses, truth_similarity
+
     T = sim_from_record(atomic.read_json(work / "fit" / "stage2.json")["T"])
     meta = atomic.read_json(work / "frames.json")
     sim = truth_similarity(reconstruction_poses(load_sfm(work / "sfm")), meta, video / "truth")
-    # what the synthesiser renders: the hair's shell over the layer's faces (at the
-    # outer surface) and the skin elsewhere, with no wall between them
+    return Similarity(sim.s * T.s, sim.R @ T.R, sim.s * sim.R @ T.t + sim.t)
+
+
+def rendered_truth(video: Path, covered: np.ndarray):
+    """What the synthesiser renders, as a raycasting scene (truth frame, mm): the
+    hair's shell over the layer's faces (at the outer surface) and the skin
+    elsewhere, with no wall between them; and (F,) bool, which of its faces are hair."""
+    import open3d as o3d
+
+    from headfit.core.meshio import read_mesh
+
     outer, tf = read_mesh(video / "truth" / "outer.ply")
     skin, _ = read_mesh(video / "truth" / "mesh.ply")
     layer = covered[tf].all(axis=1)
     tv = np.concatenate([outer, skin])
     tf = np.concatenate([tf[layer], tf[~layer] + len(outer)])
-    is_hair = np.arange(len(tf)) < layer.sum()
-    q = sim.apply(T.apply(points_mm[on].astype(np.float64)))
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(
         o3d.core.Tensor(tv.astype(np.float32)), o3d.core.Tensor(tf.astype(np.uint32))
     )
-    face = scene.compute_closest_points(o3d.core.Tensor(q.astype(np.float32)))["primitive_ids"]
-    out = np.zeros(on.shape, bool)
-    out[on] = is_hair[face.numpy().astype(np.int64)]
+    return scene, np.arange(len(tf)) < layer.sum()
+
+
+def viewed_truth(
+    work: Path, video: Path, points_mm: np.ndarray, normals: np.ndarray, covered: np.ndarray
+) -> np.ndarray:
+    """(S, S) the share of hair (0-1; NaN where no camera saw it) that the true
+    cameras see at each map pixel: from each of VIEWED_CAMERAS true cameras spread
+    over the video that has the pixel's point (model space, carried into the truth
+    frame) in its frame and in front of its surface (normals: the textured
+    surface's, model space), the ray through the point meets the rendered truth,
+    hair or skin, weighed by the squared cosine as the texture weighs its views. A
+    ray stopped more than VIEWED_OCCLUDED_MM before the point is something else in
+    front (a nose, an ear). Where S_outer bridges a step of the hair (a bald patch,
+    the hairline) it lies in the air, and the pixel shows what the cameras see
+    through it, which the nearest face (`placed_truth`) does not say."""
+    import open3d as o3d
+
+    from headfit.recon.truth import read_truth
+
+    on = np.isfinite(points_mm).all(axis=2) & np.isfinite(normals).all(axis=2)
+    out = np.full(on.shape, np.nan)
+    if not covered.any():
+        out[on] = 0.0
+        return out
+    to_truth = model_to_truth_frame(work, video)
+    scene, is_hair = rendered_truth(video, covered)
+    q = to_truth.apply(points_mm[on].astype(np.float64))
+    n = normals[on] @ to_truth.R.T
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    truth = read_truth(video / "truth")
+    intr, frames = truth["intrinsics"], truth["frames"]
+    K = np.asarray(intr["K"], np.float64)
+    pick = np.unique(np.linspace(0, len(frames) - 1, VIEWED_CAMERAS).round().astype(int))
+    vote, weight = np.zeros(len(q)), np.zeros(len(q))
+    for i in pick:
+        m = np.asarray(frames[i]["cam_from_world"], np.float64)
+        R, t = m[:3, :3], m[:3, 3]
+        centre = -R.T @ t
+        d = q - centre
+        dist = np.linalg.norm(d, axis=1)
+        d /= dist[:, None]
+        cos = -(n * d).sum(axis=1)
+        pc = q @ R.T + t
+        z = np.maximum(pc[:, 2], 1e-9)
+        uv = pc[:, :2] / z[:, None] @ K[:2, :2].T + K[:2, 2]
+        idx = np.flatnonzero(
+            (cos > VIEWED_MIN_COS)
+            & (pc[:, 2] > 0)
+            & (uv[:, 0] >= 0)
+            & (uv[:, 0] < intr["width"])
+            & (uv[:, 1] >= 0)
+            & (uv[:, 1] < intr["height"])
+        )
+        rays = np.concatenate([np.repeat(centre[None], len(idx), 0), d[idx]], axis=1)
+        hit = scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))
+        t_hit = hit["t_hit"].numpy()
+        face = hit["primitive_ids"].numpy().astype(np.int64)
+        vis = np.isfinite(t_hit) & (t_hit > dist[idx] - VIEWED_OCCLUDED_MM)
+        j = idx[vis]
+        w = cos[j] ** 2
+        vote[j] += w * is_hair[face[vis]]
+        weight[j] += w
+    share = np.full(len(q), np.nan)
+    seen = weight > 0
+    share[seen] = vote[seen] / weight[seen]
+    out[on] = share
     return out
 
 
@@ -143,22 +245,20 @@ def truth_shares(m: dict[str, np.ndarray]) -> dict[str, dict[str, float | None]]
     decided = (cls == hairmap.HAIR) | (cls == hairmap.SKIN)
     seen = cls != hairmap.UNSEEN
 
-    def share(sel: np.ndarray) -> float | None:
+    def share(sel: np.ndarray, hair: np.ndarray = truth) -> float | None:
         w = area[sel].sum()
-        return round(float(100 * area[sel & truth].sum() / w), 2) if w > 0 else None
+        return round(float(100 * area[sel & hair].sum() / w), 2) if w > 0 else None
 
     out = {}
     for i, name in enumerate(ZONES):
         z = m["zones"] == i
-        w = area[z & decided].sum()
         out[name] = {
             "truth_decided_pct": share(z & decided),
-            "truth_placed_decided_pct": round(
-                float(100 * area[z & decided & m["truth_placed"]].sum() / w), 2
-            )
-            if w > 0
-            else None,
+            "truth_placed_decided_pct": share(z & decided, m["truth_placed"]),
+            "truth_viewed_decided_pct": share(z & decided, m["truth_viewed"]),
             "truth_seen_pct": share(z & seen),
+            # over the seen area, undecided included: what the decided share leaves out
+            "truth_viewed_seen_pct": share(z & seen, m["truth_viewed"]),
             "truth_zone_pct": share(z),
             "decided_share": round(float(area[z & decided].sum() / max(area[z].sum(), 1e-9)), 4),
         }
@@ -202,11 +302,16 @@ def case(cache: Path, name: str, synth_args: tuple[str, ...]) -> dict:
             "error_placed_points": round(m["hair_pct"] - tr["truth_placed_decided_pct"], 2)
             if judged
             else None,
+            "error_viewed_points": round(m["hair_pct"] - tr["truth_viewed_decided_pct"], 2)
+            if judged
+            else None,
         }
     errs = [abs(v["error_points"]) for v in zones.values() if v["error_points"] is not None]
     judged = [v for v in zones.values() if v["error_points"] is not None]
     placed = [abs(v["error_placed_points"]) for v in judged]
+    viewed = [abs(v["error_viewed_points"]) for v in judged]
     return {
+        "max_error_viewed_points": round(max(viewed), 2) if viewed else None,
         "max_error_placed_points": round(max(placed), 2) if placed else None,
         "seconds": t["seconds"],
         "peak_mb": t["peak_mb"],
@@ -249,6 +354,7 @@ def visit_pair(cache: Path, name: str, synth_args: tuple[str, ...]) -> dict:
             "true_change_points": true_change,
             "true_change_layer_points": change(sel, "truth_layer"),
             "true_change_placed_points": change(sel, "truth_placed"),
+            "true_change_viewed_points": change(sel, "truth_viewed"),
             "true_zone_change_points": round(t2[z]["truth_zone_pct"] - t1[z]["truth_zone_pct"], 2),
             "error_points": None
             if true_change is None or m["change_points"] is None
@@ -258,8 +364,14 @@ def visit_pair(cache: Path, name: str, synth_args: tuple[str, ...]) -> dict:
     return {
         "seconds": t["seconds"],
         "zones": zones,
-        # each visit's own coverage against the placed truth over its decided area
-        "visit_max_error_placed_points": max(coverage_error(w, t) for w, t in ((w1, t1), (w2, t2))),
+        # each visit's own coverage against the viewed and the placed truth over its
+        # decided area
+        "visit_max_error_viewed_points": max(
+            coverage_error(w, t, "truth_viewed_decided_pct") for w, t in ((w1, t1), (w2, t2))
+        ),
+        "visit_max_error_placed_points": max(
+            coverage_error(w, t, "truth_placed_decided_pct") for w, t in ((w1, t1), (w2, t2))
+        ),
         # the bald patches found in session 2 (on the textured surface) against the
         # true skin that lost its hair between the sessions (on the true skin head)
         "patches_found_mm2": s2.get("bald_patches", {}).get("area_mm2"),
@@ -267,12 +379,12 @@ def visit_pair(cache: Path, name: str, synth_args: tuple[str, ...]) -> dict:
     }
 
 
-def coverage_error(work: Path, truth: dict[str, dict]) -> float:
-    """The largest |measured - placed truth| over a video's zones (points), zones
-    decided over at least MIN_DECIDED of their area."""
+def coverage_error(work: Path, truth: dict[str, dict], key: str) -> float:
+    """The largest |measured - truth| over a video's zones (points; `key`: which
+    truth of `truth_shares`), zones decided over at least MIN_DECIDED of their area."""
     zones = json.loads((work / "texture" / "summary.json").read_text())["scalp_zones"]["zones"]
     errs = [
-        abs(m["hair_pct"] - truth[z]["truth_placed_decided_pct"])
+        abs(m["hair_pct"] - truth[z][key])
         for z, m in zones.items()
         if m["hair_pct"] is not None and truth[z]["decided_share"] >= MIN_DECIDED
     ]
@@ -289,6 +401,49 @@ def thinned_area(v1: Path, v2: Path) -> float:
     lost = c1[faces].all(axis=1) & ~c2[faces].all(axis=1)
     e1, e2 = skin[faces[:, 1]] - skin[faces[:, 0]], skin[faces[:, 2]] - skin[faces[:, 0]]
     return round(float(0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)[lost].sum()), 1)
+
+
+def change_error(zone: dict, key: str) -> float | None:
+    """A zone's measured change in coverage less its true change `key` (points)."""
+    if zone[key] is None or zone["change_points"] is None:
+        return None
+    return round(zone["change_points"] - zone[key], 2)
+
+
+def table(rec: dict) -> dict:
+    """The record's table: per style and zone, the measured coverage beside each truth."""
+    return {
+        "columns": [
+            "style",
+            "zone",
+            "hair % (decided)",
+            "truth, decided",
+            "truth viewed, decided",
+            "truth placed, decided",
+            "truth viewed, seen",
+            "truth, seen",
+            "truth, zone",
+            "seen",
+            "undecided",
+        ],
+        "rows": [
+            [
+                style,
+                zone,
+                z["hair_pct"],
+                z["truth_decided_pct"],
+                z["truth_viewed_decided_pct"],
+                z["truth_placed_decided_pct"],
+                z["truth_viewed_seen_pct"],
+                z["truth_seen_pct"],
+                z["truth_zone_pct"],
+                z["seen_share"],
+                z["undecided_share"],
+            ]
+            for style in STYLES
+            for zone, z in rec[style]["zones"].items()
+        ],
+    }
 
 
 def main() -> None:
@@ -309,57 +464,33 @@ def main() -> None:
     rec["visits_max_error_placed_points"] = max(
         v["visit_max_error_placed_points"] for v in rec["visits"].values()
     )
+    rec["haired_max_error_viewed_points"] = max(
+        rec[n]["max_error_viewed_points"] for n in STYLES if n != "bald"
+    )
+    rec["visits_max_error_viewed_points"] = max(
+        v["visit_max_error_viewed_points"] for v in rec["visits"].values()
+    )
     changes_ok = True
     for pair, zones in CHANGED.items():
         for z in zones:
             v = rec["visits"][pair]["zones"][z]
             found = bool(v["beyond_bound"] and (v["change_points"] or 0) < 0)
-            err = (
-                None
-                if v["true_change_placed_points"] is None or v["change_points"] is None
-                else round(v["change_points"] - v["true_change_placed_points"], 2)
-            )
             rec[f"{pair}_{z}_found"] = found
-            rec[f"{pair}_{z}_error_placed_points"] = err
+            rec[f"{pair}_{z}_error_viewed_points"] = change_error(v, "true_change_viewed_points")
+            rec[f"{pair}_{z}_error_placed_points"] = change_error(v, "true_change_placed_points")
             rec[f"{pair}_{z}_error_points"] = v["error_points"]
-            changes_ok &= found and err is not None and abs(err) <= 5.0
+            e = rec[f"{pair}_{z}_error_viewed_points"]
+            changes_ok &= found and e is not None and abs(e) <= 5.0
     rec["thinned_patch_mm2"] = rec["visits"]["thinned_crown"]["patches_found_mm2"]
     rec["true_thinned_mm2"] = rec["visits"]["thinned_crown"]["true_thinned_mm2"]
     rec["meets_target"] = bool(
         bald_ok
-        and rec["haired_max_error_placed_points"] <= 5.0
-        and rec["visits_max_error_placed_points"] <= 5.0
+        and rec["haired_max_error_viewed_points"] <= 5.0
+        and rec["visits_max_error_viewed_points"] <= 5.0
         and not rec["unchanged_beyond_bound"]
         and changes_ok
     )
-    rec["table"] = {
-        "columns": [
-            "style",
-            "zone",
-            "hair % (decided)",
-            "truth, decided",
-            "truth placed, decided",
-            "truth, seen",
-            "truth, zone",
-            "seen",
-            "undecided",
-        ],
-        "rows": [
-            [
-                style,
-                zone,
-                z["hair_pct"],
-                z["truth_decided_pct"],
-                z["truth_placed_decided_pct"],
-                z["truth_seen_pct"],
-                z["truth_zone_pct"],
-                z["seen_share"],
-                z["undecided_share"],
-            ]
-            for style in STYLES
-            for zone, z in rec[style]["zones"].items()
-        ],
-    }
+    rec["table"] = table(rec)
     write(args.out, "scalp", rec)
 
 
