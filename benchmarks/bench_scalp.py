@@ -96,8 +96,7 @@ def true_mask(work: Path, video: Path) -> dict[str, np.ndarray]:
     field = scalpmap.vertex_field(grid, covered, model.faces)
     pts = scalpmap.points(grid, surf, faces)
     normals = scalpmap.points(grid, vertex_normals(surf, faces), faces)
-    placed = placed_truth(work, video, pts, covered > 0.5)
-    viewed = viewed_truth(work, video, pts, normals, covered > 0.5)
+    placed, viewed = located_truths(work, video, pts, normals, covered > 0.5)
     return {
         "truth": field > 0.5,
         # the layer as the synthesiser draws it: on faces whose three vertices are
@@ -112,40 +111,39 @@ def true_mask(work: Path, video: Path) -> dict[str, np.ndarray]:
     }
 
 
-def placed_truth(work: Path, video: Path, points_mm: np.ndarray, covered: np.ndarray) -> np.ndarray:
-    """(S, S) bool: the true hair where each map pixel lies on the head, not at its
-    model vertex: its point on the textured surface (model space) carried into the
-    truth frame by the fit's and the cameras' similarities, and read on the nearest
-    face of what the synthesiser renders (hair where that is the hair's shell). A fit
-    whose vertices slide over the skull by some mm moves the map's vertices, not the
-    place it shows."""
+def located_truths(
+    work: Path, video: Path, points_mm: np.ndarray, normals: np.ndarray, covered: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The placed and the viewed truth (`placed_truth`, `viewed_truth`) at the map's
+    pixels (points and normals of the textured surface, (S, S, 3), model space),
+    from the true hair mask per model vertex `covered` (V,)."""
+    from headfit.texture.truth import model_to_truth
+
+    on = np.isfinite(points_mm).all(axis=2) & np.isfinite(normals).all(axis=2)
+    if not covered.any():  # a bald subject (no outer surface)
+        return np.zeros(on.shape, bool), np.where(on, 0.0, np.nan)
+    fit = work / "fit" / "poses.json"
+    to_truth = model_to_truth(fit, work / "sfm", work / "frames.json", video)
+    scene, is_hair = rendered_truth(video, covered)
+    q = to_truth.apply(points_mm[on].astype(np.float64))
+    n = normals[on] @ to_truth.R.T
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    placed, viewed = np.zeros(on.shape, bool), np.full(on.shape, np.nan)
+    placed[on] = placed_truth(scene, is_hair, q)
+    viewed[on] = viewed_truth(scene, is_hair, q, n, video)
+    return placed, viewed
+
+
+def placed_truth(scene, is_hair: np.ndarray, points_mm: np.ndarray) -> np.ndarray:
+    """(N,) bool: the true hair where each point (N, 3; truth frame, mm) lies on the
+    head: the nearest face of the rendered truth (`rendered_truth`: scene and which
+    faces are hair). Read where the map's pixel shows, not at its model vertex: a
+    fit whose vertices slide over the skull by some mm moves the map's vertices,
+    not the place it shows."""
     import open3d as o3d
 
-    on = np.isfinite(points_mm).all(axis=2)
-    if not covered.any():  # a bald subject (no outer surface)
-        return np.zeros(on.shape, bool)
-    to_truth = model_to_truth_frame(work, video)
-    scene, is_hair = rendered_truth(video, covered)
-    q = to_truth.apply(points_mm[on].astype(np.float64)).astype(np.float32)
-    face = scene.compute_closest_points(o3d.core.Tensor(q))["primitive_ids"]
-    out = np.zeros(on.shape, bool)
-    out[on] = is_hair[face.numpy().astype(np.int64)]
-    return out
-
-
-def model_to_truth_frame(work: Path, video: Path):
-    """The similarity model space -> truth frame (mm): stage 2's T, then the
-    cameras' similarity SfM space -> truth."""
-    from headfit.core import atomic
-    from headfit.core.cameras import load_model as load_sfm
-    from headfit.core.geometry import Similarity
-    from headfit.fit.records import sim_from_record
-    from headfit.recon.truth import reconstruction_poses, truth_similarity
-
-    T = sim_from_record(atomic.read_json(work / "fit" / "stage2.json")["T"])
-    meta = atomic.read_json(work / "frames.json")
-    sim = truth_similarity(reconstruction_poses(load_sfm(work / "sfm")), meta, video / "truth")
-    return Similarity(sim.s * T.s, sim.R @ T.R, sim.s * sim.R @ T.t + sim.t)
+    face = scene.compute_closest_points(o3d.core.Tensor(points_mm.astype(np.float32)))
+    return is_hair[face["primitive_ids"].numpy().astype(np.int64)]
 
 
 def rendered_truth(video: Path, covered: np.ndarray):
@@ -169,32 +167,25 @@ def rendered_truth(video: Path, covered: np.ndarray):
 
 
 def viewed_truth(
-    work: Path, video: Path, points_mm: np.ndarray, normals: np.ndarray, covered: np.ndarray
+    scene, is_hair: np.ndarray, points_mm: np.ndarray, normals: np.ndarray, video: Path
 ) -> np.ndarray:
-    """(S, S) the share of hair (0-1; NaN where no camera saw it) that the true
-    cameras see at each map pixel: from each of VIEWED_CAMERAS true cameras spread
-    over the video that has the pixel's point (model space, carried into the truth
-    frame) in its frame and in front of its surface (normals: the textured
-    surface's, model space), the ray through the point meets the rendered truth,
-    hair or skin, weighed by the squared cosine as the texture weighs its views. A
-    ray stopped more than VIEWED_OCCLUDED_MM before the point is something else in
-    front (a nose, an ear). Where S_outer bridges a step of the hair (a bald patch,
-    the hairline) it lies in the air, and the pixel shows what the cameras see
-    through it, which the nearest face (`placed_truth`) does not say."""
+    """(N,) the share of hair (0-1; NaN where no camera saw it) that the true
+    cameras see at each point (N, 3) of the textured surface with its normal (N, 3),
+    both in the truth frame (mm): from each of VIEWED_CAMERAS true cameras spread
+    over the video that has the point in its frame (pinhole) and in front of its
+    surface, the ray through the point meets the rendered truth (`rendered_truth`:
+    scene and which faces are hair), weighed by the squared cosine of the viewing
+    angle (a grazing view counts little; the texture's own weights also count
+    distance and sharpness). A ray stopped more than VIEWED_OCCLUDED_MM before the
+    point is something else in front (a nose, an ear). Where S_outer bridges a
+    step of the hair (a bald patch, the hairline) it lies in the air, and the pixel
+    shows what the cameras see through it, which the nearest face (`placed_truth`)
+    does not say."""
     import open3d as o3d
 
     from headfit.recon.truth import read_truth
 
-    on = np.isfinite(points_mm).all(axis=2) & np.isfinite(normals).all(axis=2)
-    out = np.full(on.shape, np.nan)
-    if not covered.any():
-        out[on] = 0.0
-        return out
-    to_truth = model_to_truth_frame(work, video)
-    scene, is_hair = rendered_truth(video, covered)
-    q = to_truth.apply(points_mm[on].astype(np.float64))
-    n = normals[on] @ to_truth.R.T
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    q, n = points_mm, normals
     truth = read_truth(video / "truth")
     intr, frames = truth["intrinsics"], truth["frames"]
     K = np.asarray(intr["K"], np.float64)
@@ -231,8 +222,7 @@ def viewed_truth(
     share = np.full(len(q), np.nan)
     seen = weight > 0
     share[seen] = vote[seen] / weight[seen]
-    out[on] = share
-    return out
+    return share
 
 
 def truth_shares(m: dict[str, np.ndarray]) -> dict[str, dict[str, float | None]]:
