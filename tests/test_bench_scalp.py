@@ -29,16 +29,12 @@ def step_scene():
     return scene, np.array([True, True, False, False])
 
 
-def camera_above(x: float, height: float) -> list[list[float]]:
-    """cam_from_world of a camera at (x, 0, height) looking down -z."""
+def write_truth(video, camera_x: float) -> None:
+    """A video's truth.json with one pinhole camera at (camera_x, 0, 300) mm looking
+    down -z."""
     R = np.diag([1.0, -1.0, -1.0])
-    t = -R @ np.array([x, 0.0, height])
     m = np.eye(4)
-    m[:3, :3], m[:3, 3] = R, t
-    return m.tolist()
-
-
-def test_the_viewed_truth_sees_the_skin_through_the_air_beside_the_hairs_rim(tmp_path):
+    m[:3, :3], m[:3, 3] = R, -R @ np.array([camera_x, 0.0, 300.0])
     truth = {
         "intrinsics": {
             "K": [[500, 0, 500], [0, 500, 500], [0, 0, 1]],
@@ -46,10 +42,14 @@ def test_the_viewed_truth_sees_the_skin_through_the_air_beside_the_hairs_rim(tmp
             "height": 1000,
             "model": "PINHOLE",
         },
-        "frames": [{"index": 0, "cam_from_world": camera_above(0.0, 300.0)}],
+        "frames": [{"index": 0, "cam_from_world": m.tolist()}],
     }
-    (tmp_path / "truth").mkdir()
-    (tmp_path / "truth" / "truth.json").write_text(json.dumps(truth))
+    (video / "truth").mkdir()
+    (video / "truth" / "truth.json").write_text(json.dumps(truth))
+
+
+def test_the_viewed_truth_sees_the_skin_through_the_air_beside_the_hairs_rim(tmp_path):
+    write_truth(tmp_path, 0.0)
     scene, is_hair = step_scene()
     # in the air 2 mm beside the rim at the shell's height; on the shell; on the skin
     # far from the step; facing away from the camera
@@ -63,21 +63,9 @@ def test_the_viewed_truth_sees_the_skin_through_the_air_beside_the_hairs_rim(tmp
 
 
 def test_a_ray_stopped_well_before_the_point_does_not_see_it(tmp_path):
-    # a camera beyond the skin's far side: its ray meets the skin 20 mm before a
-    # point under it, which it therefore does not see
-    truth = {
-        "intrinsics": {
-            "K": [[500, 0, 500], [0, 500, 500], [0, 0, 1]],
-            "width": 1000,
-            "height": 1000,
-            "model": "PINHOLE",
-        },
-        "frames": [{"index": 0, "cam_from_world": camera_above(30.0, 300.0)}],
-    }
-    (tmp_path / "truth").mkdir()
-    (tmp_path / "truth" / "truth.json").write_text(json.dumps(truth))
+    # the camera's ray meets the skin 20 mm before a point under it, which it
+    # therefore does not see
+    write_truth(tmp_path, 30.0)
     scene, is_hair = step_scene()
-    viewed = viewed_truth(
-        scene, is_hair, np.array([[30.0, 0, -20]]), np.array([[0, 0, 1.0]]), tmp_path
-    )
-    assert math.isnan(viewed[0])
+    point, normal = np.array([[30.0, 0, -20]]), np.array([[0, 0, 1.0]])
+    assert math.isnan(viewed_truth(scene, is_hair, point, normal, tmp_path)[0])
